@@ -1,0 +1,191 @@
+//! The paper's preprocessing, and the sparse observation it produces.
+
+/// Side of the preprocessed square image.
+pub const PREPROCESSED_SIDE: usize = 80;
+/// Number of network inputs: 80 x 80.
+pub const INPUT_SIZE: usize = PREPROCESSED_SIDE * PREPROCESSED_SIDE;
+
+/// First screen row kept by the crop (drops the score).
+const CROP_TOP: usize = 35;
+/// The two background reds of Pong's playfield.
+const BACKGROUND_REDS: [u8; 2] = [144, 109];
+
+/// An observation as the indices of its active (1.0) inputs, in increasing order.
+///
+/// Only a few dozen of Pong's 6,400 inputs are on in a frame, so this is both smaller and
+/// faster to feed to a network than the dense vector, which [`Observation::to_dense`] gives.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Observation {
+    active: Vec<u32>,
+    size: usize,
+    frame: Option<Vec<u8>>,
+}
+
+impl Observation {
+    /// An observation of `size` inputs with the given active indices (sorted and deduplicated here).
+    ///
+    /// # Panics
+    /// If an index is not below `size`: that is a bug in the caller, not a user error.
+    pub fn from_active(mut active: Vec<u32>, size: usize) -> Self {
+        active.sort_unstable();
+        active.dedup();
+        assert!(
+            active.last().is_none_or(|&i| (i as usize) < size),
+            "active input out of range"
+        );
+        Self {
+            active,
+            size,
+            frame: None,
+        }
+    }
+
+    /// An observation from indices already sorted and unique (the preprocessing's output).
+    pub(crate) fn from_sorted_active(active: Vec<u32>, size: usize) -> Self {
+        debug_assert!(active.windows(2).all(|w| w[0] < w[1]));
+        Self {
+            active,
+            size,
+            frame: None,
+        }
+    }
+
+    /// Attaches the raw RGB frame the observation was made from.
+    pub fn with_frame(mut self, frame: Vec<u8>) -> Self {
+        self.frame = Some(frame);
+        self
+    }
+
+    /// Indices of the inputs that are 1.0.
+    pub fn active(&self) -> &[u32] {
+        &self.active
+    }
+
+    /// Number of inputs of the dense form.
+    pub fn size(&self) -> usize {
+        self.size
+    }
+
+    /// The dense input vector: 1.0 at the active indices, 0.0 elsewhere.
+    pub fn to_dense(&self) -> Vec<f32> {
+        let mut dense = vec![0.0; self.size];
+        for &i in &self.active {
+            dense[i as usize] = 1.0;
+        }
+        dense
+    }
+
+    /// The raw 210 x 160 x 3 RGB frame, when the environment was asked to keep it.
+    pub fn frame(&self) -> Option<&[u8]> {
+        self.frame.as_deref()
+    }
+
+    /// Moves the raw frame out, if any.
+    pub fn take_frame(&mut self) -> Option<Vec<u8>> {
+        self.frame.take()
+    }
+}
+
+/// The paper's preprocessing of one 210 x 160 RGB frame: crop rows 35..195, keep every second
+/// row and column, keep the red channel, background reds become 0 and anything else non-zero 1.
+/// Returns the active indices of the row-major 80 x 80 result.
+///
+/// # Panics
+/// If `rgb` is shorter than a 210 x 160 x 3 frame.
+pub fn preprocess(rgb: &[u8]) -> Vec<u32> {
+    let mut active = Vec::with_capacity(64);
+    preprocess_into(rgb, &mut active);
+    active
+}
+
+/// [`preprocess`] into a reused buffer.
+pub(crate) fn preprocess_into(rgb: &[u8], active: &mut Vec<u32>) {
+    const WIDTH: usize = crate::SCREEN_WIDTH;
+    assert!(
+        rgb.len() >= crate::SCREEN_HEIGHT * WIDTH * 3,
+        "frame too small"
+    );
+    active.clear();
+    for row in 0..PREPROCESSED_SIDE {
+        let screen_row = CROP_TOP + 2 * row;
+        for col in 0..PREPROCESSED_SIDE {
+            let red = rgb[(screen_row * WIDTH + 2 * col) * 3];
+            if red != 0 && !BACKGROUND_REDS.contains(&red) {
+                active.push((row * PREPROCESSED_SIDE + col) as u32);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{SCREEN_HEIGHT, SCREEN_WIDTH};
+
+    fn frame_of(red: u8) -> Vec<u8> {
+        let mut f = vec![0u8; SCREEN_HEIGHT * SCREEN_WIDTH * 3];
+        for px in f.chunks_mut(3) {
+            px[0] = red;
+            px[1] = 7;
+            px[2] = 9;
+        }
+        f
+    }
+
+    fn set_red(frame: &mut [u8], row: usize, col: usize, red: u8) {
+        frame[(row * SCREEN_WIDTH + col) * 3] = red;
+    }
+
+    #[test]
+    fn background_reds_and_black_are_off() {
+        assert!(preprocess(&frame_of(144)).is_empty());
+        assert!(preprocess(&frame_of(109)).is_empty());
+        assert!(preprocess(&frame_of(0)).is_empty());
+    }
+
+    #[test]
+    fn any_other_red_is_on_everywhere() {
+        assert_eq!(preprocess(&frame_of(1)).len(), INPUT_SIZE);
+        assert_eq!(preprocess(&frame_of(236)).len(), INPUT_SIZE);
+    }
+
+    #[test]
+    fn only_the_red_channel_counts() {
+        let mut f = frame_of(144);
+        // Green and blue of a kept pixel do not matter.
+        f[(35 * SCREEN_WIDTH) * 3 + 1] = 255;
+        f[(35 * SCREEN_WIDTH) * 3 + 2] = 255;
+        assert!(preprocess(&f).is_empty());
+    }
+
+    #[test]
+    fn crop_edges() {
+        let mut f = frame_of(144);
+        // Rows 34 and 195 are outside the crop; rows 35 and 193 are the first and last kept.
+        for col in 0..SCREEN_WIDTH {
+            set_red(&mut f, 34, col, 200);
+            set_red(&mut f, 195, col, 200);
+        }
+        assert!(preprocess(&f).is_empty());
+        set_red(&mut f, 35, 0, 200);
+        set_red(&mut f, 193, 158, 200);
+        assert_eq!(preprocess(&f), vec![0, 79 * 80 + 79]);
+    }
+
+    #[test]
+    fn odd_rows_and_columns_are_skipped() {
+        let mut f = frame_of(144);
+        set_red(&mut f, 36, 10, 200); // odd offset from the crop: skipped
+        set_red(&mut f, 37, 11, 200); // odd column: skipped
+        assert!(preprocess(&f).is_empty());
+        set_red(&mut f, 37, 10, 200); // kept row 1, kept column 5
+        assert_eq!(preprocess(&f), vec![80 + 5]);
+    }
+
+    #[test]
+    fn dense_form_matches_active_list() {
+        let obs = Observation::from_active(vec![7, 3, 3], 10);
+        assert_eq!(obs.active(), &[3, 7]);
+        assert_eq!(obs.to_dense(), vec![0., 0., 0., 1., 0., 0., 0., 1., 0., 0.]);
+    }
+}

@@ -1,0 +1,226 @@
+//! Pong through the `Environment` trait, on the real emulator.
+
+use pong_env::{ActionSet, EnvError, Environment, Observation, Pong, PongConfig, Step};
+
+/// Plays one episode with actions from `policy(step index)`; returns the steps.
+fn play(
+    env: &mut impl Environment,
+    seed: Option<u64>,
+    policy: impl Fn(usize) -> usize,
+) -> Vec<Step> {
+    env.reset(seed).unwrap();
+    let mut steps = Vec::new();
+    loop {
+        let step = env.step(policy(steps.len())).unwrap();
+        let done = step.done();
+        steps.push(step);
+        if done {
+            return steps;
+        }
+    }
+}
+
+/// A fixed action sequence that is not trivially periodic.
+fn scrambled(t: usize) -> usize {
+    ((t * 2_654_435_761) >> 7) % 2
+}
+
+fn rewards(steps: &[Step]) -> Vec<f32> {
+    steps.iter().map(|s| s.reward).collect()
+}
+
+fn observations(steps: &[Step]) -> Vec<&Observation> {
+    steps.iter().map(|s| &s.observation).collect()
+}
+
+#[test]
+fn a_whole_game_ends_at_21_and_its_reward_is_the_point_difference() {
+    let mut pong = Pong::new(PongConfig::default()).unwrap();
+    for seed in [1, 2] {
+        let steps = play(&mut pong, Some(seed), scrambled);
+        let last = steps.last().unwrap();
+        assert!(last.terminated && !last.truncated);
+        let info = last.info;
+        assert_eq!(info.agent_points.max(info.computer_points), 21);
+        let total: f32 = rewards(&steps).iter().sum();
+        assert_eq!(
+            total,
+            info.agent_points as f32 - info.computer_points as f32
+        );
+        // frameskip 4: every step is 4 emulator frames.
+        assert_eq!(info.episode_frames, 4 * steps.len() as u64);
+        assert_eq!(info.episode_steps, steps.len() as u64);
+        // Points are counted as they happen.
+        let points: u32 = steps
+            .iter()
+            .filter(|s| s.reward != 0.0)
+            .map(|s| s.reward.abs() as u32)
+            .sum();
+        assert_eq!(points, info.agent_points + info.computer_points);
+        assert!(steps[..steps.len() - 1].iter().all(|s| !s.done()));
+        assert!(matches!(pong.step(0), Err(EnvError::EpisodeOver)));
+    }
+}
+
+#[test]
+fn the_same_seed_and_actions_give_the_same_trajectory() {
+    let mut a = Pong::new(PongConfig::default()).unwrap();
+    let mut b = Pong::new(PongConfig {
+        seed: 99,
+        ..PongConfig::default()
+    })
+    .unwrap();
+    let first = play(&mut a, Some(7), scrambled);
+    let second = play(&mut b, Some(7), scrambled);
+    assert_eq!(rewards(&first), rewards(&second));
+    assert_eq!(observations(&first), observations(&second));
+    // Re-seeding the same instance replays it too.
+    let again = play(&mut a, Some(7), scrambled);
+    assert_eq!(observations(&first), observations(&again));
+}
+
+#[test]
+fn without_sticky_actions_the_trajectory_depends_on_the_actions_alone() {
+    let config = |seed| PongConfig {
+        sticky_action_probability: 0.0,
+        max_steps: Some(1500),
+        seed,
+        ..PongConfig::default()
+    };
+    let mut a = Pong::new(config(1)).unwrap();
+    let mut b = Pong::new(config(2)).unwrap();
+    let first = play(&mut a, Some(11), scrambled);
+    let second = play(&mut b, Some(12), scrambled);
+    assert_eq!(observations(&first), observations(&second));
+    assert_eq!(rewards(&first), rewards(&second));
+}
+
+#[test]
+fn with_sticky_actions_the_seed_changes_outcomes() {
+    let config = PongConfig {
+        max_steps: Some(1500),
+        ..PongConfig::default()
+    };
+    let mut pong = Pong::new(config).unwrap();
+    let first = play(&mut pong, Some(11), scrambled);
+    let second = play(&mut pong, Some(12), scrambled);
+    assert_ne!(observations(&first), observations(&second));
+}
+
+#[test]
+fn the_step_cap_truncates() {
+    let mut pong = Pong::new(PongConfig {
+        max_steps: Some(100),
+        ..PongConfig::default()
+    })
+    .unwrap();
+    let steps = play(&mut pong, Some(3), scrambled);
+    assert_eq!(steps.len(), 100);
+    let last = steps.last().unwrap();
+    assert!(last.truncated && !last.terminated);
+    assert!(steps[..99].iter().all(|s| !s.done()));
+    // A reset after truncation starts a fresh game.
+    let (_, info) = pong.reset(None).unwrap();
+    assert_eq!(
+        (info.agent_points, info.computer_points, info.episode_steps),
+        (0, 0, 0)
+    );
+}
+
+#[test]
+fn the_emulator_frame_cap_truncates() {
+    let mut pong = Pong::new(PongConfig {
+        max_frames_per_episode: 200,
+        ..PongConfig::default()
+    })
+    .unwrap();
+    let steps = play(&mut pong, Some(3), scrambled);
+    assert!(steps.last().unwrap().truncated);
+    assert_eq!(steps.len(), 50);
+}
+
+#[test]
+fn actions_outside_the_set_are_errors() {
+    let mut pong = Pong::new(PongConfig::default()).unwrap();
+    assert_eq!(pong.num_actions(), 2);
+    pong.reset(Some(1)).unwrap();
+    match pong.step(2) {
+        Err(EnvError::InvalidAction {
+            action: 2,
+            num_actions: 2,
+        }) => {}
+        other => panic!("expected an invalid action error, got {other:?}"),
+    }
+    let mut full = Pong::new(PongConfig {
+        action_set: ActionSet::Minimal,
+        ..PongConfig::default()
+    })
+    .unwrap();
+    assert_eq!(full.num_actions(), 6);
+    full.reset(Some(1)).unwrap();
+    full.step(5).unwrap();
+    assert!(full.step(6).is_err());
+}
+
+#[test]
+fn impossible_settings_are_refused() {
+    for config in [
+        PongConfig {
+            frameskip: 0,
+            ..PongConfig::default()
+        },
+        PongConfig {
+            sticky_action_probability: 1.5,
+            ..PongConfig::default()
+        },
+        PongConfig {
+            max_steps: Some(0),
+            ..PongConfig::default()
+        },
+    ] {
+        assert!(matches!(Pong::new(config), Err(EnvError::InvalidConfig(_))));
+    }
+}
+
+/// Hand-worked from the screen: after a reset with seed 1 and no sticky actions, the agent's
+/// paddle (screen columns 140-143, 16 rows) is the only object on the playfield: 8 preprocessed
+/// rows x 2 columns at columns 70-71. After 30 steps up, the agent's paddle is cut by the top of
+/// the crop (3 rows left), the computer's paddle (screen columns 16-19) has come in at columns
+/// 8-9, and the ball, screen rows 170-173 and columns 21-22, shows on kept rows 171 and 173 and
+/// kept column 22: inputs (68, 11) and (69, 11).
+#[test]
+fn preprocessing_of_real_frames() {
+    let config = PongConfig {
+        sticky_action_probability: 0.0,
+        keep_frame: true,
+        ..PongConfig::default()
+    };
+    let mut pong = Pong::new(config).unwrap();
+    let (first, _) = pong.reset(Some(1)).unwrap();
+    let at = |row: u32, col: u32| row * 80 + col;
+    let agent_paddle: Vec<u32> = (31..=38).flat_map(|r| [at(r, 70), at(r, 71)]).collect();
+    assert!(agent_paddle.iter().all(|i| first.active().contains(i)));
+    assert_eq!(first.active().len(), 18);
+
+    let mut last = None;
+    for _ in 0..30 {
+        last = Some(pong.step(0).unwrap());
+    }
+    let obs = last.unwrap().observation;
+    let mut expected: Vec<u32> = (0..=2).flat_map(|r| [at(r, 70), at(r, 71)]).collect();
+    expected.extend((67..=74).flat_map(|r| [at(r, 8), at(r, 9)]));
+    expected.extend([at(68, 11), at(69, 11)]);
+    expected.sort_unstable();
+    assert_eq!(obs.active(), expected.as_slice());
+
+    // The raw frame is there on request, and preprocessing it again gives the same inputs.
+    let frame = obs.frame().unwrap();
+    assert_eq!(frame.len(), 210 * 160 * 3);
+    assert_eq!(pong_env::preprocess(frame), expected);
+    let ball = |y: usize, x: usize| &frame[(y * 160 + x) * 3..(y * 160 + x) * 3 + 3];
+    assert_eq!(ball(171, 22), [236, 236, 236]);
+    assert_eq!(
+        obs.to_dense().iter().filter(|&&v| v == 1.0).count(),
+        expected.len()
+    );
+}
