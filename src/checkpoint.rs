@@ -1,0 +1,155 @@
+//! Checkpoints: everything needed to continue a run exactly where it stopped.
+//!
+//! A checkpoint is a folder `checkpoints/episode-NNNNNNNN/` holding the policy, Adam's state
+//! and the run's counters. It is written under a temporary name and renamed when complete, so
+//! a crash leaves either the whole checkpoint or none of it. The action sampling and the
+//! emulator are re-seeded every episode from the run's seed and the episode number, so the
+//! counters are the random generators' state.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use burn::optim::Optimizer;
+use burn::record::{FullPrecisionSettings, NamedMpkFileRecorder, Recorder};
+use burn::tensor::backend::AutodiffBackend;
+use model::Policy;
+use serde::{Deserialize, Serialize};
+
+use crate::reinforce::Agent;
+
+const KEEP: usize = 2;
+const PREFIX: &str = "episode-";
+
+/// The run's counters at a checkpoint.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Counters {
+    /// Episodes completed (and updates made).
+    pub episodes: u64,
+    /// Emulator frames of all those episodes.
+    pub total_frames: u64,
+    /// Training time so far, in seconds.
+    pub elapsed_s: f64,
+}
+
+fn recorder() -> NamedMpkFileRecorder<FullPrecisionSettings> {
+    NamedMpkFileRecorder::new()
+}
+
+fn checkpoint_dirs(root: &Path) -> Vec<(u64, PathBuf)> {
+    let mut found: Vec<(u64, PathBuf)> = std::fs::read_dir(root)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|entry| {
+            let name = entry.file_name().into_string().ok()?;
+            let episode = name.strip_prefix(PREFIX)?.parse().ok()?;
+            Some((episode, entry.path()))
+        })
+        .collect();
+    found.sort();
+    found
+}
+
+/// Writes a checkpoint of `agent` and `counters` under `root`, then drops all but the last two.
+pub fn save<B: AutodiffBackend>(
+    root: &Path,
+    agent: &Agent<B>,
+    counters: &Counters,
+) -> Result<PathBuf> {
+    std::fs::create_dir_all(root)
+        .with_context(|| format!("could not create {}", root.display()))?;
+    let name = format!("{PREFIX}{:08}", counters.episodes);
+    let partial = root.join(format!(".{name}.partial"));
+    let done = root.join(&name);
+    if partial.exists() {
+        std::fs::remove_dir_all(&partial)?;
+    }
+    std::fs::create_dir(&partial)
+        .with_context(|| format!("could not create {}", partial.display()))?;
+    agent.inference_policy().save(&partial.join("model"))?;
+    recorder()
+        .record(agent.optimizer.to_record(), partial.join("optimizer"))
+        .with_context(|| {
+            format!(
+                "could not write the optimizer state in {}",
+                partial.display()
+            )
+        })?;
+    // The counters go last: a checkpoint is complete when they are there.
+    let counters_path = partial.join("counters.json");
+    std::fs::write(&counters_path, serde_json::to_string_pretty(counters)?)
+        .with_context(|| format!("could not write {}", counters_path.display()))?;
+    sync_dir(&partial);
+    if done.exists() {
+        std::fs::remove_dir_all(&done)?;
+    }
+    std::fs::rename(&partial, &done)
+        .with_context(|| format!("could not write {}", done.display()))?;
+    sync_dir(root);
+    let all = checkpoint_dirs(root);
+    for (_, old) in all.iter().take(all.len().saturating_sub(KEEP)) {
+        let _ = std::fs::remove_dir_all(old);
+    }
+    Ok(done)
+}
+
+fn sync_dir(dir: &Path) {
+    // Best effort: makes the renames durable on filesystems that need it.
+    if let Ok(d) = std::fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+}
+
+/// Loads the newest checkpoint under `root` that reads back whole into `agent` (whose sizes
+/// it must have), and returns its counters; `None` when there is no checkpoint. A damaged
+/// newest checkpoint is reported on stderr and the one before it used.
+pub fn load_latest<B: AutodiffBackend>(
+    root: &Path,
+    agent: &mut Agent<B>,
+    device: &B::Device,
+) -> Result<Option<Counters>> {
+    let dirs = checkpoint_dirs(root);
+    if dirs.is_empty() {
+        return Ok(None);
+    }
+    let mut failures = Vec::new();
+    for (_, dir) in dirs.iter().rev() {
+        match load(dir, agent, device) {
+            Ok(counters) => {
+                for failure in &failures {
+                    eprintln!(
+                        "warning: {failure}; resuming from {} instead",
+                        dir.display()
+                    );
+                }
+                return Ok(Some(counters));
+            }
+            Err(err) => failures.push(format!("{err:#}")),
+        }
+    }
+    bail!(
+        "no checkpoint under {} could be read:\n  {}\nstart over with --force",
+        root.display(),
+        failures.join("\n  ")
+    )
+}
+
+fn load<B: AutodiffBackend>(
+    dir: &Path,
+    agent: &mut Agent<B>,
+    device: &B::Device,
+) -> Result<Counters> {
+    let counters_path = dir.join("counters.json");
+    let counters: Counters = std::fs::read_to_string(&counters_path)
+        .map_err(anyhow::Error::from)
+        .and_then(|s| Ok(serde_json::from_str(&s)?))
+        .with_context(|| format!("{} is unreadable", counters_path.display()))?;
+    let policy =
+        Policy::<B>::load_with_config(&dir.join("model.mpk"), &agent.policy.config(), device)?;
+    let optimizer_path = dir.join("optimizer.mpk");
+    let record = recorder()
+        .load(optimizer_path.clone(), device)
+        .with_context(|| format!("{} is unreadable", optimizer_path.display()))?;
+    agent.restore(policy, record);
+    Ok(counters)
+}

@@ -1,0 +1,115 @@
+//! The hyperparameters of one agent, as a serialisable Burn config.
+
+use burn::config::Config;
+use serde::{Deserialize, Serialize};
+
+/// The baseline subtracted from the reward-to-go.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Baseline {
+    /// b = 0 (the paper's agents 1 and 2).
+    #[default]
+    None,
+    /// b = the mean over the trajectory of R_t (agents 3 and 4).
+    Mean,
+}
+
+/// Everything that defines a training run of one agent. The defaults are the paper's.
+#[derive(Config, Debug, PartialEq)]
+pub struct TrainingConfig {
+    /// Episodes to train for; one update per episode.
+    #[config(default = 20000)]
+    pub episodes: u64,
+    /// Discount factor of the reward-to-go.
+    #[config(default = 0.99)]
+    pub gamma: f64,
+    /// Adam's learning rate (betas 0.9 / 0.999, eps 1e-8, as the paper).
+    #[config(default = 1e-4)]
+    pub learning_rate: f64,
+    /// Hidden units of the policy.
+    #[config(default = 200)]
+    pub hidden_size: usize,
+    /// Steps after which an episode is cut off; none plays whole games.
+    #[config(default = "None")]
+    pub max_steps: Option<u64>,
+    #[config(default = "Baseline::None")]
+    pub baseline: Baseline,
+    /// Seed of the network's initialisation, the action sampling and the emulator.
+    #[config(default = 0)]
+    pub seed: u64,
+    /// Episodes between checkpoints (one is also written at the end).
+    #[config(default = 100)]
+    pub checkpoint_every: u64,
+    /// Emulator frames per step.
+    #[config(default = 4)]
+    pub frameskip: u32,
+    /// Probability that the emulator repeats the previous action on a frame.
+    #[config(default = 0.25)]
+    pub sticky_action_probability: f32,
+}
+
+/// Adam's settings, the paper's (PyTorch's defaults).
+pub const ADAM_BETAS: (f32, f32) = (0.9, 0.999);
+pub const ADAM_EPSILON: f32 = 1e-8;
+
+impl TrainingConfig {
+    /// Every problem with the hyperparameters, each naming the field and what it accepts.
+    pub fn problems(&self) -> Vec<String> {
+        let mut problems = Vec::new();
+        let mut check = |ok: bool, message: String| {
+            if !ok {
+                problems.push(message);
+            }
+        };
+        check(
+            self.episodes >= 1,
+            format!("episodes = {}: must be at least 1", self.episodes),
+        );
+        check(
+            (0.0..=1.0).contains(&self.gamma),
+            format!("gamma = {}: must be within [0, 1]", self.gamma),
+        );
+        check(
+            self.learning_rate > 0.0 && self.learning_rate.is_finite(),
+            format!(
+                "learning_rate = {}: must be a positive number",
+                self.learning_rate
+            ),
+        );
+        check(
+            self.hidden_size >= 1,
+            "hidden_size = 0: must be at least 1".into(),
+        );
+        check(
+            self.max_steps != Some(0),
+            "max_steps = 0: must be at least 1 (leave it out for whole games)".into(),
+        );
+        check(
+            self.checkpoint_every >= 1,
+            "checkpoint_every = 0: must be at least 1".into(),
+        );
+        check(
+            self.frameskip >= 1,
+            "frameskip = 0: must be at least 1".into(),
+        );
+        check(
+            (0.0..=1.0).contains(&self.sticky_action_probability),
+            format!(
+                "sticky_action_probability = {}: must be within [0, 1]",
+                self.sticky_action_probability
+            ),
+        );
+        problems
+    }
+
+    /// The Pong environment this config trains in.
+    pub fn pong(&self) -> pong_env::PongConfig {
+        pong_env::PongConfig {
+            frameskip: self.frameskip,
+            sticky_action_probability: self.sticky_action_probability,
+            seed: self.seed,
+            max_steps: self.max_steps,
+            ..pong_env::PongConfig::default()
+        }
+    }
+}

@@ -1,0 +1,116 @@
+//! Evaluation: how often a trained policy wins whole games of Pong.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
+
+use anyhow::{Context, Result};
+use model::PolicySnapshot;
+use pong_env::{ActionSet, Pong, PongConfig};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::reinforce::{sample_trajectory, ActionChoice};
+use crate::train::episode_seeds;
+
+/// What `eval` reports.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Evaluation {
+    pub games: u64,
+    /// Games where the agent reached 21 points.
+    pub wins: u64,
+    /// Games where the computer reached 21 points.
+    pub losses: u64,
+    pub win_rate: f64,
+    /// 95% Wilson score interval of the win rate.
+    pub win_rate_low: f64,
+    pub win_rate_high: f64,
+    pub mean_points_for: f64,
+    pub mean_points_against: f64,
+}
+
+/// The 95% Wilson score interval of `successes` out of `n`.
+pub fn wilson_interval(successes: u64, n: u64) -> (f64, f64) {
+    if n == 0 {
+        return (0.0, 1.0);
+    }
+    const Z: f64 = 1.959_963_984_540_054;
+    let n = n as f64;
+    let p = successes as f64 / n;
+    let z2 = Z * Z;
+    let denominator = 1.0 + z2 / n;
+    let centre = (p + z2 / (2.0 * n)) / denominator;
+    let half = Z * (p * (1.0 - p) / n + z2 / (4.0 * n * n)).sqrt() / denominator;
+    ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+/// The action set a policy with `num_actions` outputs plays with.
+pub fn action_set_for(num_actions: usize) -> Result<ActionSet> {
+    [ActionSet::Paper, ActionSet::Minimal]
+        .into_iter()
+        .find(|set| set.ale_actions().len() == num_actions)
+        .with_context(|| {
+            format!(
+                "the policy has {num_actions} actions; Pong is played with 2 (the paper's) or 6"
+            )
+        })
+}
+
+/// Plays `games` whole games with `policy` on `threads` emulators (one per thread). Game `i`
+/// is seeded from `seed` and `i` alone, so the result does not depend on the thread count.
+pub fn evaluate(
+    policy: &PolicySnapshot,
+    games: u64,
+    seed: u64,
+    choice: ActionChoice,
+    threads: usize,
+) -> Result<Evaluation> {
+    let config = PongConfig {
+        action_set: action_set_for(policy.num_actions())?,
+        ..PongConfig::default()
+    };
+    let next = AtomicU64::new(0);
+    let outcomes = Mutex::new(Vec::with_capacity(games as usize));
+    std::thread::scope(|scope| -> Result<()> {
+        let workers: Vec<_> = (0..threads.clamp(1, games.max(1) as usize))
+            .map(|_| {
+                scope.spawn(|| -> Result<()> {
+                    let mut env = Pong::new(config.clone())?;
+                    loop {
+                        let game = next.fetch_add(1, Ordering::Relaxed);
+                        if game >= games {
+                            return Ok(());
+                        }
+                        let (sampling_seed, env_seed) = episode_seeds(seed, game);
+                        let mut rng = ChaCha8Rng::seed_from_u64(sampling_seed);
+                        let t =
+                            sample_trajectory(&mut env, policy, choice, &mut rng, Some(env_seed))?;
+                        outcomes
+                            .lock()
+                            .expect("no panics")
+                            .push((t.info.agent_points, t.info.computer_points));
+                    }
+                })
+            })
+            .collect();
+        for worker in workers {
+            worker.join().expect("evaluation worker panicked")?;
+        }
+        Ok(())
+    })?;
+    let outcomes = outcomes.into_inner().expect("no panics");
+    let wins = outcomes.iter().filter(|(us, _)| *us >= 21).count() as u64;
+    let losses = outcomes.iter().filter(|(_, them)| *them >= 21).count() as u64;
+    let n = games.max(1) as f64;
+    let (low, high) = wilson_interval(wins, games);
+    Ok(Evaluation {
+        games,
+        wins,
+        losses,
+        win_rate: wins as f64 / n,
+        win_rate_low: low,
+        win_rate_high: high,
+        mean_points_for: outcomes.iter().map(|o| o.0 as f64).sum::<f64>() / n,
+        mean_points_against: outcomes.iter().map(|o| o.1 as f64).sum::<f64>() / n,
+    })
+}

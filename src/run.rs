@@ -1,0 +1,111 @@
+//! Running agents: an experiment's agents concurrently, a thread and an emulator each.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+use anyhow::{bail, Context, Result};
+use pong_env::Pong;
+
+use crate::backend::{self, Training};
+use crate::config::TrainingConfig;
+use crate::progress::ProgressBoard;
+use crate::train::{holds_run, train, StartMode, TrainingSummary};
+
+/// One agent to train into a run directory.
+#[derive(Debug, Clone)]
+pub struct AgentRun {
+    pub name: String,
+    pub config: TrainingConfig,
+    pub out: PathBuf,
+}
+
+/// Trains one agent in Pong on the compiled-in backend.
+pub fn train_pong(
+    run: &AgentRun,
+    mode: StartMode,
+    board: &ProgressBoard,
+    stop: &AtomicBool,
+) -> Result<TrainingSummary> {
+    let mut env = Pong::new(run.config.pong())
+        .with_context(|| format!("{}: could not start the emulator", run.name))?;
+    let mut progress = board.agent(&run.name, 0, run.config.episodes);
+    let result = train::<Training>(
+        &run.config,
+        &mut env,
+        &run.out,
+        mode,
+        &mut progress,
+        stop,
+        &backend::device(),
+    )
+    .with_context(|| format!("agent {}", run.name));
+    match &result {
+        Ok(s) if s.stopped => progress.finish(&format!(
+            "stopped after {} episodes, checkpoint written; continue with --resume",
+            s.counters.episodes
+        )),
+        Ok(s) => progress.finish(&format!(
+            "done: {} episodes, {} frames, reward(100) {:+.2}",
+            s.counters.episodes, s.counters.total_frames, s.recent_reward
+        )),
+        Err(_) => progress.finish("failed"),
+    }
+    result
+}
+
+/// Trains `runs` concurrently, a thread each. Refuses before starting any if one of their
+/// directories already holds a run and `mode` is [`StartMode::New`].
+pub fn train_all(
+    runs: &[AgentRun],
+    mode: StartMode,
+    stop: &AtomicBool,
+) -> Result<Vec<TrainingSummary>> {
+    if mode == StartMode::New {
+        let taken: Vec<&Path> = runs
+            .iter()
+            .map(|r| r.out.as_path())
+            .filter(|p| holds_run(p))
+            .collect();
+        if !taken.is_empty() {
+            bail!(
+                "{} already hold{} a run: pass --resume to continue, --force to delete and start \
+                 over, or --out to write elsewhere",
+                taken
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                if taken.len() == 1 { "s" } else { "" }
+            );
+        }
+    }
+    let board = ProgressBoard::new();
+    let results: Vec<Result<TrainingSummary>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = runs
+            .iter()
+            .map(|run| {
+                let board = board.clone();
+                scope.spawn(move || train_pong(run, mode, &board, stop))
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(anyhow::anyhow!("a training thread panicked")))
+            })
+            .collect()
+    });
+    let mut summaries = Vec::new();
+    let mut errors = Vec::new();
+    for result in results {
+        match result {
+            Ok(s) => summaries.push(s),
+            Err(e) => errors.push(format!("{e:#}")),
+        }
+    }
+    if !errors.is_empty() {
+        bail!("{}", errors.join("\n"));
+    }
+    Ok(summaries)
+}
