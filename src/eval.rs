@@ -114,3 +114,23 @@ pub fn evaluate(
         mean_points_against: outcomes.iter().map(|o| o.1 as f64).sum::<f64>() / n,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wilson_interval_by_hand() {
+        // 95 of 100: p = 0.95, z = 1.96: centre 0.9370, half-width 0.0454.
+        let (low, high) = wilson_interval(95, 100);
+        assert!(
+            (low - 0.8882).abs() < 1e-3 && (high - 0.9785).abs() < 1e-3,
+            "{low} {high}"
+        );
+        // 0 of 10: [0, z^2 / (n + z^2)] = [0, 0.2775].
+        let (low, high) = wilson_interval(0, 10);
+        assert!(low == 0.0 && (high - 0.2775).abs() < 1e-3, "{high}");
+        let (low, high) = wilson_interval(10, 10);
+        assert!((low - 0.7225).abs() < 1e-3 && (high - 1.0).abs() < 1e-12);
+    }
+}

@@ -92,6 +92,7 @@ impl StartFlags {
 }
 
 #[derive(Args)]
+#[command(allow_negative_numbers = true)]
 struct TrainArgs {
     /// Start from this agent of an experiment file (name or path); needs --agent if it has several.
     #[arg(long, value_name = "EXPERIMENT")]

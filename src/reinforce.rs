@@ -189,6 +189,15 @@ impl<B: AutodiffBackend> Agent<B> {
 
     /// One Adam step on the loss of `trajectory` weighted by `advantages`; returns the loss.
     pub fn update(&mut self, trajectory: &Trajectory, advantages: &[f32]) -> f32 {
+        let (loss, gradients) = self.gradients(trajectory, advantages);
+        self.policy = self
+            .optimizer
+            .step(self.learning_rate, self.policy.clone(), gradients);
+        loss
+    }
+
+    /// The loss of `trajectory` and its gradient, computed chunk by chunk and summed.
+    pub fn gradients(&self, trajectory: &Trajectory, advantages: &[f32]) -> (f32, GradientsParams) {
         let mut accumulated = GradientsAccumulator::<Policy<B>>::new();
         let mut loss = 0.0;
         for start in (0..trajectory.len()).step_by(UPDATE_CHUNK) {
@@ -203,14 +212,164 @@ impl<B: AutodiffBackend> Agent<B> {
             let grads = GradientsParams::from_grads(chunk_loss.backward(), &self.policy);
             accumulated.accumulate(&self.policy, grads);
         }
-        self.policy =
-            self.optimizer
-                .step(self.learning_rate, self.policy.clone(), accumulated.grads());
-        loss
+        (loss, accumulated.grads())
     }
 
     /// The current policy without autodiff, for evaluation and saving.
     pub fn inference_policy(&self) -> Policy<B::InnerBackend> {
         self.policy.valid()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::backend::{Autodiff, NdArray};
+    use model::PolicyConfig;
+
+    type B = Autodiff<NdArray>;
+
+    fn assert_close(a: &[f32], b: &[f32]) {
+        assert_eq!(a.len(), b.len());
+        for (x, y) in a.iter().zip(b) {
+            assert!((x - y).abs() < 1e-5, "{a:?} vs {b:?}");
+        }
+    }
+
+    #[test]
+    fn reward_to_go_by_hand() {
+        // R4 = -1, R3 = 0 + 0.5(-1), R2 = 1 + 0.5(-0.5), R1 = 0.5(0.75), R0 = 0.5(0.375).
+        assert_close(
+            &reward_to_go(&[0.0, 0.0, 1.0, 0.0, -1.0], 0.5),
+            &[0.1875, 0.375, 0.75, -0.5, -1.0],
+        );
+        assert_close(&reward_to_go(&[1.0, 1.0, 1.0], 0.99), &[2.9701, 1.99, 1.0]);
+        // gamma = 0: each step keeps its own reward; gamma = 1: the sum of what follows.
+        assert_close(&reward_to_go(&[1.0, -2.0, 3.0], 0.0), &[1.0, -2.0, 3.0]);
+        assert_close(&reward_to_go(&[1.0, -2.0, 3.0], 1.0), &[2.0, 1.0, 3.0]);
+        assert!(reward_to_go(&[], 0.99).is_empty());
+    }
+
+    #[test]
+    fn the_mean_baseline_centres_the_advantages() {
+        let returns = reward_to_go(&[0.0, 0.0, -1.0, 0.0, 1.0, 0.0, -1.0], 0.99);
+        let centred = advantages(&returns, Baseline::Mean);
+        assert!(centred.iter().sum::<f32>().abs() < 1e-5);
+        let mean = returns.iter().sum::<f32>() / returns.len() as f32;
+        assert_close(
+            &centred.iter().map(|a| a + mean).collect::<Vec<_>>(),
+            &returns,
+        );
+        assert_eq!(advantages(&returns, Baseline::None), returns);
+    }
+
+    fn small_policy() -> Policy<B> {
+        PolicyConfig::new()
+            .with_input_size(4)
+            .with_hidden_size(3)
+            .init::<B>(1, &Default::default())
+    }
+
+    fn dense_log_probs(policy: &Policy<B>, observations: &[Vec<u32>]) -> Vec<f32> {
+        let device = Default::default();
+        let mut data = vec![0f32; observations.len() * 4];
+        for (row, active) in observations.iter().enumerate() {
+            for &i in active {
+                data[row * 4 + i as usize] = 1.0;
+            }
+        }
+        let x = Tensor::<B, 2>::from_data(TensorData::new(data, [observations.len(), 4]), &device);
+        policy
+            .log_probabilities(x)
+            .into_data()
+            .convert::<f32>()
+            .to_vec()
+            .unwrap()
+    }
+
+    #[test]
+    fn the_loss_is_the_summed_formula() {
+        let policy = small_policy();
+        let observations = vec![vec![0, 2], vec![1], vec![], vec![0, 1, 2, 3]];
+        let actions = [0, 1, 1, 0];
+        let weights = [2.0, -1.0, 0.5, 3.0];
+        let log_probs = dense_log_probs(&policy, &observations);
+        let expected: f32 = (0..4)
+            .map(|t| -log_probs[t * 2 + actions[t]] * weights[t])
+            .sum();
+        let loss = policy_loss(&policy, &observations, &actions, &weights).into_scalar();
+        assert!((loss - expected).abs() < 1e-5, "{loss} vs {expected}");
+    }
+
+    #[test]
+    fn chunked_update_equals_one_pass() {
+        // A trajectory longer than a chunk: the accumulated gradient must be the whole one.
+        let n = UPDATE_CHUNK + 37;
+        let trajectory = Trajectory {
+            observations: (0..n).map(|t| vec![(t % 4) as u32]).collect(),
+            actions: (0..n).map(|t| (t / 3) % 2).collect(),
+            rewards: vec![0.0; n],
+            ..Trajectory::default()
+        };
+        let weights: Vec<f32> = (0..n).map(|t| ((t % 7) as f32 - 3.0) / 10.0).collect();
+        let agent = Agent::new(small_policy(), 1e-2);
+        let (loss, chunked) = agent.gradients(&trajectory, &weights);
+        let whole = policy_loss(
+            &agent.policy,
+            &trajectory.observations,
+            &trajectory.actions,
+            &weights,
+        );
+        assert!((loss - whole.clone().into_scalar()).abs() < 1e-3);
+        let reference = GradientsParams::from_grads(whole.backward(), &agent.policy);
+        let grad = |g: &GradientsParams| -> Vec<f32> {
+            g.get::<NdArray, 2>(agent.policy.hidden.weight.id)
+                .unwrap()
+                .into_data()
+                .to_vec()
+                .unwrap()
+        };
+        let (a, b) = (grad(&chunked), grad(&reference));
+        assert!(a.iter().any(|g| g.abs() > 1e-3));
+        assert_close(&a, &b);
+    }
+
+    #[test]
+    fn an_update_favours_actions_followed_by_positive_return() {
+        let mut agent = Agent::new(small_policy(), 1e-2);
+        // In state {0} action 0 was followed by +1; in state {1} action 1 by -1.
+        let trajectory = Trajectory {
+            observations: vec![vec![0], vec![1]],
+            actions: vec![0, 1],
+            rewards: vec![1.0, -1.0],
+            ..Trajectory::default()
+        };
+        let before = (
+            agent.policy.snapshot().probabilities(&[0]),
+            agent.policy.snapshot().probabilities(&[1]),
+        );
+        let advantages = advantages(&reward_to_go(&trajectory.rewards, 0.0), Baseline::None);
+        agent.update(&trajectory, &advantages);
+        let after = (
+            agent.policy.snapshot().probabilities(&[0]),
+            agent.policy.snapshot().probabilities(&[1]),
+        );
+        assert!(after.0[0] > before.0[0], "{before:?} -> {after:?}");
+        assert!(after.1[1] < before.1[1], "{before:?} -> {after:?}");
+    }
+
+    #[test]
+    fn greedy_takes_the_most_likely_action_and_sampling_follows_the_distribution() {
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        assert_eq!(
+            choose_action(&[0.2, 0.7, 0.1], ActionChoice::Greedy, &mut rng),
+            1
+        );
+        let n = 20_000;
+        let ones = (0..n)
+            .filter(|_| choose_action(&[0.3, 0.7], ActionChoice::Sample, &mut rng) == 1)
+            .count();
+        assert!((ones as f64 / n as f64 - 0.7).abs() < 0.02);
     }
 }

@@ -1,0 +1,200 @@
+//! The command line as a user meets it: a short Pong run, evaluation of what it wrote, and
+//! clear refusals of bad input.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn pixel_perfect(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_pixel-perfect"))
+        .args(args)
+        .current_dir(dir)
+        .env_remove("RUST_BACKTRACE")
+        .output()
+        .expect("the binary runs")
+}
+
+fn stderr(output: &Output) -> String {
+    String::from_utf8_lossy(&output.stderr).into_owned()
+}
+
+/// A failure a user caused: non-zero exit, a message, no panic or backtrace.
+fn assert_user_error(output: &Output, wanted: &[&str]) {
+    let text = stderr(output);
+    assert!(
+        !output.status.success(),
+        "expected failure, got success: {text}"
+    );
+    assert!(
+        !text.contains("panicked") && !text.contains("stack backtrace"),
+        "{text}"
+    );
+    for w in wanted {
+        assert!(text.contains(w), "expected {w:?} in: {text}");
+    }
+}
+
+const TINY: &str = r#"
+description = "two tiny agents"
+[[agents]]
+name = "short"
+episodes = 2
+max_steps = 60
+checkpoint_every = 1
+
+[[agents]]
+name = "baseline"
+episodes = 2
+max_steps = 60
+baseline = "mean"
+"#;
+
+#[test]
+fn a_short_experiment_writes_a_run_that_eval_loads_and_plays() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("tiny.toml"), TINY).unwrap();
+    let out = pixel_perfect(dir.path(), &["experiment", "tiny.toml"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    for agent in ["short", "baseline"] {
+        let run = dir.path().join("artifacts/tiny").join(agent);
+        for file in ["config.json", "metrics.csv", "model.mpk", "model.json"] {
+            assert!(run.join(file).is_file(), "{agent}: missing {file}");
+        }
+        let metrics = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+        let mut lines = metrics.lines();
+        assert_eq!(
+            lines.next().unwrap(),
+            "episode,steps,episode_frames,total_frames,total_reward,mean_reward_per_step,loss,\
+             agent_points,computer_points,wall_clock_s"
+        );
+        let rows: Vec<&str> = lines.collect();
+        assert_eq!(rows.len(), 2);
+        assert!(rows[0].starts_with("1,60,240,240,"), "{}", rows[0]);
+        let checkpoints = std::fs::read_dir(run.join("checkpoints")).unwrap().count();
+        assert!(checkpoints >= 1);
+    }
+    let config =
+        std::fs::read_to_string(dir.path().join("artifacts/tiny/baseline/config.json")).unwrap();
+    assert!(config.contains("\"baseline\": \"mean\""), "{config}");
+
+    let eval = pixel_perfect(
+        dir.path(),
+        &[
+            "eval",
+            "--model",
+            "artifacts/tiny/short",
+            "--games",
+            "2",
+            "--json",
+        ],
+    );
+    assert!(eval.status.success(), "{}", stderr(&eval));
+    let result: serde_json::Value = serde_json::from_slice(&eval.stdout).unwrap();
+    assert_eq!(result["games"], 2);
+    let (wins, losses) = (
+        result["wins"].as_u64().unwrap(),
+        result["losses"].as_u64().unwrap(),
+    );
+    assert!(wins + losses <= 2);
+    for field in [
+        "win_rate",
+        "win_rate_low",
+        "win_rate_high",
+        "mean_points_for",
+        "mean_points_against",
+    ] {
+        assert!(result[field].is_number(), "{field} missing: {result}");
+    }
+    // An untrained agent loses: the computer reaches 21 in both games.
+    assert_eq!(result["mean_points_against"], 21.0);
+
+    // The run is there now: starting it again is refused, --resume accepts it.
+    let again = pixel_perfect(dir.path(), &["experiment", "tiny.toml"]);
+    assert_user_error(&again, &["already hold", "--resume", "--force"]);
+    let resumed = pixel_perfect(
+        dir.path(),
+        &["experiment", "tiny.toml", "--resume", "--episodes", "3"],
+    );
+    assert!(resumed.status.success(), "{}", stderr(&resumed));
+    let metrics =
+        std::fs::read_to_string(dir.path().join("artifacts/tiny/short/metrics.csv")).unwrap();
+    assert_eq!(metrics.lines().count(), 4);
+}
+
+#[test]
+fn an_unknown_experiment_lists_those_available() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = pixel_perfect(dir.path(), &["experiment", "exp9"]);
+    assert_user_error(&out, &["exp9", "exp1", "exp2", "agent4"]);
+}
+
+#[test]
+fn a_malformed_experiment_file_names_the_file_the_line_and_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        (
+            "typo.toml",
+            "[[agents]]\nname = \"a\"\n\nmax_step = 5\n",
+            &["typo.toml", "line 4", "max_step"][..],
+        ),
+        (
+            "type.toml",
+            "[[agents]]\nname = \"a\"\ngamma = \"high\"\n",
+            &["type.toml", "line 3", "gamma"][..],
+        ),
+        (
+            "syntax.toml",
+            "[[agents]\nname = \"a\"\n",
+            &["syntax.toml", "line 1"][..],
+        ),
+        (
+            "none.toml",
+            "description = \"x\"\nagents = []\n",
+            &["none.toml", "no agents"][..],
+        ),
+    ];
+    for (file, text, wanted) in cases {
+        std::fs::write(dir.path().join(file), text).unwrap();
+        let out = pixel_perfect(dir.path(), &["experiment", file]);
+        assert_user_error(&out, wanted);
+    }
+}
+
+#[test]
+fn impossible_hyperparameters_are_refused_before_training_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = "[[agents]]\nname = \"a\"\nepisodes = 0\nlearning_rate = -1.0\ngamma = 1.5\n";
+    std::fs::write(dir.path().join("bad.toml"), bad).unwrap();
+    let out = pixel_perfect(dir.path(), &["experiment", "bad.toml"]);
+    assert_user_error(&out, &["bad.toml", "episodes", "learning_rate", "gamma"]);
+    for args in [
+        &["train", "--episodes", "0"][..],
+        &["train", "--learning-rate", "0"][..],
+        &["train", "--gamma", "-0.1"][..],
+        &["experiment", "exp1", "--episodes", "0"][..],
+    ] {
+        assert_user_error(&pixel_perfect(dir.path(), args), &["must be"]);
+    }
+    assert!(
+        !dir.path().join("artifacts").exists(),
+        "nothing may be written"
+    );
+}
+
+#[test]
+fn eval_of_a_missing_or_corrupt_model_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    assert_user_error(
+        &pixel_perfect(dir.path(), &["eval", "--model", "nothing"]),
+        &["nothing", "no policy record"],
+    );
+    std::fs::write(dir.path().join("model.mpk"), b"not a model").unwrap();
+    std::fs::write(
+        dir.path().join("model.json"),
+        r#"{"input_size":6400,"hidden_size":200,"num_actions":2}"#,
+    )
+    .unwrap();
+    assert_user_error(
+        &pixel_perfect(dir.path(), &["eval", "--model", "model.mpk"]),
+        &["model.mpk", "corrupt"],
+    );
+}
