@@ -9,7 +9,6 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use burn::optim::Optimizer;
 use burn::record::{FullPrecisionSettings, NamedMpkFileRecorder, Recorder};
 use burn::tensor::backend::AutodiffBackend;
 use model::Policy;
@@ -68,7 +67,7 @@ pub fn save<B: AutodiffBackend>(
         .with_context(|| format!("could not create {}", partial.display()))?;
     agent.inference_policy().save(&partial.join("model"))?;
     recorder()
-        .record(agent.optimizer.to_record(), partial.join("optimizer"))
+        .record(agent.optimizer_record(), partial.join("optimizer"))
         .with_context(|| {
             format!(
                 "could not write the optimizer state in {}",
@@ -145,7 +144,7 @@ fn load<B: AutodiffBackend>(
         .and_then(|s| Ok(serde_json::from_str(&s)?))
         .with_context(|| format!("{} is unreadable", counters_path.display()))?;
     let policy =
-        Policy::<B>::load_with_config(&dir.join("model.mpk"), &agent.policy.config(), device)?;
+        Policy::<B>::load_with_config(&dir.join("model.mpk"), &agent.policy().config(), device)?;
     let optimizer_path = dir.join("optimizer.mpk");
     let record = recorder()
         .load(optimizer_path.clone(), device)

@@ -10,7 +10,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::reinforce::{sample_trajectory, ActionChoice};
+use crate::reinforce::{sample_trajectory, ActionChoice, Keep};
 use crate::train::episode_seeds;
 
 /// What `eval` reports.
@@ -27,6 +27,8 @@ pub struct Evaluation {
     pub win_rate_high: f64,
     pub mean_points_for: f64,
     pub mean_points_against: f64,
+    /// Emulator frames played.
+    pub frames: u64,
 }
 
 /// The 95% Wilson score interval of `successes` out of `n`.
@@ -83,12 +85,19 @@ pub fn evaluate(
                         }
                         let (sampling_seed, env_seed) = episode_seeds(seed, game);
                         let mut rng = ChaCha8Rng::seed_from_u64(sampling_seed);
-                        let t =
-                            sample_trajectory(&mut env, policy, choice, &mut rng, Some(env_seed))?;
-                        outcomes
-                            .lock()
-                            .expect("no panics")
-                            .push((t.info.agent_points, t.info.computer_points));
+                        let t = sample_trajectory(
+                            &mut env,
+                            policy,
+                            choice,
+                            &mut rng,
+                            Some(env_seed),
+                            Keep::Outcome,
+                        )?;
+                        outcomes.lock().expect("no panics").push((
+                            t.info.agent_points,
+                            t.info.computer_points,
+                            t.info.episode_frames,
+                        ));
                     }
                 })
             })
@@ -99,8 +108,8 @@ pub fn evaluate(
         Ok(())
     })?;
     let outcomes = outcomes.into_inner().expect("no panics");
-    let wins = outcomes.iter().filter(|(us, _)| *us >= 21).count() as u64;
-    let losses = outcomes.iter().filter(|(_, them)| *them >= 21).count() as u64;
+    let wins = outcomes.iter().filter(|o| o.0 >= 21).count() as u64;
+    let losses = outcomes.iter().filter(|o| o.1 >= 21).count() as u64;
     let n = games.max(1) as f64;
     let (low, high) = wilson_interval(wins, games);
     Ok(Evaluation {
@@ -112,6 +121,7 @@ pub fn evaluate(
         win_rate_high: high,
         mean_points_for: outcomes.iter().map(|o| o.0 as f64).sum::<f64>() / n,
         mean_points_against: outcomes.iter().map(|o| o.1 as f64).sum::<f64>() / n,
+        frames: outcomes.iter().map(|o| o.2).sum(),
     })
 }
 

@@ -6,6 +6,7 @@
 //! [`eval`] measures win rates. The binary is a thin CLI over these.
 
 pub mod backend;
+pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod eval;

@@ -69,6 +69,16 @@ enum Command {
     },
     /// List the experiments available.
     List,
+    /// Measure where training time goes: emulator, preprocessing, forward, update, training
+    /// frames/s of one and two agents, eval; each beside the raw emulator.
+    Bench {
+        /// Seconds per measurement.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        /// Print one JSON object instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Args)]
@@ -258,6 +268,22 @@ fn run(cli: Cli) -> Result<()> {
                     "mean points    {:.2} for, {:.2} against",
                     result.mean_points_for, result.mean_points_against
                 );
+            }
+            Ok(())
+        }
+        Command::Bench { seconds, json } => {
+            if !(seconds > 0.0 && seconds.is_finite()) {
+                bail!("--seconds must be a positive number");
+            }
+            let report = pixel_perfect::bench::run::<backend::Training>(
+                seconds,
+                backend::NAME,
+                &backend::device(),
+            )?;
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                pixel_perfect::bench::print(&report);
             }
             Ok(())
         }

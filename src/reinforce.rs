@@ -8,7 +8,7 @@ use burn::optim::adaptor::OptimizerAdaptor;
 use burn::optim::{Adam, AdamConfig, GradientsAccumulator, GradientsParams, Optimizer};
 use burn::prelude::*;
 use burn::tensor::backend::AutodiffBackend;
-use model::{ActiveInputs, Policy, PolicySnapshot, Scratch};
+use model::{ActiveInputs, Policy, PolicyGradient, PolicySnapshot};
 use pong_env::{EnvError, Environment, Info};
 use rand::Rng;
 
@@ -23,6 +23,11 @@ pub struct Trajectory {
     pub actions: Vec<usize>,
     /// r_{t+1}, the reward that followed a_t.
     pub rewards: Vec<f32>,
+    /// The policy's hidden activations at each s_t, `hidden_size` per step, kept from sampling
+    /// for the gradient (empty when only the outcome was recorded).
+    pub hidden: Vec<f32>,
+    /// pi(. | s_t), `num_actions` per step, likewise.
+    pub probabilities: Vec<f32>,
     /// The environment's info after the last step.
     pub info: Info,
     /// The game ended (rather than being cut off).
@@ -30,12 +35,13 @@ pub struct Trajectory {
 }
 
 impl Trajectory {
+    /// Steps played.
     pub fn len(&self) -> usize {
-        self.actions.len()
+        self.rewards.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.actions.is_empty()
+        self.rewards.is_empty()
     }
 
     pub fn total_reward(&self) -> f32 {
@@ -79,6 +85,15 @@ pub fn choose_action(probabilities: &[f32], choice: ActionChoice, rng: &mut impl
     }
 }
 
+/// What [`sample_trajectory`] keeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Keep {
+    /// Everything the update needs: observations, actions, rewards and activations.
+    Trajectory,
+    /// Only the rewards and the final info (evaluation).
+    Outcome,
+}
+
 /// Plays one episode from a reset (re-seeded with `env_seed` when given) until the game ends
 /// or the environment cuts it off, choosing each action from `policy`.
 pub fn sample_trajectory(
@@ -87,18 +102,23 @@ pub fn sample_trajectory(
     choice: ActionChoice,
     rng: &mut impl Rng,
     env_seed: Option<u64>,
+    keep: Keep,
 ) -> Result<Trajectory, EnvError> {
     let (mut observation, _) = env.reset(env_seed)?;
     let mut trajectory = Trajectory::default();
-    let mut scratch = Scratch::default();
+    let mut hidden = vec![0.0; policy.hidden_size()];
     let mut probabilities = vec![0.0; policy.num_actions()];
     loop {
-        policy.probabilities_into(observation.active(), &mut scratch, &mut probabilities);
+        policy.forward_into(observation.active(), &mut hidden, &mut probabilities);
         let action = choose_action(&probabilities, choice, rng);
         let step = env.step(action)?;
-        trajectory.observations.push(observation.active().to_vec());
-        trajectory.actions.push(action);
         trajectory.rewards.push(step.reward);
+        if keep == Keep::Trajectory {
+            trajectory.observations.push(observation.into_active());
+            trajectory.actions.push(action);
+            trajectory.hidden.extend_from_slice(&hidden);
+            trajectory.probabilities.extend_from_slice(&probabilities);
+        }
         if step.done() {
             trajectory.terminated = step.terminated;
             trajectory.info = step.info;
@@ -129,6 +149,35 @@ pub fn advantages(returns: &[f32], baseline: Baseline) -> Vec<f32> {
     returns.iter().map(|r| r - b).collect()
 }
 
+/// The loss L = sum_t -log pi(a_t | s_t) * advantage_t of a trajectory sampled with `policy`,
+/// and its gradient, in one pass over the steps using the activations kept while sampling
+/// (the update is on-policy: the parameters have not changed since).
+pub fn loss_gradient(
+    policy: &PolicySnapshot,
+    trajectory: &Trajectory,
+    advantages: &[f32],
+) -> (f32, PolicyGradient) {
+    let (h, a) = (policy.hidden_size(), policy.num_actions());
+    assert_eq!(
+        trajectory.hidden.len(),
+        trajectory.len() * h,
+        "activations were not kept"
+    );
+    let mut gradient = PolicyGradient::zeros_like(policy);
+    let mut loss = 0.0;
+    let steps = trajectory
+        .observations
+        .iter()
+        .zip(trajectory.hidden.chunks_exact(h))
+        .zip(trajectory.probabilities.chunks_exact(a))
+        .zip(trajectory.actions.iter().zip(advantages));
+    for (((s, hidden), probabilities), (&action, &advantage)) in steps {
+        loss +=
+            policy.accumulate_gradient(&mut gradient, s, hidden, probabilities, action, advantage);
+    }
+    (loss, gradient)
+}
+
 /// Steps per forward/backward pass of the update. The loss is a sum over steps, so the
 /// gradients of consecutive chunks add up to that of the whole trajectory, while memory stays
 /// bounded for any episode length.
@@ -152,31 +201,27 @@ pub fn policy_loss<B: Backend>(
     (log_probs * advantages).sum().neg()
 }
 
-/// The policy being trained and its optimizer.
+/// The policy being trained, its optimizer, and a copy of its weights for sampling.
 pub struct Agent<B: AutodiffBackend> {
-    pub policy: Policy<B>,
-    pub optimizer: OptimizerAdaptor<Adam, Policy<B>, B>,
+    policy: Policy<B>,
+    optimizer: OptimizerAdaptor<Adam, Policy<B>, B>,
+    /// Always the weights of `policy`: refreshed after every change.
+    snapshot: PolicySnapshot,
     learning_rate: f64,
 }
+
+/// Adam's state, as saved in checkpoints.
+pub type OptimizerRecord<B> =
+    <OptimizerAdaptor<Adam, Policy<B>, B> as Optimizer<Policy<B>, B>>::Record;
 
 impl<B: AutodiffBackend> Agent<B> {
     pub fn new(policy: Policy<B>, learning_rate: f64) -> Self {
         Self {
+            snapshot: policy.snapshot(),
             policy,
             optimizer: Self::adam(),
             learning_rate,
         }
-    }
-
-    /// Replaces the policy and Adam's state with saved ones.
-    pub fn restore(
-        &mut self,
-        policy: Policy<B>,
-        optimizer: <OptimizerAdaptor<Adam, Policy<B>, B> as Optimizer<Policy<B>, B>>::Record,
-    ) {
-        self.policy = policy;
-        let blank = Self::adam();
-        self.optimizer = std::mem::replace(&mut self.optimizer, blank).load_record(optimizer);
     }
 
     fn adam() -> OptimizerAdaptor<Adam, Policy<B>, B> {
@@ -187,17 +232,52 @@ impl<B: AutodiffBackend> Agent<B> {
             .init()
     }
 
-    /// One Adam step on the loss of `trajectory` weighted by `advantages`; returns the loss.
+    pub fn policy(&self) -> &Policy<B> {
+        &self.policy
+    }
+
+    /// The current weights, for sampling actions.
+    pub fn snapshot(&self) -> &PolicySnapshot {
+        &self.snapshot
+    }
+
+    /// Adam's state.
+    pub fn optimizer_record(&self) -> OptimizerRecord<B> {
+        self.optimizer.to_record()
+    }
+
+    /// Replaces the policy and Adam's state with saved ones.
+    pub fn restore(&mut self, policy: Policy<B>, optimizer: OptimizerRecord<B>) {
+        self.snapshot = policy.snapshot();
+        self.policy = policy;
+        self.optimizer =
+            std::mem::replace(&mut self.optimizer, Self::adam()).load_record(optimizer);
+    }
+
+    /// One Adam step on the loss of `trajectory` (sampled with the current policy) weighted by
+    /// `advantages`; returns the loss.
     pub fn update(&mut self, trajectory: &Trajectory, advantages: &[f32]) -> f32 {
-        let (loss, gradients) = self.gradients(trajectory, advantages);
-        self.policy = self
-            .optimizer
-            .step(self.learning_rate, self.policy.clone(), gradients);
+        let (loss, gradient) = loss_gradient(&self.snapshot, trajectory, advantages);
+        self.apply(&gradient);
         loss
     }
 
-    /// The loss of `trajectory` and its gradient, computed chunk by chunk and summed.
-    pub fn gradients(&self, trajectory: &Trajectory, advantages: &[f32]) -> (f32, GradientsParams) {
+    /// One Adam step along `gradient`.
+    pub fn apply(&mut self, gradient: &PolicyGradient) {
+        let params = gradient.to_params(&self.policy);
+        self.policy = self
+            .optimizer
+            .step(self.learning_rate, self.policy.clone(), params);
+        self.snapshot = self.policy.snapshot();
+    }
+
+    /// The loss of `trajectory` and its gradient through Burn's autodiff, chunk by chunk: the
+    /// reference that [`loss_gradient`] is tested against.
+    pub fn autodiff_gradients(
+        &self,
+        trajectory: &Trajectory,
+        advantages: &[f32],
+    ) -> (f32, GradientsParams) {
         let mut accumulated = GradientsAccumulator::<Policy<B>>::new();
         let mut loss = 0.0;
         for start in (0..trajectory.len()).step_by(UPDATE_CHUNK) {
@@ -301,61 +381,109 @@ mod tests {
         assert!((loss - expected).abs() < 1e-5, "{loss} vs {expected}");
     }
 
-    #[test]
-    fn chunked_update_equals_one_pass() {
-        // A trajectory longer than a chunk: the accumulated gradient must be the whole one.
-        let n = UPDATE_CHUNK + 37;
-        let trajectory = Trajectory {
-            observations: (0..n).map(|t| vec![(t % 4) as u32]).collect(),
-            actions: (0..n).map(|t| (t / 3) % 2).collect(),
-            rewards: vec![0.0; n],
+    /// A trajectory of the given steps with the activations `policy` gives them.
+    fn recorded(
+        policy: &PolicySnapshot,
+        observations: Vec<Vec<u32>>,
+        actions: Vec<usize>,
+    ) -> Trajectory {
+        let (h, a) = (policy.hidden_size(), policy.num_actions());
+        let mut trajectory = Trajectory {
+            rewards: vec![0.0; actions.len()],
             ..Trajectory::default()
         };
-        let weights: Vec<f32> = (0..n).map(|t| ((t % 7) as f32 - 3.0) / 10.0).collect();
+        for s in &observations {
+            let (mut hidden, mut probs) = (vec![0.0; h], vec![0.0; a]);
+            policy.forward_into(s, &mut hidden, &mut probs);
+            trajectory.hidden.extend(hidden);
+            trajectory.probabilities.extend(probs);
+        }
+        trajectory.observations = observations;
+        trajectory.actions = actions;
+        trajectory
+    }
+
+    #[test]
+    fn the_one_pass_gradient_equals_autodiff_over_chunks() {
+        // Longer than a chunk, so that the autodiff reference accumulates several.
+        let n = UPDATE_CHUNK + 37;
         let agent = Agent::new(small_policy(), 1e-2);
-        let (loss, chunked) = agent.gradients(&trajectory, &weights);
+        let trajectory = recorded(
+            agent.snapshot(),
+            (0..n)
+                .map(|t| vec![(t % 4) as u32, ((t / 4) % 4) as u32])
+                .collect(),
+            (0..n).map(|t| (t / 3) % 2).collect(),
+        );
+        let weights: Vec<f32> = (0..n).map(|t| ((t % 7) as f32 - 3.0) / 10.0).collect();
+        let (loss, ours) = loss_gradient(agent.snapshot(), &trajectory, &weights);
+        let (reference_loss, reference) = agent.autodiff_gradients(&trajectory, &weights);
+        assert!(
+            (loss - reference_loss).abs() < 1e-3,
+            "{loss} vs {reference_loss}"
+        );
         let whole = policy_loss(
-            &agent.policy,
+            agent.policy(),
             &trajectory.observations,
             &trajectory.actions,
             &weights,
         );
-        assert!((loss - whole.clone().into_scalar()).abs() < 1e-3);
-        let reference = GradientsParams::from_grads(whole.backward(), &agent.policy);
-        let grad = |g: &GradientsParams| -> Vec<f32> {
-            g.get::<NdArray, 2>(agent.policy.hidden.weight.id)
+        assert!((loss - whole.into_scalar()).abs() < 1e-3);
+        let ours = ours.to_params(agent.policy());
+        let policy = agent.policy();
+        let get = |g: &GradientsParams| -> Vec<f32> {
+            let mut v: Vec<f32> = g
+                .get::<NdArray, 2>(policy.hidden.weight.id)
                 .unwrap()
                 .into_data()
                 .to_vec()
-                .unwrap()
+                .unwrap();
+            v.extend(
+                g.get::<NdArray, 2>(policy.output.weight.id)
+                    .unwrap()
+                    .into_data()
+                    .to_vec::<f32>()
+                    .unwrap(),
+            );
+            for bias in [&policy.hidden.bias, &policy.output.bias] {
+                let id = bias.as_ref().unwrap().id;
+                v.extend(
+                    g.get::<NdArray, 1>(id)
+                        .unwrap()
+                        .into_data()
+                        .to_vec::<f32>()
+                        .unwrap(),
+                );
+            }
+            v
         };
-        let (a, b) = (grad(&chunked), grad(&reference));
-        assert!(a.iter().any(|g| g.abs() > 1e-3));
-        assert_close(&a, &b);
+        let (a, b) = (get(&ours), get(&reference));
+        assert!(a.iter().any(|g| g.abs() > 1e-2));
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-4 * (1.0 + y.abs()), "{x} vs {y}");
+        }
     }
 
     #[test]
     fn an_update_favours_actions_followed_by_positive_return() {
         let mut agent = Agent::new(small_policy(), 1e-2);
         // In state {0} action 0 was followed by +1; in state {1} action 1 by -1.
-        let trajectory = Trajectory {
-            observations: vec![vec![0], vec![1]],
-            actions: vec![0, 1],
-            rewards: vec![1.0, -1.0],
-            ..Trajectory::default()
+        let mut trajectory = recorded(agent.snapshot(), vec![vec![0], vec![1]], vec![0, 1]);
+        trajectory.rewards = vec![1.0, -1.0];
+        let probabilities = |agent: &Agent<B>| {
+            (
+                agent.snapshot().probabilities(&[0]),
+                agent.snapshot().probabilities(&[1]),
+            )
         };
-        let before = (
-            agent.policy.snapshot().probabilities(&[0]),
-            agent.policy.snapshot().probabilities(&[1]),
-        );
+        let before = probabilities(&agent);
         let advantages = advantages(&reward_to_go(&trajectory.rewards, 0.0), Baseline::None);
         agent.update(&trajectory, &advantages);
-        let after = (
-            agent.policy.snapshot().probabilities(&[0]),
-            agent.policy.snapshot().probabilities(&[1]),
-        );
+        let after = probabilities(&agent);
         assert!(after.0[0] > before.0[0], "{before:?} -> {after:?}");
         assert!(after.1[1] < before.1[1], "{before:?} -> {after:?}");
+        // The sampling copy follows the policy.
+        assert_eq!(agent.snapshot(), &agent.policy().snapshot());
     }
 
     #[test]

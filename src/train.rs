@@ -17,7 +17,7 @@ use crate::checkpoint::{self, Counters};
 use crate::config::TrainingConfig;
 use crate::metrics::{EpisodeRecord, MetricsWriter};
 use crate::progress::AgentProgress;
-use crate::reinforce::{advantages, reward_to_go, sample_trajectory, ActionChoice, Agent};
+use crate::reinforce::{advantages, reward_to_go, sample_trajectory, ActionChoice, Agent, Keep};
 
 /// File names inside a run directory.
 pub const CONFIG_FILE: &str = "config.json";
@@ -95,9 +95,14 @@ pub fn train<B: AutodiffBackend>(
         let mut rng = ChaCha8Rng::seed_from_u64(sampling_seed);
 
         // Sample a trajectory tau = (s_0, a_0, r_1, ..., s_T) with the current policy.
-        let policy = agent.policy.snapshot();
-        let trajectory =
-            sample_trajectory(env, &policy, ActionChoice::Sample, &mut rng, Some(env_seed))?;
+        let trajectory = sample_trajectory(
+            env,
+            agent.snapshot(),
+            ActionChoice::Sample,
+            &mut rng,
+            Some(env_seed),
+            Keep::Trajectory,
+        )?;
         // Reward-to-go R_t (Algorithm 2), minus the baseline b.
         let returns = reward_to_go(&trajectory.rewards, gamma);
         let advantages = advantages(&returns, config.baseline);

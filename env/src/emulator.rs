@@ -33,7 +33,7 @@ impl Emulator {
     }
 
     /// Applies `settings` and (re)loads the ROM, which resets the emulator and its random generator.
-    pub fn load_pong(&mut self, settings: &EmulatorSettings) -> std::io::Result<()> {
+    fn load_pong(&mut self, settings: &EmulatorSettings) -> std::io::Result<()> {
         self.set_int("frame_skip", settings.frame_skip as i32);
         self.set_float(
             "repeat_action_probability",

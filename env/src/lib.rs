@@ -12,7 +12,9 @@ mod observation;
 mod pong;
 
 pub use observation::{preprocess, Observation, INPUT_SIZE, PREPROCESSED_SIDE};
-pub use pong::{ActionSet, Pong, PongConfig, SCREEN_HEIGHT, SCREEN_WIDTH};
+pub use pong::{
+    raw_emulator_frames_per_second, ActionSet, Pong, PongConfig, SCREEN_HEIGHT, SCREEN_WIDTH,
+};
 
 /// What the environment reports beside each observation.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]

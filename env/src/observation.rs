@@ -61,6 +61,11 @@ impl Observation {
         &self.active
     }
 
+    /// Moves the active indices out.
+    pub fn into_active(self) -> Vec<u32> {
+        self.active
+    }
+
     /// Number of inputs of the dense form.
     pub fn size(&self) -> usize {
         self.size

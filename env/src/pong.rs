@@ -3,6 +3,8 @@
 use crate::emulator::{Emulator, EmulatorSettings};
 use crate::observation::preprocess_into;
 use crate::{EnvError, Environment, Info, Observation, Step, INPUT_SIZE};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 /// Height of an Atari screen.
 pub const SCREEN_HEIGHT: usize = 210;
@@ -95,30 +97,28 @@ impl PongConfig {
         Ok(())
     }
 
-    fn emulator_settings(&self, seed: u64) -> EmulatorSettings {
+    /// ALE itself plays one frame per call with no sticky actions: both are done here, frame
+    /// by frame with ALE's rule, so that re-seeding an episode is a generator reset instead of
+    /// a ROM reload (about 100 ms). With no randomness of its own, Pong in ALE is a function
+    /// of the actions, so its seed does not matter.
+    fn emulator_settings(&self) -> EmulatorSettings {
         EmulatorSettings {
-            frame_skip: self.frameskip,
-            repeat_action_probability: self.sticky_action_probability,
-            random_seed: ale_seed(seed),
+            frame_skip: 1,
+            repeat_action_probability: 0.0,
+            random_seed: 1,
             max_frames_per_episode: self.max_frames_per_episode,
         }
     }
-}
-
-/// ALE takes a positive `int` seed (0 means "seed from the clock"): map any u64 onto 1..=i32::MAX.
-fn ale_seed(seed: u64) -> i32 {
-    // splitmix64, so that nearby seeds give unrelated emulator streams.
-    let mut z = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^= z >> 31;
-    1 + (z % i32::MAX as u64) as i32
 }
 
 /// Atari Pong; the agent plays the right paddle.
 pub struct Pong {
     config: PongConfig,
     emulator: Emulator,
+    /// Decides the sticky actions; seeded by `config.seed` and by `reset(Some(seed))`.
+    rng: ChaCha8Rng,
+    /// The action the emulator played on the last frame (what a sticky frame repeats).
+    previous_action: i32,
     screen: Vec<u8>,
     info: Info,
     over: bool,
@@ -128,8 +128,10 @@ impl Pong {
     /// Creates the environment and loads the ROM, seeded with `config.seed`.
     pub fn new(config: PongConfig) -> Result<Self, EnvError> {
         config.validate()?;
-        let emulator = Emulator::pong(&config.emulator_settings(config.seed))?;
+        let emulator = Emulator::pong(&config.emulator_settings())?;
         let mut pong = Self {
+            rng: ChaCha8Rng::seed_from_u64(config.seed),
+            previous_action: NOOP,
             config,
             emulator,
             screen: vec![0; SCREEN_HEIGHT * SCREEN_WIDTH * 3],
@@ -162,15 +164,39 @@ impl Pong {
     }
 }
 
+/// Emulator frames per second of ALE alone on this thread: one `act` call per frame, as
+/// [`Pong`] drives it, the action alternating every 32 frames; no sticky-action draws, no
+/// screen read, no preprocessing. The ceiling every training loop is measured against.
+pub fn raw_emulator_frames_per_second(
+    config: &PongConfig,
+    duration: std::time::Duration,
+) -> Result<f64, EnvError> {
+    config.validate()?;
+    let mut emulator = Emulator::pong(&config.emulator_settings())?;
+    let actions = config.action_set.ale_actions();
+    let start = std::time::Instant::now();
+    let mut frames = 0u64;
+    while start.elapsed() < duration {
+        for _ in 0..256 {
+            emulator.act(actions[(frames / 32) as usize % actions.len()]);
+            frames += 1;
+            if emulator.is_game_over() {
+                emulator.reset_game();
+            }
+        }
+    }
+    // Frames played by `act`, not counting the no-op frames ALE runs inside a reset.
+    Ok(frames as f64 / start.elapsed().as_secs_f64())
+}
+
 impl Environment for Pong {
     fn reset(&mut self, seed: Option<u64>) -> Result<(Observation, Info), EnvError> {
-        match seed {
-            // Reloading the ROM re-seeds ALE's generator, as Gymnasium's reset(seed=...) does.
-            Some(seed) => self
-                .emulator
-                .load_pong(&self.config.emulator_settings(seed))?,
-            None => self.emulator.reset_game(),
+        if let Some(seed) = seed {
+            self.rng = ChaCha8Rng::seed_from_u64(seed);
         }
+        self.emulator.reset_game();
+        // As ALE's reset does: the next sticky frame repeats nothing but a no-op.
+        self.previous_action = NOOP;
         self.over = false;
         self.info = Info {
             total_frames: self.emulator.frame_number(),
@@ -189,9 +215,20 @@ impl Environment for Pong {
         if self.over {
             return Err(EnvError::EpisodeOver);
         }
-        // ALE repeats the action for `frameskip` frames, deciding sticky actions on each frame,
-        // and sums the frames' rewards; a frame's Pong reward is the change in score difference.
-        let reward = self.emulator.act(ale_action);
+        // The action is repeated for `frameskip` frames and their rewards summed; on each frame,
+        // with the sticky probability, the previous frame's action is played instead (ALE's
+        // rule). A frame's Pong reward is the change in the score difference.
+        let p = self.config.sticky_action_probability;
+        let mut reward = 0;
+        for _ in 0..self.config.frameskip {
+            if p == 0.0 || self.rng.random::<f32>() >= p {
+                self.previous_action = ale_action;
+            }
+            reward += self.emulator.act(self.previous_action);
+            if self.emulator.is_game_over() {
+                break;
+            }
+        }
         match reward {
             r if r > 0 => self.info.agent_points += r as u32,
             r if r < 0 => self.info.computer_points += (-r) as u32,

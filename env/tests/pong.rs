@@ -224,3 +224,20 @@ fn preprocessing_of_real_frames() {
         expected.len()
     );
 }
+
+#[test]
+fn a_seeded_reset_replays_an_episode_whatever_came_before() {
+    let config = PongConfig {
+        max_steps: Some(800),
+        ..PongConfig::default()
+    };
+    let mut fresh = Pong::new(config.clone()).unwrap();
+    let expected = play(&mut fresh, Some(21), scrambled);
+    // Another instance, after a whole game and a cut-off one, plays the same episode.
+    let mut used = Pong::new(PongConfig { seed: 3, ..config }).unwrap();
+    play(&mut used, None, |t| t % 2);
+    play(&mut used, Some(4), scrambled);
+    let again = play(&mut used, Some(21), scrambled);
+    assert_eq!(observations(&expected), observations(&again));
+    assert_eq!(rewards(&expected), rewards(&again));
+}

@@ -17,7 +17,7 @@ use burn::tensor::IndexingUpdateOp;
 use rand::{Rng, SeedableRng};
 
 pub use record::{record_stem, PolicyError};
-pub use snapshot::{PolicySnapshot, Scratch};
+pub use snapshot::{PolicyGradient, PolicySnapshot, Scratch, MAX_ACTIONS};
 
 /// Sizes of the policy; the defaults are the paper's.
 #[derive(Config, Debug, PartialEq, Eq)]
@@ -46,9 +46,12 @@ impl PolicyConfig {
 
     /// Refuses sizes a network cannot have.
     pub fn validate(&self) -> Result<(), PolicyError> {
-        if self.input_size == 0 || self.hidden_size == 0 || self.num_actions < 2 {
+        if self.input_size == 0
+            || self.hidden_size == 0
+            || !(2..=MAX_ACTIONS).contains(&self.num_actions)
+        {
             return Err(PolicyError::InvalidConfig(format!(
-                "input_size and hidden_size must be positive and num_actions at least 2 \
+                "input_size and hidden_size must be positive and num_actions within 2..=18 \
                  (got {} inputs, {} hidden, {} actions)",
                 self.input_size, self.hidden_size, self.num_actions
             )));

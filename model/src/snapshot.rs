@@ -5,7 +5,9 @@
 //! (and, on an accelerator backend, a device round trip per step). [`Policy::snapshot`]
 //! copies the weights once per update; the tests check it against the Burn forward.
 
+use burn::optim::GradientsParams;
 use burn::prelude::*;
+use burn::tensor::backend::AutodiffBackend;
 
 use crate::Policy;
 
@@ -23,11 +25,16 @@ pub struct PolicySnapshot {
 }
 
 fn values<B: Backend, const D: usize>(tensor: Tensor<B, D>) -> Vec<f32> {
-    tensor
-        .into_data()
-        .convert::<f32>()
-        .to_vec()
-        .expect("converted to f32")
+    // `* 1.0` makes a tensor that owns its buffer, which `into_data` can hand over whole; the
+    // parameter's own tensor is shared with the module, and reading it out goes element by
+    // element (about 15 times slower on ndarray for the 1.28 M first-layer weights).
+    let data = (tensor * 1.0).into_data();
+    let data = if data.dtype == burn::tensor::DType::F32 {
+        data
+    } else {
+        data.convert::<f32>()
+    };
+    data.into_vec().expect("f32 data")
 }
 
 impl<B: Backend> Policy<B> {
@@ -60,6 +67,15 @@ impl PolicySnapshot {
         self.num_actions
     }
 
+    pub fn hidden_size(&self) -> usize {
+        self.hidden_size
+    }
+
+    /// Number of inputs.
+    pub fn input_size(&self) -> usize {
+        self.hidden_weight.len() / self.hidden_size
+    }
+
     /// Action probabilities of one observation given by its active inputs.
     pub fn probabilities(&self, active: &[u32]) -> Vec<f32> {
         let mut out = vec![0.0; self.num_actions];
@@ -70,26 +86,178 @@ impl PolicySnapshot {
     /// Action probabilities into `out` (`num_actions` long), allocating nothing once `scratch`
     /// has grown.
     pub fn probabilities_into(&self, active: &[u32], scratch: &mut Scratch, out: &mut [f32]) {
+        scratch.hidden.resize(self.hidden_size, 0.0);
+        self.forward_into(active, &mut scratch.hidden, out);
+    }
+
+    /// The forward pass of one observation: the hidden activations (after the ReLU) into
+    /// `hidden` (`hidden_size` long) and the action probabilities into `probabilities`.
+    pub fn forward_into(&self, active: &[u32], hidden: &mut [f32], probabilities: &mut [f32]) {
         let h = self.hidden_size;
-        let hidden = &mut scratch.hidden;
-        hidden.clear();
-        hidden.extend_from_slice(&self.hidden_bias);
+        hidden.copy_from_slice(&self.hidden_bias);
         for &i in active {
             let row = &self.hidden_weight[i as usize * h..(i as usize + 1) * h];
             for (acc, w) in hidden.iter_mut().zip(row) {
                 *acc += w;
             }
         }
-        out.copy_from_slice(&self.output_bias);
-        for (j, &x) in hidden.iter().enumerate() {
-            if x > 0.0 {
+        probabilities.copy_from_slice(&self.output_bias);
+        for (j, x) in hidden.iter_mut().enumerate() {
+            *x = x.max(0.0);
+            if *x > 0.0 {
                 let row = &self.output_weight[j * self.num_actions..(j + 1) * self.num_actions];
-                for (logit, w) in out.iter_mut().zip(row) {
-                    *logit += x * w;
+                for (logit, w) in probabilities.iter_mut().zip(row) {
+                    *logit += *x * w;
                 }
             }
         }
-        softmax_in_place(out);
+        softmax_in_place(probabilities);
+    }
+
+    /// Adds to `gradient` the gradient of `weight * -log pi(action | s)` for one step, from the
+    /// step's `hidden` activations and `probabilities` as [`Self::forward_into`] gave them.
+    /// Returns the step's loss term. This is backpropagation through the two layers written
+    /// out: d/dz = weight * (p - onehot(action)) at the logits, then through the output layer,
+    /// the ReLU and the first layer, whose rows are touched only for the active inputs.
+    pub fn accumulate_gradient(
+        &self,
+        gradient: &mut PolicyGradient,
+        active: &[u32],
+        hidden: &[f32],
+        probabilities: &[f32],
+        action: usize,
+        weight: f32,
+    ) -> f32 {
+        let (h, a) = (self.hidden_size, self.num_actions);
+        let mut d_logits = [0.0f32; MAX_ACTIONS];
+        let d_logits = &mut d_logits[..a];
+        for (k, d) in d_logits.iter_mut().enumerate() {
+            let target = if k == action { 1.0 } else { 0.0 };
+            *d = weight * (probabilities[k] - target);
+        }
+        for (b, d) in gradient.output_bias.iter_mut().zip(d_logits.iter()) {
+            *b += d;
+        }
+        let d_hidden = &mut gradient.scratch;
+        d_hidden.resize(h, 0.0);
+        for j in 0..h {
+            let x = hidden[j];
+            if x > 0.0 {
+                let w_row = &self.output_weight[j * a..(j + 1) * a];
+                let g_row = &mut gradient.output_weight[j * a..(j + 1) * a];
+                let mut back = 0.0;
+                for k in 0..a {
+                    g_row[k] += x * d_logits[k];
+                    back += w_row[k] * d_logits[k];
+                }
+                d_hidden[j] = back;
+            } else {
+                d_hidden[j] = 0.0;
+            }
+        }
+        for (b, d) in gradient.hidden_bias.iter_mut().zip(d_hidden.iter()) {
+            *b += d;
+        }
+        for &i in active {
+            let row = &mut gradient.hidden_weight[i as usize * h..(i as usize + 1) * h];
+            for (g, d) in row.iter_mut().zip(d_hidden.iter()) {
+                *g += d;
+            }
+        }
+        -weight * probabilities[action].max(f32::MIN_POSITIVE).ln()
+    }
+}
+
+/// The most actions [`PolicySnapshot::accumulate_gradient`] supports (Pong's full set is 6).
+pub const MAX_ACTIONS: usize = 18;
+
+/// A gradient of the policy's parameters, laid out as in [`PolicySnapshot`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct PolicyGradient {
+    hidden_weight: Vec<f32>,
+    hidden_bias: Vec<f32>,
+    output_weight: Vec<f32>,
+    output_bias: Vec<f32>,
+    scratch: Vec<f32>,
+}
+
+impl PolicyGradient {
+    /// A zero gradient for a policy of `snapshot`'s sizes.
+    pub fn zeros_like(snapshot: &PolicySnapshot) -> Self {
+        Self {
+            hidden_weight: vec![0.0; snapshot.hidden_weight.len()],
+            hidden_bias: vec![0.0; snapshot.hidden_bias.len()],
+            output_weight: vec![0.0; snapshot.output_weight.len()],
+            output_bias: vec![0.0; snapshot.output_bias.len()],
+            scratch: Vec::new(),
+        }
+    }
+
+    /// Adds another gradient of the same sizes (gradients of a sum of losses add up).
+    pub fn add(&mut self, other: &PolicyGradient) {
+        let pairs = [
+            (&mut self.hidden_weight, &other.hidden_weight),
+            (&mut self.hidden_bias, &other.hidden_bias),
+            (&mut self.output_weight, &other.output_weight),
+            (&mut self.output_bias, &other.output_bias),
+        ];
+        for (mine, theirs) in pairs {
+            for (m, t) in mine.iter_mut().zip(theirs) {
+                *m += t;
+            }
+        }
+    }
+
+    /// Every value, for checks (NaN guards, norms).
+    pub fn values(&self) -> impl Iterator<Item = f32> + '_ {
+        self.hidden_weight
+            .iter()
+            .chain(&self.hidden_bias)
+            .chain(&self.output_weight)
+            .chain(&self.output_bias)
+            .copied()
+    }
+
+    /// Multiplies every value by `factor`.
+    pub fn scale(&mut self, factor: f32) {
+        for v in self
+            .hidden_weight
+            .iter_mut()
+            .chain(&mut self.hidden_bias)
+            .chain(&mut self.output_weight)
+            .chain(&mut self.output_bias)
+        {
+            *v *= factor;
+        }
+    }
+
+    /// The gradient as Burn's optimizers take it, keyed by `policy`'s parameter ids.
+    pub fn to_params<B: AutodiffBackend>(&self, policy: &Policy<B>) -> GradientsParams {
+        let device = policy.hidden.weight.device();
+        let [inputs, hidden] = policy.hidden.weight.dims();
+        let [_, actions] = policy.output.weight.dims();
+        let tensor2 = |v: &Vec<f32>, shape: [usize; 2]| {
+            Tensor::<B::InnerBackend, 2>::from_data(TensorData::new(v.clone(), shape), &device)
+        };
+        let tensor1 = |v: &Vec<f32>| {
+            Tensor::<B::InnerBackend, 1>::from_data(TensorData::new(v.clone(), [v.len()]), &device)
+        };
+        let mut params = GradientsParams::new();
+        params.register(
+            policy.hidden.weight.id,
+            tensor2(&self.hidden_weight, [inputs, hidden]),
+        );
+        params.register(
+            policy.output.weight.id,
+            tensor2(&self.output_weight, [hidden, actions]),
+        );
+        if let Some(b) = &policy.hidden.bias {
+            params.register(b.id, tensor1(&self.hidden_bias));
+        }
+        if let Some(b) = &policy.output.bias {
+            params.register(b.id, tensor1(&self.output_bias));
+        }
+        params
     }
 }
 

@@ -193,3 +193,60 @@ fn snapshot_gives_the_burn_probabilities() {
         assert_close(&snapshot.probabilities(active), &out, 0.0);
     }
 }
+
+#[test]
+fn the_written_out_gradient_equals_autodiff_through_the_dense_network() {
+    let device = Default::default();
+    let config = PolicyConfig::new()
+        .with_input_size(50)
+        .with_hidden_size(16)
+        .with_num_actions(3);
+    let policy = config.init::<AB>(10, &device);
+    let snapshot = policy.snapshot();
+    let obs: Vec<Vec<u32>> = vec![vec![0, 3, 17, 49], vec![], vec![5, 6, 7, 30], vec![1, 2, 3]];
+    let actions = [0usize, 2, 1, 2];
+    let weights = [1.5f32, -2.0, 0.25, 3.0];
+
+    let mut gradient = PolicyGradient::zeros_like(&snapshot);
+    let mut hidden = vec![0.0; 16];
+    let mut probs = vec![0.0; 3];
+    let mut loss = 0.0;
+    for t in 0..obs.len() {
+        snapshot.forward_into(&obs[t], &mut hidden, &mut probs);
+        loss += snapshot.accumulate_gradient(
+            &mut gradient,
+            &obs[t],
+            &hidden,
+            &probs,
+            actions[t],
+            weights[t],
+        );
+    }
+
+    // The same loss through Burn's autodiff on dense inputs.
+    let log_probs = policy.log_probabilities(dense::<AB>(&obs, 50, &device));
+    let mut mask = vec![0f32; obs.len() * 3];
+    for t in 0..obs.len() {
+        mask[t * 3 + actions[t]] = -weights[t];
+    }
+    let mask = Tensor::<AB, 2>::from_data(TensorData::new(mask, [obs.len(), 3]), &device);
+    let burn_loss = (log_probs * mask).sum();
+    assert!((burn_loss.clone().into_scalar() - loss).abs() < 1e-5);
+    let grads = burn_loss.backward();
+    let mut expected = to_vec(policy.hidden.weight.grad(&grads).unwrap());
+    expected.extend(to_vec(
+        policy.hidden.bias.as_ref().unwrap().grad(&grads).unwrap(),
+    ));
+    expected.extend(to_vec(policy.output.weight.grad(&grads).unwrap()));
+    expected.extend(to_vec(
+        policy.output.bias.as_ref().unwrap().grad(&grads).unwrap(),
+    ));
+    let ours: Vec<f32> = gradient.values().collect();
+    assert!(ours.iter().any(|g| g.abs() > 1e-2));
+    assert_close(&ours, &expected, 1e-5);
+
+    // And as Burn parameters, keyed by the policy's ids.
+    let params = gradient.to_params(&policy);
+    let w: Tensor<B, 2> = params.get(policy.hidden.weight.id).unwrap();
+    assert_close(&to_vec(w), &expected[..50 * 16], 1e-5);
+}

@@ -1,0 +1,357 @@
+//! `bench`: where the time of training goes, measured in one process, each figure set
+//! beside the raw emulator's frames/s measured in the same run.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use burn::tensor::backend::AutodiffBackend;
+use model::PolicyConfig;
+use pong_env::{raw_emulator_frames_per_second, Environment, Pong, PongConfig};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::config::{Baseline, TrainingConfig};
+use crate::eval::evaluate;
+use crate::progress::ProgressBoard;
+use crate::reinforce::{advantages, reward_to_go, sample_trajectory, ActionChoice, Agent, Keep};
+use crate::train::{train, StartMode};
+
+/// Every figure `bench` measures.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    pub backend: String,
+    pub cores: usize,
+    pub seconds_per_figure: f64,
+    /// ALE's act loop alone, one thread.
+    pub emulator_frames_per_s: f64,
+    /// Environment steps with the screen read and preprocessed, one thread.
+    pub environment_frames_per_s: f64,
+    /// The policy's forward pass for one observation (sampling an action), microseconds.
+    pub policy_forward_us: f64,
+    /// Gradient and Adam step for a 1,000-step and a 5,000-step episode, milliseconds.
+    pub update_1000_steps_ms: f64,
+    pub update_5000_steps_ms: f64,
+    /// Training frames/s of one agent, for each of the paper's configs.
+    pub training: Vec<TrainingFigure>,
+    /// Training frames/s of the first config (agent 1's), the headline figure.
+    pub training_frames_per_s: f64,
+    /// Two agents (agents 1 and 2's configs) trained at once, frames/s together.
+    pub parallel_training_frames_per_s: f64,
+    /// Raw emulators on every core at once, frames/s together.
+    pub parallel_emulator_frames_per_s: f64,
+    /// `eval` on every core, frames/s together.
+    pub eval_frames_per_s: f64,
+    /// Peak resident memory of this process after a 5,000-step episode and its update, MB.
+    pub peak_resident_mb: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainingFigure {
+    pub config: String,
+    pub frames_per_s: f64,
+    pub ratio_to_emulator: f64,
+}
+
+/// The paper's agent configs, by name.
+fn paper_configs() -> Vec<(&'static str, TrainingConfig)> {
+    let capped = |steps, baseline| {
+        TrainingConfig::new()
+            .with_max_steps(Some(steps))
+            .with_baseline(baseline)
+            .with_checkpoint_every(1_000_000)
+    };
+    vec![
+        (
+            "agent1: 1,000 steps, no baseline",
+            capped(1000, Baseline::None),
+        ),
+        (
+            "agent2: 5,000 steps, no baseline",
+            capped(5000, Baseline::None),
+        ),
+        (
+            "agent3: 5,000 steps, mean baseline",
+            capped(5000, Baseline::Mean),
+        ),
+    ]
+}
+
+/// Trains `config` in Pong for about `seconds`; returns frames/s of the run.
+fn training_frames_per_s<B: AutodiffBackend>(
+    config: &TrainingConfig,
+    seconds: f64,
+    device: &B::Device,
+) -> Result<f64> {
+    let dir = tempfile::tempdir()?;
+    let stop = AtomicBool::new(false);
+    let mut env = Pong::new(config.pong())?;
+    let config = config.clone().with_episodes(u64::MAX / 2);
+    std::thread::scope(|scope| {
+        scope.spawn(|| {
+            let until = Instant::now() + Duration::from_secs_f64(seconds);
+            while Instant::now() < until && !stop.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            stop.store(true, Ordering::SeqCst);
+        });
+        let mut progress = ProgressBoard::plain().agent("bench", 0, config.episodes);
+        let summary = train::<B>(
+            &config,
+            &mut env,
+            dir.path(),
+            StartMode::New,
+            &mut progress,
+            &stop,
+            device,
+        );
+        stop.store(true, Ordering::SeqCst);
+        let summary = summary?;
+        Ok(summary.counters.total_frames as f64 / summary.counters.elapsed_s)
+    })
+}
+
+fn environment_frames_per_s(seconds: f64) -> Result<f64> {
+    let mut env = Pong::new(PongConfig::default())?;
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    env.reset(Some(1))?;
+    let start = Instant::now();
+    let mut frames = 0;
+    while start.elapsed().as_secs_f64() < seconds {
+        let step = env.step(rng.random_range(0..2))?;
+        if step.done() {
+            frames += step.info.episode_frames;
+            env.reset(None)?;
+        }
+    }
+    frames += env_info_frames(&env);
+    Ok(frames as f64 / start.elapsed().as_secs_f64())
+}
+
+fn env_info_frames(env: &Pong) -> u64 {
+    env.info().episode_frames
+}
+
+/// Peak resident set size of this process (Linux), MB.
+fn peak_resident_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
+        .map_or(0.0, |kb| kb / 1024.0)
+}
+
+/// Runs every measurement, about `seconds` each.
+pub fn run<B: AutodiffBackend>(
+    seconds: f64,
+    backend: &str,
+    device: &B::Device,
+) -> Result<BenchReport> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let duration = Duration::from_secs_f64(seconds);
+    let say = |what: &str| eprintln!("bench: {what}");
+
+    say("raw emulator");
+    let emulator = raw_emulator_frames_per_second(&PongConfig::default(), duration)?;
+    say("environment with preprocessing");
+    let environment = environment_frames_per_s(seconds)?;
+
+    say("policy forward and update");
+    let policy = PolicyConfig::new().init::<B>(0, device);
+    let mut agent = Agent::new(policy, 1e-4);
+    let mut env = Pong::new(PongConfig {
+        max_steps: Some(5000),
+        ..PongConfig::default()
+    })?;
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let trajectory = sample_trajectory(
+        &mut env,
+        agent.snapshot(),
+        ActionChoice::Sample,
+        &mut rng,
+        Some(2),
+        Keep::Trajectory,
+    )?;
+    let forward_us = {
+        let (mut hidden, mut probs) = (vec![0.0; 200], vec![0.0; 2]);
+        let start = Instant::now();
+        let mut calls = 0u64;
+        while start.elapsed() < duration / 4 {
+            for s in &trajectory.observations {
+                agent.snapshot().forward_into(s, &mut hidden, &mut probs);
+            }
+            calls += trajectory.observations.len() as u64;
+        }
+        start.elapsed().as_secs_f64() * 1e6 / calls as f64
+    };
+    let mut update_ms = |steps: usize| {
+        let mut part = trajectory.clone();
+        part.observations.truncate(steps);
+        part.actions.truncate(steps);
+        part.rewards.truncate(steps);
+        part.hidden.truncate(steps * 200);
+        part.probabilities.truncate(steps * 2);
+        let adv = advantages(&reward_to_go(&part.rewards, 0.99), Baseline::None);
+        let start = Instant::now();
+        let mut n = 0;
+        while n < 3 || start.elapsed() < duration / 4 {
+            // Each update changes the policy; the activations kept in `part` are from the
+            // first, which does not change the work done.
+            agent.update(&part, &adv);
+            n += 1;
+        }
+        start.elapsed().as_secs_f64() * 1e3 / n as f64
+    };
+    let update_1000 = update_ms(1000);
+    let update_5000 = update_ms(5000);
+    let peak = peak_resident_mb();
+
+    let mut training = Vec::new();
+    for (name, config) in paper_configs() {
+        say(&format!("training, {name}"));
+        let fps = training_frames_per_s::<B>(&config, seconds, device)?;
+        training.push(TrainingFigure {
+            config: name.to_string(),
+            frames_per_s: fps,
+            ratio_to_emulator: fps / emulator,
+        });
+    }
+
+    say("two agents at once");
+    let configs = paper_configs();
+    let parallel: f64 = std::thread::scope(|scope| {
+        let handles: Vec<_> = configs[..2]
+            .iter()
+            .map(|(_, c)| scope.spawn(move || training_frames_per_s::<B>(c, seconds, device)))
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("bench thread"))
+            .sum::<Result<f64>>()
+    })?;
+    say("emulators on every core");
+    let parallel_emulator: f64 = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..cores)
+            .map(|_| {
+                scope.spawn(|| raw_emulator_frames_per_second(&PongConfig::default(), duration))
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("bench thread"))
+            .sum::<Result<f64, _>>()
+    })?;
+    say("eval on every core");
+    let eval_fps = {
+        // An untrained agent's game lasts about 0.3 s: enough games for `seconds` on every core,
+        // emulator start-up included as in a real `eval`.
+        let games = cores as u64 * (seconds * 3.0).ceil().max(2.0) as u64;
+        let start = Instant::now();
+        let result = evaluate(agent.snapshot(), games, 0, ActionChoice::Sample, cores)?;
+        result.frames as f64 / start.elapsed().as_secs_f64()
+    };
+
+    Ok(BenchReport {
+        backend: backend.to_string(),
+        cores,
+        seconds_per_figure: seconds,
+        emulator_frames_per_s: emulator,
+        environment_frames_per_s: environment,
+        policy_forward_us: forward_us,
+        update_1000_steps_ms: update_1000,
+        update_5000_steps_ms: update_5000,
+        training_frames_per_s: training[0].frames_per_s,
+        training,
+        parallel_training_frames_per_s: parallel,
+        parallel_emulator_frames_per_s: parallel_emulator,
+        eval_frames_per_s: eval_fps,
+        peak_resident_mb: peak,
+    })
+}
+
+/// The report as a table.
+pub fn print(report: &BenchReport) {
+    let e = report.emulator_frames_per_s;
+    println!(
+        "backend {}, {} cores, ~{} s per figure",
+        report.backend, report.cores, report.seconds_per_figure
+    );
+    println!("{:<46} {:>14} {:>10}", "what", "value", "x emulator");
+    let row = |what: &str, value: String, ratio: Option<f64>| {
+        let ratio = ratio.map_or(String::new(), |r| format!("{r:.2}"));
+        println!("{what:<46} {value:>14} {ratio:>10}");
+    };
+    row(
+        "raw emulator (ALE act loop), frames/s",
+        format!("{e:.0}"),
+        Some(1.0),
+    );
+    row(
+        "environment with preprocessing, frames/s",
+        format!("{:.0}", report.environment_frames_per_s),
+        Some(report.environment_frames_per_s / e),
+    );
+    // A step is 4 frames, so a step's share of the emulator's time is its time x frames/s / 4.
+    row(
+        "policy forward per step, us",
+        format!("{:.1}", report.policy_forward_us),
+        Some(report.policy_forward_us * 1e-6 * e / 4.0),
+    );
+    row(
+        "update, 1,000-step episode, ms",
+        format!("{:.1}", report.update_1000_steps_ms),
+        Some(report.update_1000_steps_ms * 1e-3 * e / 4000.0),
+    );
+    row(
+        "update, 5,000-step episode, ms",
+        format!("{:.1}", report.update_5000_steps_ms),
+        Some(report.update_5000_steps_ms * 1e-3 * e / 20000.0),
+    );
+    for t in &report.training {
+        row(
+            &format!("training {}, frames/s", t.config),
+            format!("{:.0}", t.frames_per_s),
+            Some(t.ratio_to_emulator),
+        );
+    }
+    row(
+        "two agents at once, frames/s (sum)",
+        format!("{:.0}", report.parallel_training_frames_per_s),
+        Some(report.parallel_training_frames_per_s / e),
+    );
+    row(
+        "  ... x one agent",
+        format!(
+            "{:.2}",
+            report.parallel_training_frames_per_s / report.training_frames_per_s
+        ),
+        None,
+    );
+    row(
+        "raw emulators on every core, frames/s (sum)",
+        format!("{:.0}", report.parallel_emulator_frames_per_s),
+        Some(report.parallel_emulator_frames_per_s / e),
+    );
+    row(
+        "eval on every core, frames/s (sum)",
+        format!("{:.0}", report.eval_frames_per_s),
+        Some(report.eval_frames_per_s / e),
+    );
+    row(
+        "  ... per core",
+        format!("{:.0}", report.eval_frames_per_s / report.cores as f64),
+        Some(report.eval_frames_per_s / report.cores as f64 / e),
+    );
+    row(
+        "peak resident memory, MB",
+        format!("{:.0}", report.peak_resident_mb),
+        None,
+    );
+    println!(
+        "(the update rows' ratio is the update's time as a share of the episode's emulator time)"
+    );
+}
