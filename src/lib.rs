@@ -13,6 +13,8 @@ pub mod eval;
 pub mod experiment;
 pub mod metrics;
 pub mod progress;
+pub mod record;
 pub mod reinforce;
+pub mod report;
 pub mod run;
 pub mod train;

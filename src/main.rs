@@ -67,6 +67,47 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Regenerate the paper's results from runs: Table I, the curves, the weight images, the
+    /// win rates, in report/report.md beside them.
+    Report {
+        /// An experiment name (its runs under artifacts/), a folder of runs, or a run directory.
+        target: String,
+        /// Games per agent for the win rate (evaluated once per model and saved).
+        #[arg(long, default_value_t = 100)]
+        games: u64,
+        /// Seed of the evaluation games.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Evaluate again even where a saved evaluation of the current model exists.
+        #[arg(long)]
+        fresh_eval: bool,
+    },
+    /// Record a GIF of a trained agent playing.
+    Record {
+        /// A model record (.mpk) or a run directory holding model.mpk.
+        #[arg(long, value_name = "PATH")]
+        model: PathBuf,
+        /// The GIF to write.
+        #[arg(long, value_name = "FILE.gif")]
+        out: PathBuf,
+        /// Games to play.
+        #[arg(long, default_value_t = 1)]
+        games: u64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Take the most likely action instead of sampling.
+        #[arg(long)]
+        greedy: bool,
+        /// Pixels per screen pixel.
+        #[arg(long, default_value_t = 2)]
+        scale: u16,
+        /// Keep one step in N (a step is 4 frames): 2 halves the file.
+        #[arg(long, default_value_t = 1)]
+        stride: u32,
+        /// Stop after this many steps in all.
+        #[arg(long, default_value_t = 6000)]
+        max_steps: u64,
+    },
     /// List the experiments available.
     List,
     /// Measure where training time goes: emulator, preprocessing, forward, update, training
@@ -285,6 +326,68 @@ fn run(cli: Cli) -> Result<()> {
             } else {
                 pixel_perfect::bench::print(&report);
             }
+            Ok(())
+        }
+        Command::Report {
+            target,
+            games,
+            seed,
+            fresh_eval,
+        } => {
+            if games == 0 {
+                bail!("--games must be at least 1");
+            }
+            let options = pixel_perfect::report::ReportOptions {
+                games,
+                seed,
+                threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+                fresh_eval,
+            };
+            let out = pixel_perfect::report::write_report(&target, &options)?;
+            println!("report written to {}", out.join("report.md").display());
+            Ok(())
+        }
+        Command::Record {
+            model,
+            out,
+            games,
+            seed,
+            greedy,
+            scale,
+            stride,
+            max_steps,
+        } => {
+            if games == 0 || scale == 0 || stride == 0 || max_steps == 0 {
+                bail!("--games, --scale, --stride and --max-steps must be at least 1");
+            }
+            if scale > 8 {
+                bail!("--scale must be at most 8");
+            }
+            if out.extension().is_none_or(|e| e != "gif") {
+                bail!("--out must name a .gif file (got {})", out.display());
+            }
+            let policy = Policy::<Compute>::load(&model, &backend::device())?;
+            let options = pixel_perfect::record::RecordOptions {
+                games,
+                seed,
+                choice: if greedy {
+                    ActionChoice::Greedy
+                } else {
+                    ActionChoice::Sample
+                },
+                scale,
+                stride,
+                max_steps,
+            };
+            let r = pixel_perfect::record::record(&policy.snapshot(), &out, &options)?;
+            println!(
+                "{}: {} frames of {} x {}, {:.1} MB",
+                out.display(),
+                r.frames,
+                r.width,
+                r.height,
+                r.bytes as f64 / 1e6
+            );
             Ok(())
         }
         Command::List => {

@@ -76,6 +76,17 @@ impl PolicySnapshot {
         self.hidden_weight.len() / self.hidden_size
     }
 
+    /// The first-layer weights of hidden unit `neuron`, one per input (an 80 x 80 image for Pong).
+    pub fn input_weights(&self, neuron: usize) -> Vec<f32> {
+        assert!(neuron < self.hidden_size, "no hidden unit {neuron}");
+        self.hidden_weight
+            .iter()
+            .skip(neuron)
+            .step_by(self.hidden_size)
+            .copied()
+            .collect()
+    }
+
     /// Action probabilities of one observation given by its active inputs.
     pub fn probabilities(&self, active: &[u32]) -> Vec<f32> {
         let mut out = vec![0.0; self.num_actions];

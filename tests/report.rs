@@ -1,0 +1,148 @@
+//! `report` and `record` on a small run made by hand: the statistics against hand-computed
+//! values, and every image and GIF decodes at its expected size.
+
+use std::path::Path;
+use std::process::Command;
+
+use burn::backend::NdArray;
+use burn::config::Config;
+use model::PolicyConfig;
+use pixel_perfect::config::TrainingConfig;
+use pixel_perfect::report::{write_report, ReportOptions};
+
+const METRICS: &str = "episode,steps,episode_frames,total_frames,total_reward,mean_reward_per_step,loss,agent_points,computer_points,wall_clock_s
+1,100,400,400,-21.0,-0.21,-10.0,0,21,1.5
+2,100,400,800,-19.0,-0.19,-20.0,2,21,3.0
+3,100,400,1200,-17.0,-0.17,-30.0,4,21,4.5
+4,100,400,1600,-15.0,-0.15,-60.0,6,21,6.0
+";
+
+fn make_run(dir: &Path, seed: u64) {
+    std::fs::create_dir_all(dir).unwrap();
+    std::fs::write(dir.join("metrics.csv"), METRICS).unwrap();
+    TrainingConfig::new()
+        .with_seed(seed)
+        .save(dir.join("config.json"))
+        .unwrap();
+    PolicyConfig::new()
+        .init::<NdArray>(seed + 100, &Default::default())
+        .save(&dir.join("model"))
+        .unwrap();
+}
+
+fn png_size(path: &Path) -> (u32, u32) {
+    image::open(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .to_luma8()
+        .dimensions()
+}
+
+#[test]
+fn the_report_has_hand_computed_statistics_and_images_of_the_right_sizes() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("exp");
+    make_run(&root.join("agent1"), 1);
+    make_run(&root.join("agent2"), 2);
+    let options = ReportOptions {
+        games: 2,
+        seed: 0,
+        threads: 2,
+        fresh_eval: false,
+    };
+    let out = write_report(root.to_str().unwrap(), &options).unwrap();
+
+    // Total reward -21, -19, -17, -15: mean -18, squared deviations 9+1+1+9 = 20, sample
+    // variance 20/3, std 2.582, SEM 2.582/2 = 1.291. Loss -10, -20, -30, -60: mean -30,
+    // deviations 400+100+0+900 = 1400, variance 466.67, std 21.602, SEM 10.801.
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("| agent1 | total reward | 4 | -18.00 | 6.67 | 2.58 | 1.29 | -3.95 | 21.45 | 4.63 | 0.03 |"), "{md}");
+    assert!(
+        md.contains("| agent2 | loss | 4 | -30.00 | 466.67 | 21.60 | 10.80 | -231.95 |"),
+        "{md}"
+    );
+    let table: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("table1.json")).unwrap()).unwrap();
+    assert!((table[0][2]["variance"].as_f64().unwrap() - 1400.0 / 3.0).abs() < 1e-9);
+
+    for curve in ["total_reward", "loss"] {
+        assert_eq!(png_size(&out.join(format!("{curve}.png"))), (1000, 600));
+        let svg = std::fs::read_to_string(out.join(format!("{curve}.svg"))).unwrap();
+        assert!(
+            svg.starts_with("<svg") && svg.contains("agent2") && svg.trim_end().ends_with("</svg>")
+        );
+        assert!(md.contains(&format!("({curve}.png)")));
+    }
+    let mut weight_images = 0;
+    for entry in std::fs::read_dir(&out).unwrap().flatten() {
+        let name = entry.file_name().into_string().unwrap();
+        if name.ends_with("_all.png") {
+            assert_eq!(png_size(&entry.path()), (20 * 82, 10 * 82));
+        } else if name.starts_with("weights_") || name.starts_with("change_") {
+            assert_eq!(png_size(&entry.path()), (320, 320));
+            weight_images += 1;
+        } else {
+            continue;
+        }
+        assert!(md.contains(&format!("({name})")), "{name} is not linked");
+    }
+    assert_eq!(
+        weight_images,
+        2 * 2 * 2,
+        "two units, raw and change, per agent"
+    );
+    // The win-rate table: 2 games each, training time and frames from the metrics.
+    assert!(md.contains("| agent1 | 2 | "), "{md}");
+    assert!(
+        md.contains("| 0 h 00 min | 4 | 1600 | 12 h 29 min | ~28% | 79861221 |"),
+        "{md}"
+    );
+    assert!(
+        root.join("agent1/eval.json").is_file(),
+        "the evaluation is saved"
+    );
+}
+
+#[test]
+fn record_writes_a_gif_that_decodes_at_the_scaled_size() {
+    let dir = tempfile::tempdir().unwrap();
+    make_run(&dir.path().join("run"), 3);
+    let out = Command::new(env!("CARGO_BIN_EXE_pixel-perfect"))
+        .args([
+            "record",
+            "--model",
+            "run",
+            "--out",
+            "game.gif",
+            "--max-steps",
+            "300",
+            "--scale",
+            "3",
+        ])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let file = std::fs::File::open(dir.path().join("game.gif")).unwrap();
+    let mut options = gif::DecodeOptions::new();
+    options.set_color_output(gif::ColorOutput::RGBA);
+    let mut decoder = options.read_info(file).unwrap();
+    assert_eq!((decoder.width(), decoder.height()), (160 * 3, 210 * 3));
+    let mut frames = 0;
+    while let Some(frame) = decoder.read_next_frame().unwrap() {
+        assert!(frame.left + frame.width <= 480 && frame.top + frame.height <= 630);
+        frames += 1;
+    }
+    assert_eq!(frames, 300);
+
+    let bad = Command::new(env!("CARGO_BIN_EXE_pixel-perfect"))
+        .args(["record", "--model", "run", "--out", "game.png"])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains(".gif"));
+}
