@@ -201,7 +201,9 @@ pub fn run<B: AutodiffBackend>(
         while n < 3 || start.elapsed() < duration / 4 {
             // Each update changes the policy; the activations kept in `part` are from the
             // first, which does not change the work done.
-            agent.update(&part, &adv);
+            agent
+                .update(&part, &adv)
+                .expect("an untrained policy's update is finite");
             n += 1;
         }
         start.elapsed().as_secs_f64() * 1e3 / n as f64

@@ -9,11 +9,12 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use burn::record::{FullPrecisionSettings, NamedMpkFileRecorder, Recorder};
+use burn::record::{FullPrecisionSettings, NamedMpkBytesRecorder, Recorder};
 use burn::tensor::backend::AutodiffBackend;
 use model::Policy;
 use serde::{Deserialize, Serialize};
 
+use crate::files::{checksum, write_atomically};
 use crate::reinforce::Agent;
 
 const KEEP: usize = 2;
@@ -30,8 +31,17 @@ pub struct Counters {
     pub elapsed_s: f64,
 }
 
-fn recorder() -> NamedMpkFileRecorder<FullPrecisionSettings> {
-    NamedMpkFileRecorder::new()
+/// What `counters.json` holds: the counters and the CRC-32 of each file of the checkpoint.
+#[derive(Debug, Serialize, Deserialize)]
+struct Manifest {
+    counters: Counters,
+    checksums: Vec<(String, u32)>,
+}
+
+const FILES: [&str; 3] = ["model.mpk", "model.json", "optimizer.mpk"];
+
+fn recorder() -> NamedMpkBytesRecorder<FullPrecisionSettings> {
+    NamedMpkBytesRecorder::new()
 }
 
 fn checkpoint_dirs(root: &Path) -> Vec<(u64, PathBuf)> {
@@ -66,18 +76,28 @@ pub fn save<B: AutodiffBackend>(
     std::fs::create_dir(&partial)
         .with_context(|| format!("could not create {}", partial.display()))?;
     agent.inference_policy().save(&partial.join("model"))?;
-    recorder()
-        .record(agent.optimizer_record(), partial.join("optimizer"))
+    let optimizer = recorder()
+        .record(agent.optimizer_record(), ())
         .with_context(|| {
             format!(
-                "could not write the optimizer state in {}",
+                "could not record the optimizer state for {}",
                 partial.display()
             )
         })?;
-    // The counters go last: a checkpoint is complete when they are there.
-    let counters_path = partial.join("counters.json");
-    std::fs::write(&counters_path, serde_json::to_string_pretty(counters)?)
-        .with_context(|| format!("could not write {}", counters_path.display()))?;
+    write_atomically(&partial.join("optimizer.mpk"), &optimizer)?;
+    // The manifest goes last: a checkpoint is complete when it is there.
+    let checksums = FILES
+        .iter()
+        .map(|f| Ok((f.to_string(), checksum(&partial.join(f))?)))
+        .collect::<Result<Vec<_>>>()?;
+    let manifest = Manifest {
+        counters: counters.clone(),
+        checksums,
+    };
+    write_atomically(
+        &partial.join("counters.json"),
+        serde_json::to_string_pretty(&manifest)?.as_bytes(),
+    )?;
     sync_dir(&partial);
     if done.exists() {
         std::fs::remove_dir_all(&done)?;
@@ -139,15 +159,27 @@ fn load<B: AutodiffBackend>(
     device: &B::Device,
 ) -> Result<Counters> {
     let counters_path = dir.join("counters.json");
-    let counters: Counters = std::fs::read_to_string(&counters_path)
+    let manifest: Manifest = std::fs::read_to_string(&counters_path)
         .map_err(anyhow::Error::from)
         .and_then(|s| Ok(serde_json::from_str(&s)?))
         .with_context(|| format!("{} is unreadable", counters_path.display()))?;
+    for (file, expected) in &manifest.checksums {
+        let path = dir.join(file);
+        if checksum(&path)? != *expected {
+            bail!(
+                "{} is damaged (its checksum does not match)",
+                path.display()
+            );
+        }
+    }
+    let counters = manifest.counters;
     let policy =
         Policy::<B>::load_with_config(&dir.join("model.mpk"), &agent.policy().config(), device)?;
     let optimizer_path = dir.join("optimizer.mpk");
+    let bytes = std::fs::read(&optimizer_path)
+        .with_context(|| format!("{} is unreadable", optimizer_path.display()))?;
     let record = recorder()
-        .load(optimizer_path.clone(), device)
+        .load(bytes, device)
         .with_context(|| format!("{} is unreadable", optimizer_path.display()))?;
     agent.restore(policy, record);
     Ok(counters)

@@ -11,6 +11,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod eval;
 pub mod experiment;
+pub mod files;
 pub mod metrics;
 pub mod progress;
 pub mod record;

@@ -201,6 +201,15 @@ pub fn policy_loss<B: Backend>(
     (log_probs * advantages).sum().neg()
 }
 
+/// An update that produced a number that is not finite.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum NotFinite {
+    #[error("the loss ({loss}) or its gradient is not a finite number")]
+    Gradient { loss: f32 },
+    #[error("a parameter of the policy became infinite or NaN after the update")]
+    Parameters,
+}
+
 /// The policy being trained, its optimizer, and a copy of its weights for sampling.
 pub struct Agent<B: AutodiffBackend> {
     policy: Policy<B>,
@@ -255,11 +264,22 @@ impl<B: AutodiffBackend> Agent<B> {
     }
 
     /// One Adam step on the loss of `trajectory` (sampled with the current policy) weighted by
-    /// `advantages`; returns the loss.
-    pub fn update(&mut self, trajectory: &Trajectory, advantages: &[f32]) -> f32 {
+    /// `advantages`; returns the loss. A loss, gradient or resulting parameter that is not a
+    /// finite number is an error: the step is not taken, or the agent must be dropped.
+    pub fn update(
+        &mut self,
+        trajectory: &Trajectory,
+        advantages: &[f32],
+    ) -> Result<f32, NotFinite> {
         let (loss, gradient) = loss_gradient(&self.snapshot, trajectory, advantages);
+        if !loss.is_finite() || gradient.values().any(|g| !g.is_finite()) {
+            return Err(NotFinite::Gradient { loss });
+        }
         self.apply(&gradient);
-        loss
+        if !self.snapshot.is_finite() {
+            return Err(NotFinite::Parameters);
+        }
+        Ok(loss)
     }
 
     /// One Adam step along `gradient`.
@@ -478,7 +498,7 @@ mod tests {
         };
         let before = probabilities(&agent);
         let advantages = advantages(&reward_to_go(&trajectory.rewards, 0.0), Baseline::None);
-        agent.update(&trajectory, &advantages);
+        agent.update(&trajectory, &advantages).unwrap();
         let after = probabilities(&agent);
         assert!(after.0[0] > before.0[0], "{before:?} -> {after:?}");
         assert!(after.1[1] < before.1[1], "{before:?} -> {after:?}");

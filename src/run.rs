@@ -38,7 +38,7 @@ pub fn train_pong(
         stop,
         &backend::device(),
     )
-    .with_context(|| format!("agent {}", run.name));
+    .with_context(|| format!("training {}", run.name));
     match &result {
         Ok(s) if s.stopped => progress.finish(&format!(
             "stopped after {} episodes, checkpoint written; continue with --resume",

@@ -15,6 +15,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::{self, Counters};
 use crate::config::TrainingConfig;
+use crate::files::{write_atomically, RunLock};
 use crate::metrics::{EpisodeRecord, MetricsWriter};
 use crate::progress::AgentProgress;
 use crate::reinforce::{advantages, reward_to_go, sample_trajectory, ActionChoice, Agent, Keep};
@@ -84,6 +85,7 @@ pub fn train<B: AutodiffBackend>(
         policy_config.init::<B>(config.seed, device),
         config.learning_rate,
     );
+    let _lock = RunLock::acquire(out)?;
     let (mut agent, mut counters) = prepare_run_dir(out, config, mode, fresh, device)?;
     let mut metrics = MetricsWriter::open(&out.join(METRICS_FILE), counters.episodes)?;
     let started = Instant::now();
@@ -107,16 +109,14 @@ pub fn train<B: AutodiffBackend>(
         let returns = reward_to_go(&trajectory.rewards, gamma);
         let advantages = advantages(&returns, config.baseline);
         // L = sum_t -log pi(a_t | s_t) (R_t - b); one Adam step on it.
-        let loss = agent.update(&trajectory, &advantages);
-
-        if !loss.is_finite() {
-            bail!(
-                "the loss became {loss} in episode {}: training stopped, the last good \
-                 checkpoint is kept in {}",
+        let loss = agent.update(&trajectory, &advantages).map_err(|e| {
+            anyhow::anyhow!(
+                "episode {}: {e}. Training stopped; the last good checkpoint is kept in {} \
+                 (a smaller learning rate may help)",
                 counters.episodes + 1,
                 out.join(CHECKPOINTS_DIR).display()
-            );
-        }
+            )
+        })?;
         counters.episodes += 1;
         counters.total_frames += trajectory.info.episode_frames;
         counters.elapsed_s = elapsed_before + started.elapsed().as_secs_f64();
@@ -225,9 +225,7 @@ fn prepare_run_dir<B: AutodiffBackend>(
                 checkpoint::load_latest(&out.join(CHECKPOINTS_DIR), &mut agent, device)?
             {
                 // The number of episodes may have changed.
-                config
-                    .save(&config_path)
-                    .with_context(|| format!("could not write {}", config_path.display()))?;
+                write_atomically(&config_path, config.to_string().as_bytes())?;
                 return Ok((agent, counters));
             }
             // A run that stopped before its first checkpoint starts again from scratch.
@@ -245,10 +243,7 @@ fn start<B: AutodiffBackend>(
 ) -> Result<(Agent<B>, Counters)> {
     std::fs::create_dir_all(out)
         .with_context(|| format!("could not create the run directory {}", out.display()))?;
-    let config_path = out.join(CONFIG_FILE);
-    config
-        .save(&config_path)
-        .with_context(|| format!("could not write {}", config_path.display()))?;
+    write_atomically(&out.join(CONFIG_FILE), config.to_string().as_bytes())?;
     Ok((fresh, Counters::default()))
 }
 

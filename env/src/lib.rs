@@ -58,7 +58,7 @@ pub enum EnvError {
     InvalidAction { action: usize, num_actions: usize },
     #[error("invalid environment setting: {0}")]
     InvalidConfig(String),
-    #[error("could not load the ROM: {0}")]
+    #[error("could not start the emulator with the bundled Pong ROM")]
     Rom(#[from] std::io::Error),
     #[error("step called on an episode that is over; call reset first")]
     EpisodeOver,

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use burn::module::Module;
 use burn::prelude::*;
-use burn::record::{FullPrecisionSettings, NamedMpkFileRecorder};
+use burn::record::{FullPrecisionSettings, NamedMpkBytesRecorder, Recorder};
 
 use crate::{Policy, PolicyConfig};
 
@@ -31,17 +31,38 @@ pub enum PolicyError {
         expected: String,
         found: String,
     },
-    #[error("could not write {path}: {source}")]
+    #[error("could not write {path}")]
     Write {
         path: PathBuf,
+        #[source]
         source: std::io::Error,
     },
     #[error("invalid policy sizes: {0}")]
     InvalidConfig(String),
 }
 
-fn recorder() -> NamedMpkFileRecorder<FullPrecisionSettings> {
-    NamedMpkFileRecorder::new()
+/// Records are made in memory and written by this crate, so that a write error (a full disk)
+/// reaches the user as the operating system's own message. The bytes are those Burn's
+/// `NamedMpkFileRecorder` writes.
+fn recorder() -> NamedMpkBytesRecorder<FullPrecisionSettings> {
+    NamedMpkBytesRecorder::new()
+}
+
+/// Writes `bytes` to `path` through a temporary name in the same folder, synced and renamed.
+fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), PolicyError> {
+    use std::io::Write;
+    let name = path.file_name().unwrap_or_default().to_string_lossy();
+    let tmp = path.with_file_name(format!(".{name}.partial"));
+    let written = std::fs::File::create(&tmp)
+        .and_then(|mut f| f.write_all(bytes).and_then(|()| f.sync_all()))
+        .and_then(|()| std::fs::rename(&tmp, path));
+    written.map_err(|source| {
+        let _ = std::fs::remove_file(&tmp);
+        PolicyError::Write {
+            path: path.to_path_buf(),
+            source,
+        }
+    })
 }
 
 /// Where a path given by a user puts the record: `X.mpk` as given, `X` as `X.mpk`, a folder as
@@ -69,25 +90,18 @@ impl<B: Backend> Policy<B> {
     /// under the final name. Returns the record's path.
     pub fn save(&self, path: &Path) -> Result<PathBuf, PolicyError> {
         let stem = record_stem(path);
-        let write_err = |path: &Path, source| PolicyError::Write {
-            path: path.to_path_buf(),
-            source,
-        };
-        let config_path = stem.with_extension(CONFIG_EXTENSION);
-        let config_tmp = stem.with_extension("json.partial");
-        std::fs::write(&config_tmp, self.config().to_string())
-            .map_err(|e| write_err(&config_tmp, e))?;
-        std::fs::rename(&config_tmp, &config_path).map_err(|e| write_err(&config_path, e))?;
-
         let record_path = stem.with_extension(RECORD_EXTENSION);
-        // Burn's recorder sets the extension itself, so the temporary name has no dot of its own.
-        let name = stem.file_name().unwrap_or_default().to_string_lossy();
-        let partial = stem.with_file_name(format!("{name}-partial"));
-        let partial_file = partial.with_extension(RECORD_EXTENSION);
-        self.clone()
-            .save_file(&partial, &recorder())
-            .map_err(|e| write_err(&partial_file, std::io::Error::other(e.to_string())))?;
-        std::fs::rename(&partial_file, &record_path).map_err(|e| write_err(&record_path, e))?;
+        let bytes = recorder()
+            .record(self.clone().into_record(), ())
+            .map_err(|e| PolicyError::Write {
+                path: record_path.clone(),
+                source: std::io::Error::other(e.to_string()),
+            })?;
+        write_atomically(
+            &stem.with_extension(CONFIG_EXTENSION),
+            self.config().to_string().as_bytes(),
+        )?;
+        write_atomically(&record_path, &bytes)?;
         Ok(record_path)
     }
 
@@ -116,14 +130,16 @@ impl<B: Backend> Policy<B> {
         config: &PolicyConfig,
         device: &B::Device,
     ) -> Result<Self, PolicyError> {
+        let corrupt = |reason: String| PolicyError::Corrupt {
+            path: record_path.to_path_buf(),
+            reason,
+        };
+        let bytes = std::fs::read(record_path).map_err(|e| corrupt(e.to_string()))?;
+        let record = recorder()
+            .load(bytes, device)
+            .map_err(|e| corrupt(e.to_string()))?;
         // Loading a record replaces every tensor, so the initial values do not matter.
-        let policy = config
-            .init::<B>(0, device)
-            .load_file(record_path.with_extension(""), &recorder(), device)
-            .map_err(|e| PolicyError::Corrupt {
-                path: record_path.to_path_buf(),
-                reason: e.to_string(),
-            })?;
+        let policy = config.init::<B>(0, device).load_record(record);
         let hidden_bias = policy.hidden.bias.as_ref().map(|b| b.dims()[0]);
         let output_bias = policy.output.bias.as_ref().map(|b| b.dims()[0]);
         let found = policy.config();

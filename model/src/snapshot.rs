@@ -76,6 +76,18 @@ impl PolicySnapshot {
         self.hidden_weight.len() / self.hidden_size
     }
 
+    /// Whether every parameter is a finite number.
+    pub fn is_finite(&self) -> bool {
+        [
+            &self.hidden_weight,
+            &self.hidden_bias,
+            &self.output_weight,
+            &self.output_bias,
+        ]
+        .iter()
+        .all(|v| v.iter().all(|x| x.is_finite()))
+    }
+
     /// The first-layer weights of hidden unit `neuron`, one per input (an 80 x 80 image for Pong).
     pub fn input_weights(&self, neuron: usize) -> Vec<f32> {
         assert!(neuron < self.hidden_size, "no hidden unit {neuron}");
