@@ -39,6 +39,8 @@ pub struct BenchReport {
     pub training_frames_per_s: f64,
     /// Two agents (agents 1 and 2's configs) trained at once, frames/s together.
     pub parallel_training_frames_per_s: f64,
+    /// One agent (agent 1's config) with two trajectories per update on two threads.
+    pub batched_training_frames_per_s: f64,
     /// Raw emulators on every core at once, frames/s together.
     pub parallel_emulator_frames_per_s: f64,
     /// `eval` on every core, frames/s together.
@@ -86,7 +88,8 @@ fn training_frames_per_s<B: AutodiffBackend>(
 ) -> Result<f64> {
     let dir = tempfile::tempdir()?;
     let stop = AtomicBool::new(false);
-    let mut env = Pong::new(config.pong())?;
+    let pong = config.pong();
+    let make_env = || Pong::new(pong.clone());
     let config = config.clone().with_episodes(u64::MAX / 2);
     std::thread::scope(|scope| {
         scope.spawn(|| {
@@ -97,9 +100,9 @@ fn training_frames_per_s<B: AutodiffBackend>(
             stop.store(true, Ordering::SeqCst);
         });
         let mut progress = ProgressBoard::plain().agent("bench", 0, config.episodes);
-        let summary = train::<B>(
+        let summary = train::<B, _>(
             &config,
-            &mut env,
+            &make_env,
             dir.path(),
             StartMode::New,
             &mut progress,
@@ -235,6 +238,12 @@ pub fn run<B: AutodiffBackend>(
             .map(|h| h.join().expect("bench thread"))
             .sum::<Result<f64>>()
     })?;
+    say("one agent, two trajectories per update");
+    let batched = training_frames_per_s::<B>(
+        &configs[0].1.clone().with_trajectories_per_update(2),
+        seconds,
+        device,
+    )?;
     say("emulators on every core");
     let parallel_emulator: f64 = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..cores)
@@ -269,6 +278,7 @@ pub fn run<B: AutodiffBackend>(
         training_frames_per_s: training[0].frames_per_s,
         training,
         parallel_training_frames_per_s: parallel,
+        batched_training_frames_per_s: batched,
         parallel_emulator_frames_per_s: parallel_emulator,
         eval_frames_per_s: eval_fps,
         peak_resident_mb: peak,

@@ -9,7 +9,6 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use burn::record::{FullPrecisionSettings, NamedMpkBytesRecorder, Recorder};
 use burn::tensor::backend::AutodiffBackend;
 use model::Policy;
 use serde::{Deserialize, Serialize};
@@ -39,10 +38,6 @@ struct Manifest {
 }
 
 const FILES: [&str; 3] = ["model.mpk", "model.json", "optimizer.mpk"];
-
-fn recorder() -> NamedMpkBytesRecorder<FullPrecisionSettings> {
-    NamedMpkBytesRecorder::new()
-}
 
 fn checkpoint_dirs(root: &Path) -> Vec<(u64, PathBuf)> {
     let mut found: Vec<(u64, PathBuf)> = std::fs::read_dir(root)
@@ -76,15 +71,7 @@ pub fn save<B: AutodiffBackend>(
     std::fs::create_dir(&partial)
         .with_context(|| format!("could not create {}", partial.display()))?;
     agent.inference_policy().save(&partial.join("model"))?;
-    let optimizer = recorder()
-        .record(agent.optimizer_record(), ())
-        .with_context(|| {
-            format!(
-                "could not record the optimizer state for {}",
-                partial.display()
-            )
-        })?;
-    write_atomically(&partial.join("optimizer.mpk"), &optimizer)?;
+    write_atomically(&partial.join("optimizer.mpk"), &agent.optimizer_state()?)?;
     // The manifest goes last: a checkpoint is complete when it is there.
     let checksums = FILES
         .iter()
@@ -178,9 +165,8 @@ fn load<B: AutodiffBackend>(
     let optimizer_path = dir.join("optimizer.mpk");
     let bytes = std::fs::read(&optimizer_path)
         .with_context(|| format!("{} is unreadable", optimizer_path.display()))?;
-    let record = recorder()
-        .load(bytes, device)
+    agent
+        .restore(policy, bytes, device)
         .with_context(|| format!("{} is unreadable", optimizer_path.display()))?;
-    agent.restore(policy, record);
     Ok(counters)
 }

@@ -14,6 +14,28 @@ pub enum Baseline {
     Mean,
 }
 
+/// What the policy sees.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ObservationKind {
+    /// The current preprocessed frame (the paper).
+    #[default]
+    Frame,
+    /// The change since the previous frame, which shows the ball's motion.
+    Difference,
+}
+
+/// The optimizer of the update.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum OptimizerKind {
+    /// Adam, betas 0.9 / 0.999, eps 1e-8 (the paper).
+    #[default]
+    Adam,
+    /// RMSProp, decay 0.99, eps 1e-8 (Karpathy's pg-pong).
+    Rmsprop,
+}
+
 /// Everything that defines a training run of one agent. The defaults are the paper's.
 #[derive(Config, Debug, PartialEq)]
 pub struct TrainingConfig {
@@ -46,11 +68,35 @@ pub struct TrainingConfig {
     /// Probability that the emulator repeats the previous action on a frame.
     #[config(default = 0.25)]
     pub sticky_action_probability: f32,
+    /// Trajectories sampled (on as many emulators and threads) for each update; 1 is the paper.
+    #[config(default = 1)]
+    pub trajectories_per_update: usize,
+    #[config(default = "ObservationKind::Frame")]
+    pub observation: ObservationKind,
+    /// Scale the advantages of each update to zero mean and unit variance.
+    #[config(default = false)]
+    pub normalize_advantages: bool,
+    /// Restart the reward-to-go at each point scored: a point ends the credit of the rally.
+    #[config(default = false)]
+    pub restart_return_at_point: bool,
+    #[config(default = "OptimizerKind::Adam")]
+    pub optimizer: OptimizerKind,
+    /// Scale the update's gradient down to this L2 norm when it is longer.
+    #[config(default = "None")]
+    pub max_grad_norm: Option<f64>,
+    /// Evaluate the policy every this many episodes (greedy and sampled), into evaluations.csv.
+    #[config(default = "None")]
+    pub eval_every: Option<u64>,
+    /// Games of each such evaluation.
+    #[config(default = 10)]
+    pub eval_games: u64,
 }
 
 /// Adam's settings, the paper's (PyTorch's defaults).
 pub const ADAM_BETAS: (f32, f32) = (0.9, 0.999);
 pub const ADAM_EPSILON: f32 = 1e-8;
+/// RMSProp's decay of its mean square (Karpathy's pg-pong).
+pub const RMSPROP_DECAY: f32 = 0.99;
 
 impl TrainingConfig {
     /// Every problem with the hyperparameters, each naming the field and what it accepts.
@@ -99,6 +145,25 @@ impl TrainingConfig {
                 self.sticky_action_probability
             ),
         );
+        check(
+            (1..=64).contains(&self.trajectories_per_update),
+            format!(
+                "trajectories_per_update = {}: must be within 1..=64",
+                self.trajectories_per_update
+            ),
+        );
+        check(
+            self.max_grad_norm.is_none_or(|n| n > 0.0 && n.is_finite()),
+            "max_grad_norm: must be a positive number (leave it out for no clipping)".into(),
+        );
+        check(
+            self.eval_every != Some(0),
+            "eval_every = 0: must be at least 1 (leave it out for no evaluation)".into(),
+        );
+        check(
+            self.eval_games >= 1,
+            "eval_games = 0: must be at least 1".into(),
+        );
         problems
     }
 
@@ -109,6 +174,10 @@ impl TrainingConfig {
             sticky_action_probability: self.sticky_action_probability,
             seed: self.seed,
             max_steps: self.max_steps,
+            observation: match self.observation {
+                ObservationKind::Frame => pong_env::ObservationKind::Frame,
+                ObservationKind::Difference => pong_env::ObservationKind::Difference,
+            },
             ..pong_env::PongConfig::default()
         }
     }

@@ -5,7 +5,7 @@ use std::sync::Mutex;
 
 use anyhow::{Context, Result};
 use model::PolicySnapshot;
-use pong_env::{ActionSet, Pong, PongConfig};
+use pong_env::{ActionSet, ObservationKind, Pong, PongConfig};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -58,6 +58,16 @@ pub fn action_set_for(num_actions: usize) -> Result<ActionSet> {
         })
 }
 
+/// What a policy with `inputs` inputs was trained to see.
+pub fn observation_for(inputs: usize) -> Result<ObservationKind> {
+    [ObservationKind::Frame, ObservationKind::Difference]
+        .into_iter()
+        .find(|kind| kind.size() == inputs)
+        .with_context(|| {
+            format!("the policy has {inputs} inputs; Pong's observations have 6400 (a frame) or 12800 (a frame difference)")
+        })
+}
+
 /// Plays `games` whole games with `policy` on `threads` emulators (one per thread). Game `i`
 /// is seeded from `seed` and `i` alone, so the result does not depend on the thread count.
 pub fn evaluate(
@@ -69,6 +79,7 @@ pub fn evaluate(
 ) -> Result<Evaluation> {
     let config = PongConfig {
         action_set: action_set_for(policy.num_actions())?,
+        observation: observation_for(policy.input_size())?,
         ..PongConfig::default()
     };
     let next = AtomicU64::new(0);

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 
-use crate::config::{Baseline, TrainingConfig};
+use crate::config::{Baseline, ObservationKind, OptimizerKind, TrainingConfig};
 
 /// The experiment files shipped with the program (the same files as in `experiments/`).
 const BUILT_IN: &[(&str, &str)] = &[
@@ -46,6 +46,14 @@ pub struct AgentSpec {
     pub checkpoint_every: Option<u64>,
     pub frameskip: Option<u32>,
     pub sticky_action_probability: Option<f32>,
+    pub trajectories_per_update: Option<usize>,
+    pub observation: Option<ObservationKind>,
+    pub normalize_advantages: Option<bool>,
+    pub restart_return_at_point: Option<bool>,
+    pub optimizer: Option<OptimizerKind>,
+    pub max_grad_norm: Option<f64>,
+    pub eval_every: Option<u64>,
+    pub eval_games: Option<u64>,
 }
 
 impl AgentSpec {
@@ -70,6 +78,18 @@ impl AgentSpec {
             sticky_action_probability: self
                 .sticky_action_probability
                 .unwrap_or(d.sticky_action_probability),
+            trajectories_per_update: self
+                .trajectories_per_update
+                .unwrap_or(d.trajectories_per_update),
+            observation: self.observation.unwrap_or(d.observation),
+            normalize_advantages: self.normalize_advantages.unwrap_or(d.normalize_advantages),
+            restart_return_at_point: self
+                .restart_return_at_point
+                .unwrap_or(d.restart_return_at_point),
+            optimizer: self.optimizer.unwrap_or(d.optimizer),
+            max_grad_norm: self.max_grad_norm.or(d.max_grad_norm),
+            eval_every: self.eval_every.or(d.eval_every),
+            eval_games: self.eval_games.unwrap_or(d.eval_games),
         }
     }
 }

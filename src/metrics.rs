@@ -25,9 +25,63 @@ pub struct EpisodeRecord {
     pub wall_clock_s: f64,
 }
 
+/// A row type of a per-run CSV log, in episode order.
+pub trait CsvRow: Serialize + serde::de::DeserializeOwned {
+    const HEADER: &'static [&'static str];
+    /// The episode the row belongs to (rows past a checkpoint's episode are dropped on resume).
+    fn episode(&self) -> u64;
+}
+
+impl CsvRow for EpisodeRecord {
+    const HEADER: &'static [&'static str] = &HEADER;
+    fn episode(&self) -> u64 {
+        self.episode
+    }
+}
+
+/// One evaluation during training, a row of `evaluations.csv`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvaluationRecord {
+    /// Episodes trained when it was made.
+    pub episode: u64,
+    pub total_frames: u64,
+    pub wall_clock_s: f64,
+    /// "sampled" (as the paper evaluates) or "greedy".
+    pub actions: String,
+    pub games: u64,
+    pub wins: u64,
+    pub losses: u64,
+    pub win_rate: f64,
+    pub mean_points_for: f64,
+    pub mean_points_against: f64,
+}
+
+impl CsvRow for EvaluationRecord {
+    const HEADER: &'static [&'static str] = &[
+        "episode",
+        "total_frames",
+        "wall_clock_s",
+        "actions",
+        "games",
+        "wins",
+        "losses",
+        "win_rate",
+        "mean_points_for",
+        "mean_points_against",
+    ];
+    fn episode(&self) -> u64 {
+        self.episode
+    }
+}
+
 /// Reads the complete, valid rows of a metrics file. A torn or garbled row and everything
 /// after it are ignored, as a crash mid-write can leave one at the end.
 pub fn read_metrics(path: &Path) -> Result<Vec<EpisodeRecord>> {
+    read_rows(path)
+}
+
+/// Reads the complete, valid rows of a CSV log (see [`read_metrics`]).
+pub fn read_rows<T: CsvRow>(path: &Path) -> Result<Vec<T>> {
     let mut reader = csv::Reader::from_path(path)
         .with_context(|| format!("could not read the metrics file {}", path.display()))?;
     let mut rows = Vec::new();
@@ -40,31 +94,61 @@ pub fn read_metrics(path: &Path) -> Result<Vec<EpisodeRecord>> {
     Ok(rows)
 }
 
-/// Appends rows to `metrics.csv`, flushing each so that a crash loses at most the row being written.
-pub struct MetricsWriter {
+/// Appends rows to a CSV log, flushing each so that a crash loses at most the row being written.
+pub struct CsvLog<T> {
     writer: csv::Writer<File>,
     path: PathBuf,
+    rows: std::marker::PhantomData<T>,
 }
 
-impl MetricsWriter {
-    /// Opens `path` for appending after its first `keep` rows, dropping any rows past them
-    /// (episodes after the checkpoint a run resumes from are played again).
+/// The per-episode metrics log.
+pub type MetricsWriter = CsvLog<EpisodeRecord>;
+
+impl<T: CsvRow> CsvLog<T> {
+    /// Opens `path` for appending after its rows of episodes up to `keep`, dropping any rows
+    /// past them (episodes after the checkpoint a run resumes from are played again).
     pub fn open(path: &Path, keep: u64) -> Result<Self> {
-        let existing = if path.exists() {
-            read_metrics(path)?
+        let existing: Vec<T> = if path.exists() {
+            read_rows(path)?
         } else {
             Vec::new()
         };
-        let kept: Vec<_> = existing.into_iter().take(keep as usize).collect();
+        let kept: Vec<T> = existing
+            .into_iter()
+            .filter(|r| r.episode() <= keep)
+            .collect();
+        Self::rewrite(path, &kept)
+    }
+
+    /// As [`CsvLog::open`], for a log that must hold a row for every episode up to `keep`.
+    pub fn open_complete(path: &Path, keep: u64) -> Result<Self> {
+        let existing: Vec<T> = if path.exists() {
+            read_rows(path)?
+        } else {
+            Vec::new()
+        };
+        if (existing.len() as u64) < keep {
+            anyhow::bail!(
+                "{} has {} complete rows but the checkpoint is at episode {keep}: the file was \
+                 damaged; restore it or start over with --force",
+                path.display(),
+                existing.len()
+            );
+        }
+        let kept: Vec<T> = existing.into_iter().take(keep as usize).collect();
+        Self::rewrite(path, &kept)
+    }
+
+    fn rewrite(path: &Path, kept: &[T]) -> Result<Self> {
         // Rewrite through a temporary file so that the old rows survive a crash here.
         let tmp = path.with_extension("csv.partial");
         {
             let mut writer = csv::Writer::from_path(&tmp)
                 .with_context(|| format!("could not write {}", tmp.display()))?;
             if kept.is_empty() {
-                writer.write_record(HEADER)?;
+                writer.write_record(T::HEADER)?;
             }
-            for row in &kept {
+            for row in kept {
                 writer.serialize(row)?;
             }
             writer.flush()?;
@@ -82,10 +166,11 @@ impl MetricsWriter {
         Ok(Self {
             writer,
             path: path.to_path_buf(),
+            rows: std::marker::PhantomData,
         })
     }
 
-    pub fn append(&mut self, row: &EpisodeRecord) -> Result<()> {
+    pub fn append(&mut self, row: &T) -> Result<()> {
         self.writer
             .serialize(row)
             .and_then(|()| Ok(self.writer.flush()?))

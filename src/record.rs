@@ -10,7 +10,7 @@ use pong_env::{Environment, Pong, PongConfig, SCREEN_HEIGHT, SCREEN_WIDTH};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::eval::action_set_for;
+use crate::eval::{action_set_for, observation_for};
 use crate::reinforce::{choose_action, ActionChoice};
 
 /// What a recording holds.
@@ -41,6 +41,7 @@ pub struct RecordOptions {
 pub fn record(policy: &PolicySnapshot, out: &Path, options: &RecordOptions) -> Result<Recording> {
     let config = PongConfig {
         action_set: action_set_for(policy.num_actions())?,
+        observation: observation_for(policy.input_size())?,
         keep_frame: true,
         seed: options.seed,
         ..PongConfig::default()

@@ -3,16 +3,21 @@
 //! L = sum_t -log pi(a_t | s_t) * (R_t - b). The loop that strings these together is
 //! [`crate::train::train`].
 
+use std::sync::Arc;
+
 use burn::module::AutodiffModule;
 use burn::optim::adaptor::OptimizerAdaptor;
-use burn::optim::{Adam, AdamConfig, GradientsAccumulator, GradientsParams, Optimizer};
+use burn::optim::{
+    Adam, AdamConfig, GradientsAccumulator, GradientsParams, Optimizer, RmsProp, RmsPropConfig,
+};
 use burn::prelude::*;
+use burn::record::{FullPrecisionSettings, NamedMpkBytesRecorder, Recorder};
 use burn::tensor::backend::AutodiffBackend;
 use model::{ActiveInputs, Policy, PolicyGradient, PolicySnapshot};
 use pong_env::{EnvError, Environment, Info};
 use rand::Rng;
 
-use crate::config::{Baseline, ADAM_BETAS, ADAM_EPSILON};
+use crate::config::{Baseline, OptimizerKind, ADAM_BETAS, ADAM_EPSILON, RMSPROP_DECAY};
 
 /// One episode played by the policy: what the update needs, and how it ended.
 #[derive(Debug, Clone, Default)]
@@ -139,6 +144,42 @@ pub fn reward_to_go(rewards: &[f32], gamma: f32) -> Vec<f32> {
     returns
 }
 
+/// Reward-to-go that restarts at each point: R_t = r_t where r_t != 0 (a point was scored),
+/// else r_t + gamma * R_{t+1}. In Pong a point ends a rally, so later points are no credit for
+/// the actions of this one (Karpathy's pg-pong does the same).
+pub fn reward_to_go_per_point(rewards: &[f32], gamma: f32) -> Vec<f32> {
+    let mut returns = vec![0.0; rewards.len()];
+    let mut running = 0.0;
+    for t in (0..rewards.len()).rev() {
+        if rewards[t] != 0.0 {
+            running = 0.0;
+        }
+        running = rewards[t] + gamma * running;
+        returns[t] = running;
+    }
+    returns
+}
+
+/// Scales `values` in place to zero mean and unit variance (only centres them when they are
+/// all equal).
+pub fn normalize(values: &mut [f32]) {
+    if values.is_empty() {
+        return;
+    }
+    let n = values.len() as f64;
+    let mean = values.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let std = (values
+        .iter()
+        .map(|&v| (v as f64 - mean).powi(2))
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    for v in values.iter_mut() {
+        let centred = *v as f64 - mean;
+        *v = if std > 0.0 { centred / std } else { centred } as f32;
+    }
+}
+
 /// R_t - b, with b = 0 or b = the mean of R_t over the trajectory.
 pub fn advantages(returns: &[f32], baseline: Baseline) -> Vec<f32> {
     let b = match baseline {
@@ -210,35 +251,98 @@ pub enum NotFinite {
     Parameters,
 }
 
-/// The policy being trained, its optimizer, and a copy of its weights for sampling.
-pub struct Agent<B: AutodiffBackend> {
-    policy: Policy<B>,
-    optimizer: OptimizerAdaptor<Adam, Policy<B>, B>,
-    /// Always the weights of `policy`: refreshed after every change.
-    snapshot: PolicySnapshot,
-    learning_rate: f64,
+/// The optimizer of an agent, with its state.
+pub enum AgentOptimizer<B: AutodiffBackend> {
+    Adam(OptimizerAdaptor<Adam, Policy<B>, B>),
+    RmsProp(OptimizerAdaptor<RmsProp, Policy<B>, B>),
 }
 
-/// Adam's state, as saved in checkpoints.
-pub type OptimizerRecord<B> =
-    <OptimizerAdaptor<Adam, Policy<B>, B> as Optimizer<Policy<B>, B>>::Record;
+fn state_recorder() -> NamedMpkBytesRecorder<FullPrecisionSettings> {
+    NamedMpkBytesRecorder::new()
+}
 
-impl<B: AutodiffBackend> Agent<B> {
-    pub fn new(policy: Policy<B>, learning_rate: f64) -> Self {
-        Self {
-            snapshot: policy.snapshot(),
-            policy,
-            optimizer: Self::adam(),
-            learning_rate,
+impl<B: AutodiffBackend> AgentOptimizer<B> {
+    pub fn new(kind: OptimizerKind) -> Self {
+        match kind {
+            OptimizerKind::Adam => Self::Adam(
+                AdamConfig::new()
+                    .with_beta_1(ADAM_BETAS.0)
+                    .with_beta_2(ADAM_BETAS.1)
+                    .with_epsilon(ADAM_EPSILON)
+                    .init(),
+            ),
+            OptimizerKind::Rmsprop => Self::RmsProp(
+                RmsPropConfig::new()
+                    .with_alpha(RMSPROP_DECAY)
+                    .with_momentum(0.0)
+                    .with_epsilon(ADAM_EPSILON)
+                    .init(),
+            ),
         }
     }
 
-    fn adam() -> OptimizerAdaptor<Adam, Policy<B>, B> {
-        AdamConfig::new()
-            .with_beta_1(ADAM_BETAS.0)
-            .with_beta_2(ADAM_BETAS.1)
-            .with_epsilon(ADAM_EPSILON)
-            .init()
+    fn step(
+        &mut self,
+        learning_rate: f64,
+        policy: Policy<B>,
+        gradients: GradientsParams,
+    ) -> Policy<B> {
+        match self {
+            Self::Adam(o) => o.step(learning_rate, policy, gradients),
+            Self::RmsProp(o) => o.step(learning_rate, policy, gradients),
+        }
+    }
+
+    /// The optimizer's state as bytes (Burn's named MessagePack).
+    pub fn state_bytes(&self) -> anyhow::Result<Vec<u8>> {
+        let bytes = match self {
+            Self::Adam(o) => state_recorder().record(o.to_record(), ()),
+            Self::RmsProp(o) => state_recorder().record(o.to_record(), ()),
+        };
+        Ok(bytes?)
+    }
+
+    /// This optimizer with the state `bytes` hold.
+    pub fn with_state_bytes(self, bytes: Vec<u8>, device: &B::Device) -> anyhow::Result<Self> {
+        Ok(match self {
+            Self::Adam(o) => Self::Adam(o.load_record(state_recorder().load(bytes, device)?)),
+            Self::RmsProp(o) => Self::RmsProp(o.load_record(state_recorder().load(bytes, device)?)),
+        })
+    }
+}
+
+/// The policy being trained, its optimizer, and a copy of its weights for sampling.
+pub struct Agent<B: AutodiffBackend> {
+    policy: Policy<B>,
+    optimizer: AgentOptimizer<B>,
+    kind: OptimizerKind,
+    /// Always the weights of `policy`: refreshed after every change; shared with the sampling
+    /// threads.
+    snapshot: Arc<PolicySnapshot>,
+    learning_rate: f64,
+    max_grad_norm: Option<f64>,
+}
+
+impl<B: AutodiffBackend> Agent<B> {
+    /// An agent with the paper's optimizer (Adam) and no gradient clipping.
+    pub fn new(policy: Policy<B>, learning_rate: f64) -> Self {
+        Self::with_optimizer(policy, learning_rate, OptimizerKind::Adam, None)
+    }
+
+    pub fn with_optimizer(
+        policy: Policy<B>,
+        learning_rate: f64,
+        kind: OptimizerKind,
+        max_grad_norm: Option<f64>,
+    ) -> Self {
+        Self {
+            snapshot: Arc::new(policy.snapshot()),
+            policy,
+            optimizer: AgentOptimizer::new(kind),
+            kind,
+            learning_rate,
+            max_grad_norm,
+        }
     }
 
     pub fn policy(&self) -> &Policy<B> {
@@ -250,45 +354,82 @@ impl<B: AutodiffBackend> Agent<B> {
         &self.snapshot
     }
 
-    /// Adam's state.
-    pub fn optimizer_record(&self) -> OptimizerRecord<B> {
-        self.optimizer.to_record()
+    /// The current weights, to share with other threads.
+    pub fn shared_snapshot(&self) -> Arc<PolicySnapshot> {
+        Arc::clone(&self.snapshot)
     }
 
-    /// Replaces the policy and Adam's state with saved ones.
-    pub fn restore(&mut self, policy: Policy<B>, optimizer: OptimizerRecord<B>) {
-        self.snapshot = policy.snapshot();
+    /// The optimizer's state, as saved in checkpoints.
+    pub fn optimizer_state(&self) -> anyhow::Result<Vec<u8>> {
+        self.optimizer.state_bytes()
+    }
+
+    /// Replaces the policy and the optimizer's state with saved ones.
+    pub fn restore(
+        &mut self,
+        policy: Policy<B>,
+        optimizer_state: Vec<u8>,
+        device: &B::Device,
+    ) -> anyhow::Result<()> {
+        let blank = std::mem::replace(&mut self.optimizer, AgentOptimizer::new(self.kind));
+        self.optimizer = blank.with_state_bytes(optimizer_state, device)?;
+        self.snapshot = Arc::new(policy.snapshot());
         self.policy = policy;
-        self.optimizer =
-            std::mem::replace(&mut self.optimizer, Self::adam()).load_record(optimizer);
+        Ok(())
     }
 
-    /// One Adam step on the loss of `trajectory` (sampled with the current policy) weighted by
-    /// `advantages`; returns the loss. A loss, gradient or resulting parameter that is not a
-    /// finite number is an error: the step is not taken, or the agent must be dropped.
+    /// One optimizer step on the loss of `trajectory` (sampled with the current policy)
+    /// weighted by `advantages`; returns the loss.
     pub fn update(
         &mut self,
         trajectory: &Trajectory,
         advantages: &[f32],
     ) -> Result<f32, NotFinite> {
-        let (loss, gradient) = loss_gradient(&self.snapshot, trajectory, advantages);
-        if !loss.is_finite() || gradient.values().any(|g| !g.is_finite()) {
-            return Err(NotFinite::Gradient { loss });
+        Ok(self.update_batch(&[(trajectory, advantages)])?[0])
+    }
+
+    /// One optimizer step on the summed loss of several trajectories, each with its
+    /// advantages; returns each trajectory's loss. A loss, gradient or resulting parameter that
+    /// is not a finite number is an error: the step is not taken, or the agent must be dropped.
+    pub fn update_batch(&mut self, batch: &[(&Trajectory, &[f32])]) -> Result<Vec<f32>, NotFinite> {
+        let mut losses = Vec::with_capacity(batch.len());
+        let mut total: Option<PolicyGradient> = None;
+        for (trajectory, advantages) in batch {
+            let (loss, gradient) = loss_gradient(&self.snapshot, trajectory, advantages);
+            losses.push(loss);
+            match &mut total {
+                Some(t) => t.add(&gradient),
+                None => total = Some(gradient),
+            }
+        }
+        let Some(mut gradient) = total else {
+            return Ok(losses);
+        };
+        let norm = gradient.norm();
+        if losses.iter().any(|l| !l.is_finite()) || !norm.is_finite() {
+            return Err(NotFinite::Gradient {
+                loss: losses.iter().sum(),
+            });
+        }
+        if let Some(max) = self.max_grad_norm {
+            if norm > max {
+                gradient.scale((max / norm) as f32);
+            }
         }
         self.apply(&gradient);
         if !self.snapshot.is_finite() {
             return Err(NotFinite::Parameters);
         }
-        Ok(loss)
+        Ok(losses)
     }
 
-    /// One Adam step along `gradient`.
+    /// One optimizer step along `gradient`.
     pub fn apply(&mut self, gradient: &PolicyGradient) {
         let params = gradient.to_params(&self.policy);
         self.policy = self
             .optimizer
             .step(self.learning_rate, self.policy.clone(), params);
-        self.snapshot = self.policy.snapshot();
+        self.snapshot = Arc::new(self.policy.snapshot());
     }
 
     /// The loss of `trajectory` and its gradient through Burn's autodiff, chunk by chunk: the
@@ -504,6 +645,109 @@ mod tests {
         assert!(after.1[1] < before.1[1], "{before:?} -> {after:?}");
         // The sampling copy follows the policy.
         assert_eq!(agent.snapshot(), &agent.policy().snapshot());
+        assert!(agent.update_batch(&[]).unwrap().is_empty());
+    }
+
+    #[test]
+    fn reward_to_go_restarting_at_each_point_by_hand() {
+        // A point at t = 2 ends the credit from the point at t = 4.
+        assert_close(
+            &reward_to_go_per_point(&[0.0, 0.0, 1.0, 0.0, -1.0], 0.5),
+            &[0.25, 0.5, 1.0, -0.5, -1.0],
+        );
+        // Without points in between it is the plain reward-to-go.
+        assert_close(
+            &reward_to_go_per_point(&[0.0, 0.0, 1.0], 0.9),
+            &reward_to_go(&[0.0, 0.0, 1.0], 0.9),
+        );
+    }
+
+    #[test]
+    fn normalized_values_have_zero_mean_and_unit_variance() {
+        let mut v = vec![1.0, 2.0, 3.0, 10.0];
+        normalize(&mut v);
+        let mean = v.iter().sum::<f32>() / 4.0;
+        let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / 4.0;
+        assert!(mean.abs() < 1e-6 && (var - 1.0).abs() < 1e-5);
+        let mut same = vec![2.0; 3];
+        normalize(&mut same);
+        assert_eq!(same, vec![0.0; 3]);
+    }
+
+    #[test]
+    fn a_batch_update_is_the_update_of_the_summed_losses() {
+        let snapshot = small_policy().snapshot();
+        let first = recorded(&snapshot, vec![vec![0], vec![1, 2]], vec![0, 1]);
+        let second = recorded(&snapshot, vec![vec![3], vec![0, 3], vec![2]], vec![1, 1, 0]);
+        let (wa, wb) = (vec![1.0, -0.5], vec![0.25, 2.0, -1.0]);
+        let mut batched = Agent::new(small_policy(), 1e-2);
+        let losses = batched
+            .update_batch(&[(&first, &wa), (&second, &wb)])
+            .unwrap();
+        // By hand: the sum of the two gradients, one step.
+        let (la, mut ga) = loss_gradient(&snapshot, &first, &wa);
+        let (lb, gb) = loss_gradient(&snapshot, &second, &wb);
+        assert_eq!(losses, vec![la, lb]);
+        ga.add(&gb);
+        let mut by_hand = Agent::new(small_policy(), 1e-2);
+        by_hand.apply(&ga);
+        assert_eq!(batched.snapshot(), by_hand.snapshot());
+    }
+
+    #[test]
+    fn rmsprop_takes_its_own_step() {
+        // From zero state, Adam's first step is lr * sign(g); RMSProp's (decay 0.99, no
+        // momentum) is lr * g / sqrt(0.01 g^2) = 10 lr * sign(g).
+        let snapshot = small_policy().snapshot();
+        let t = recorded(&snapshot, vec![vec![0, 1], vec![2]], vec![0, 1]);
+        let w = [1.0f32, -1.0];
+        let step = |kind| {
+            let mut agent = Agent::with_optimizer(small_policy(), 1e-3, kind, None);
+            agent.update(&t, &w).unwrap();
+            let before = small_policy().snapshot().input_weights(0);
+            let after = agent.snapshot().input_weights(0);
+            after
+                .iter()
+                .zip(before)
+                .map(|(a, b)| a - b)
+                .collect::<Vec<f32>>()
+        };
+        let (adam, rms) = (step(OptimizerKind::Adam), step(OptimizerKind::Rmsprop));
+        for (a, r) in adam.iter().zip(&rms) {
+            if a.abs() > 5e-4 {
+                assert!((a.abs() - 1e-3).abs() < 1e-5, "adam {a}");
+                assert!((r - 10.0 * a).abs() < 1e-4, "rmsprop {r} vs adam {a}");
+            }
+        }
+    }
+
+    #[test]
+    fn clipping_scales_a_long_gradient_to_the_limit() {
+        let snapshot = small_policy().snapshot();
+        let t = recorded(&snapshot, vec![vec![0, 1], vec![2]], vec![0, 1]);
+        let w = [100.0f32, -100.0];
+        let (_, g) = loss_gradient(&snapshot, &t, &w);
+        let norm = g.norm();
+        assert!(norm > 1.0);
+        // With RMSProp the step depends on the gradient's scale, so clipping shows.
+        let step = |clip| {
+            let mut agent =
+                Agent::with_optimizer(small_policy(), 1e-3, OptimizerKind::Rmsprop, clip);
+            agent.update(&t, &w).unwrap();
+            agent.snapshot().clone()
+        };
+        assert_eq!(
+            step(None),
+            step(Some(norm * 2.0)),
+            "a shorter gradient is left alone"
+        );
+        let mut clipped = g.clone();
+        clipped.scale((1.0 / norm) as f32);
+        assert!((clipped.norm() - 1.0).abs() < 1e-5);
+        let mut by_hand = Agent::with_optimizer(small_policy(), 1e-3, OptimizerKind::Rmsprop, None);
+        by_hand.apply(&clipped);
+        let clipped_step = step(Some(1.0));
+        assert_eq!(&clipped_step, by_hand.snapshot());
     }
 
     #[test]

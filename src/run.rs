@@ -4,6 +4,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
 use anyhow::{bail, Context, Result};
+
 use pong_env::Pong;
 
 use crate::backend::{self, Training};
@@ -26,12 +27,12 @@ pub fn train_pong(
     board: &ProgressBoard,
     stop: &AtomicBool,
 ) -> Result<TrainingSummary> {
-    let mut env = Pong::new(run.config.pong())
-        .with_context(|| format!("{}: could not start the emulator", run.name))?;
+    let pong = run.config.pong();
+    let make_env = || Pong::new(pong.clone());
     let mut progress = board.agent(&run.name, 0, run.config.episodes);
-    let result = train::<Training>(
+    let result = train::<Training, _>(
         &run.config,
-        &mut env,
+        &make_env,
         &run.out,
         mode,
         &mut progress,

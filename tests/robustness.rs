@@ -295,15 +295,17 @@ fn a_nan_stops_training_and_keeps_the_last_good_checkpoint() {
         .with_episodes(10)
         .with_checkpoint_every(1)
         .with_hidden_size(4);
-    let mut env = Poisoned {
-        episode: 0,
-        nan_from: 3,
-        t: 0,
+    let make_env = || {
+        Ok(Poisoned {
+            episode: 0,
+            nan_from: 3,
+            t: 0,
+        })
     };
     let mut progress = ProgressBoard::plain().agent("nan", 0, 10);
-    let err = train::<Autodiff<NdArray>>(
+    let err = train::<Autodiff<NdArray>, _>(
         &config,
-        &mut env,
+        &make_env,
         dir.path(),
         StartMode::New,
         &mut progress,

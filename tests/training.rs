@@ -79,11 +79,16 @@ impl Environment for Lights {
     }
 }
 
-fn run(config: &TrainingConfig, env: &mut impl Environment, out: &Path, mode: StartMode) {
+fn run<E: Environment>(
+    config: &TrainingConfig,
+    make_env: &(dyn Fn() -> Result<E, EnvError> + Sync),
+    out: &Path,
+    mode: StartMode,
+) {
     let mut progress = ProgressBoard::plain().agent("test", 0, config.episodes);
-    train::<B>(
+    train::<B, E>(
         config,
-        env,
+        make_env,
         out,
         mode,
         &mut progress,
@@ -102,7 +107,7 @@ fn learns_an_environment_with_a_known_best_policy() {
         .with_hidden_size(16)
         .with_gamma(0.0)
         .with_checkpoint_every(50);
-    run(&config, &mut Lights::new(), dir.path(), StartMode::New);
+    run(&config, &|| Ok(Lights::new()), dir.path(), StartMode::New);
     let rows = read_metrics(&dir.path().join("metrics.csv")).unwrap();
     assert_eq!(rows.len(), 150);
     let mean = |rows: &[EpisodeRecord]| {
@@ -128,15 +133,25 @@ fn without_wall_clock(rows: Vec<EpisodeRecord>) -> Vec<EpisodeRecord> {
 
 #[test]
 fn a_resumed_pong_run_writes_the_metrics_of_an_uninterrupted_one() {
+    resumed_equals_uninterrupted(1);
+}
+
+#[test]
+fn with_two_trajectories_per_update_too() {
+    resumed_equals_uninterrupted(2);
+}
+
+fn resumed_equals_uninterrupted(trajectories_per_update: usize) {
     let config = TrainingConfig::new()
+        .with_trajectories_per_update(trajectories_per_update)
         .with_episodes(6)
         .with_max_steps(Some(120))
         .with_checkpoint_every(2)
         .with_seed(5);
-    let pong = || Pong::new(config.pong()).unwrap();
+    let pong = || Pong::new(config.pong());
 
     let whole = tempfile::tempdir().unwrap();
-    run(&config, &mut pong(), whole.path(), StartMode::New);
+    run(&config, &pong, whole.path(), StartMode::New);
     let expected = without_wall_clock(read_metrics(&whole.path().join("metrics.csv")).unwrap());
     assert_eq!(expected.len(), 6);
 
@@ -145,7 +160,7 @@ fn a_resumed_pong_run_writes_the_metrics_of_an_uninterrupted_one() {
     let parts = tempfile::tempdir().unwrap();
     run(
         &config.clone().with_episodes(5),
-        &mut pong(),
+        &pong,
         parts.path(),
         StartMode::New,
     );
@@ -156,7 +171,7 @@ fn a_resumed_pong_run_writes_the_metrics_of_an_uninterrupted_one() {
             .len(),
         5
     );
-    run(&config, &mut pong(), parts.path(), StartMode::Resume);
+    run(&config, &pong, parts.path(), StartMode::Resume);
     let resumed = without_wall_clock(read_metrics(&parts.path().join("metrics.csv")).unwrap());
     assert_eq!(resumed, expected);
 
@@ -167,4 +182,69 @@ fn a_resumed_pong_run_writes_the_metrics_of_an_uninterrupted_one() {
             .snapshot()
     };
     assert_eq!(load(whole.path()), load(parts.path()));
+}
+
+/// Two short Pong runs from the same seed, one with `change` applied to its config.
+fn first_rows(
+    change: impl Fn(TrainingConfig) -> TrainingConfig,
+) -> (Vec<EpisodeRecord>, Vec<EpisodeRecord>) {
+    let base = TrainingConfig::new()
+        .with_episodes(2)
+        .with_max_steps(Some(150))
+        .with_seed(3);
+    let mut rows = Vec::new();
+    for config in [base.clone(), change(base)] {
+        let dir = tempfile::tempdir().unwrap();
+        let pong = || Pong::new(config.pong());
+        run(&config, &pong, dir.path(), StartMode::New);
+        rows.push(without_wall_clock(
+            read_metrics(&dir.path().join("metrics.csv")).unwrap(),
+        ));
+    }
+    let second = rows.pop().unwrap();
+    (rows.pop().unwrap(), second)
+}
+
+/// The first episode is played by the same initial policy: everything but the loss agrees.
+fn same_first_episode_but_the_loss(a: &EpisodeRecord, b: &EpisodeRecord) {
+    assert_eq!(
+        EpisodeRecord {
+            loss: 0.0,
+            ..a.clone()
+        },
+        EpisodeRecord {
+            loss: 0.0,
+            ..b.clone()
+        }
+    );
+}
+
+#[test]
+fn each_option_changes_what_it_claims_and_nothing_else() {
+    // Normalised advantages and per-point returns change the loss of the very first update.
+    for change in [
+        (|c: TrainingConfig| c.with_normalize_advantages(true))
+            as fn(TrainingConfig) -> TrainingConfig,
+        |c| c.with_restart_return_at_point(true),
+        |c| c.with_baseline(pixel_perfect::config::Baseline::Mean),
+    ] {
+        let (plain, changed) = first_rows(change);
+        same_first_episode_but_the_loss(&plain[0], &changed[0]);
+        assert_ne!(plain[0].loss, changed[0].loss);
+    }
+    // The optimizer, the learning rate and clipping act on the update: the first episode and
+    // its loss are the same, the second episode (played after the update) differs.
+    for change in [
+        (|c: TrainingConfig| c.with_optimizer(pixel_perfect::config::OptimizerKind::Rmsprop))
+            as fn(TrainingConfig) -> TrainingConfig,
+        |c| c.with_learning_rate(1e-2),
+    ] {
+        let (plain, changed) = first_rows(change);
+        assert_eq!(plain[0], changed[0]);
+        assert_ne!(plain[1], changed[1]);
+    }
+    // Difference observations: same emulator, same seeds; the policy sees other inputs.
+    let (plain, changed) =
+        first_rows(|c| c.with_observation(pixel_perfect::config::ObservationKind::Difference));
+    assert_eq!(plain[0].steps, changed[0].steps);
 }

@@ -11,9 +11,10 @@ mod emulator;
 mod observation;
 mod pong;
 
-pub use observation::{preprocess, Observation, INPUT_SIZE, PREPROCESSED_SIDE};
+pub use observation::{frame_difference, preprocess, Observation, INPUT_SIZE, PREPROCESSED_SIDE};
 pub use pong::{
-    raw_emulator_frames_per_second, ActionSet, Pong, PongConfig, SCREEN_HEIGHT, SCREEN_WIDTH,
+    raw_emulator_frames_per_second, ActionSet, ObservationKind, Pong, PongConfig, SCREEN_HEIGHT,
+    SCREEN_WIDTH,
 };
 
 /// What the environment reports beside each observation.

@@ -91,6 +91,21 @@ impl Observation {
     }
 }
 
+/// The difference of two preprocessed frames, which shows the ball's motion, kept sparse in two
+/// channels of `INPUT_SIZE` inputs each: input `i` is on where pixel `i` turned on since
+/// `previous`, input `INPUT_SIZE + i` where it turned off. Both lists are sorted.
+pub fn frame_difference(previous: &[u32], current: &[u32]) -> Vec<u32> {
+    let appeared = current
+        .iter()
+        .filter(|i| previous.binary_search(i).is_err())
+        .copied();
+    let vanished = previous
+        .iter()
+        .filter(|i| current.binary_search(i).is_err())
+        .map(|&i| INPUT_SIZE as u32 + i);
+    appeared.chain(vanished).collect()
+}
+
 /// The paper's preprocessing of one 210 x 160 RGB frame: crop rows 35..195, keep every second
 /// row and column, keep the red channel, background reds become 0 and anything else non-zero 1.
 /// Returns the active indices of the row-major 80 x 80 result.
@@ -185,6 +200,31 @@ mod tests {
         assert!(preprocess(&f).is_empty());
         set_red(&mut f, 37, 10, 200); // kept row 1, kept column 5
         assert_eq!(preprocess(&f), vec![80 + 5]);
+    }
+
+    #[test]
+    fn frame_difference_by_hand() {
+        // Pixel 5 stays, 7 turns on, 2 turns off.
+        assert_eq!(
+            frame_difference(&[2, 5], &[5, 7]),
+            vec![7, INPUT_SIZE as u32 + 2]
+        );
+        assert!(frame_difference(&[1, 2, 3], &[1, 2, 3]).is_empty());
+        assert_eq!(frame_difference(&[], &[4]), vec![4]);
+        // On constructed frames: a ball that moves one kept column right.
+        let mut before = frame_of(144);
+        let mut after = frame_of(144);
+        set_red(&mut before, 101, 40, 236);
+        set_red(&mut after, 101, 42, 236);
+        let (b, a) = (preprocess(&before), preprocess(&after));
+        assert_eq!(
+            (b.clone(), a.clone()),
+            (vec![33 * 80 + 20], vec![33 * 80 + 21])
+        );
+        assert_eq!(
+            frame_difference(&b, &a),
+            vec![33 * 80 + 21, INPUT_SIZE as u32 + 33 * 80 + 20]
+        );
     }
 
     #[test]

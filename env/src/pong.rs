@@ -39,6 +39,27 @@ impl ActionSet {
     }
 }
 
+/// What an observation shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ObservationKind {
+    /// The paper's: the current preprocessed frame, 6,400 inputs.
+    #[default]
+    Frame,
+    /// The change since the previous step's frame, 2 x 6,400 inputs (see
+    /// [`crate::frame_difference`]); the first observation of an episode is empty.
+    Difference,
+}
+
+impl ObservationKind {
+    /// Inputs of an observation of this kind.
+    pub fn size(self) -> usize {
+        match self {
+            ObservationKind::Frame => INPUT_SIZE,
+            ObservationKind::Difference => 2 * INPUT_SIZE,
+        }
+    }
+}
+
 /// Settings of a [`Pong`] environment; the defaults are those of `ALE/Pong-v5`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PongConfig {
@@ -55,6 +76,7 @@ pub struct PongConfig {
     pub action_set: ActionSet,
     /// Keep the raw RGB frame in each observation (for videos).
     pub keep_frame: bool,
+    pub observation: ObservationKind,
 }
 
 impl Default for PongConfig {
@@ -67,6 +89,7 @@ impl Default for PongConfig {
             max_frames_per_episode: 108_000,
             action_set: ActionSet::Paper,
             keep_frame: false,
+            observation: ObservationKind::Frame,
         }
     }
 }
@@ -120,6 +143,8 @@ pub struct Pong {
     /// The action the emulator played on the last frame (what a sticky frame repeats).
     previous_action: i32,
     screen: Vec<u8>,
+    /// The last preprocessed frame, for difference observations (`None` right after a reset).
+    previous_frame: Option<Vec<u32>>,
     info: Info,
     over: bool,
 }
@@ -135,6 +160,7 @@ impl Pong {
             config,
             emulator,
             screen: vec![0; SCREEN_HEIGHT * SCREEN_WIDTH * 3],
+            previous_frame: None,
             info: Info::default(),
             over: true,
         };
@@ -155,7 +181,17 @@ impl Pong {
         self.emulator.screen_rgb(&mut self.screen);
         let mut active = Vec::with_capacity(64);
         preprocess_into(&self.screen, &mut active);
-        let observation = Observation::from_sorted_active(active, INPUT_SIZE);
+        let observation = match self.config.observation {
+            ObservationKind::Frame => Observation::from_sorted_active(active, INPUT_SIZE),
+            ObservationKind::Difference => {
+                let difference = match &self.previous_frame {
+                    Some(previous) => crate::frame_difference(previous, &active),
+                    None => Vec::new(),
+                };
+                self.previous_frame = Some(active);
+                Observation::from_sorted_active(difference, 2 * INPUT_SIZE)
+            }
+        };
         if self.config.keep_frame {
             observation.with_frame(self.screen.clone())
         } else {
@@ -197,6 +233,7 @@ impl Environment for Pong {
         self.emulator.reset_game();
         // As ALE's reset does: the next sticky frame repeats nothing but a no-op.
         self.previous_action = NOOP;
+        self.previous_frame = None;
         self.over = false;
         self.info = Info {
             total_frames: self.emulator.frame_number(),
@@ -260,6 +297,6 @@ impl Environment for Pong {
     }
 
     fn observation_size(&self) -> usize {
-        INPUT_SIZE
+        self.config.observation.size()
     }
 }

@@ -241,3 +241,41 @@ fn a_seeded_reset_replays_an_episode_whatever_came_before() {
     assert_eq!(observations(&expected), observations(&again));
     assert_eq!(rewards(&expected), rewards(&again));
 }
+
+#[test]
+fn difference_observations_are_the_change_between_frames() {
+    use pong_env::{frame_difference, ObservationKind, INPUT_SIZE};
+    let config = PongConfig {
+        max_steps: Some(200),
+        ..PongConfig::default()
+    };
+    let mut frames = Pong::new(config.clone()).unwrap();
+    let mut differences = Pong::new(PongConfig {
+        observation: ObservationKind::Difference,
+        ..config
+    })
+    .unwrap();
+    assert_eq!(differences.observation_size(), 2 * INPUT_SIZE);
+    let (first_frame, _) = frames.reset(Some(5)).unwrap();
+    let (first_difference, _) = differences.reset(Some(5)).unwrap();
+    assert!(
+        first_difference.active().is_empty(),
+        "nothing has moved yet"
+    );
+    let mut previous = first_frame.active().to_vec();
+    let mut moving = 0;
+    for t in 0..200 {
+        let f = frames.step(scrambled(t)).unwrap();
+        let d = differences.step(scrambled(t)).unwrap();
+        assert_eq!(
+            d.observation.active(),
+            frame_difference(&previous, f.observation.active())
+        );
+        moving += usize::from(!d.observation.active().is_empty());
+        previous = f.observation.active().to_vec();
+    }
+    assert!(
+        moving > 100,
+        "the ball and paddles move in most steps ({moving})"
+    );
+}

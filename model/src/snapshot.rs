@@ -241,6 +241,14 @@ impl PolicyGradient {
             .copied()
     }
 
+    /// The L2 norm over every parameter.
+    pub fn norm(&self) -> f64 {
+        self.values()
+            .map(|v| (v as f64) * (v as f64))
+            .sum::<f64>()
+            .sqrt()
+    }
+
     /// Multiplies every value by `factor`.
     pub fn scale(&mut self, factor: f32) {
         for v in self
