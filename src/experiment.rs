@@ -20,6 +20,7 @@ const BUILT_IN: &[(&str, &str)] = &[
     ("exp1", include_str!("../experiments/exp1.toml")),
     ("exp2", include_str!("../experiments/exp2.toml")),
     ("agent4", include_str!("../experiments/agent4.toml")),
+    ("fast", include_str!("../experiments/fast.toml")),
 ];
 
 /// An experiment file as written.

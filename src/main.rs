@@ -7,7 +7,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use model::Policy;
 use pixel_perfect::backend::{self, Compute};
-use pixel_perfect::config::{Baseline, TrainingConfig};
+use pixel_perfect::config::{Baseline, ObservationKind, OptimizerKind, TrainingConfig};
 use pixel_perfect::eval::evaluate;
 use pixel_perfect::experiment::{self, AgentSpec};
 use pixel_perfect::reinforce::ActionChoice;
@@ -130,6 +130,9 @@ struct StartFlags {
     /// Delete the run in the output directory and start over.
     #[arg(long)]
     force: bool,
+    /// Stop cleanly (checkpoint written) after this many minutes; continue with --resume.
+    #[arg(long, value_name = "M")]
+    max_minutes: Option<f64>,
 }
 
 impl StartFlags {
@@ -171,8 +174,43 @@ struct TrainArgs {
     seed: Option<u64>,
     #[arg(long)]
     checkpoint_every: Option<u64>,
+    /// Trajectories per update, sampled on as many emulators and threads.
+    #[arg(long, value_name = "N")]
+    trajectories_per_update: Option<usize>,
+    /// What the policy sees: the frame (the paper) or the difference of frames.
+    #[arg(long, value_enum)]
+    observation: Option<ObservationArg>,
+    /// Normalise each update's advantages to zero mean and unit variance.
+    #[arg(long)]
+    normalize_advantages: bool,
+    /// Restart the reward-to-go at each point scored.
+    #[arg(long)]
+    restart_return_at_point: bool,
+    #[arg(long, value_enum)]
+    optimizer: Option<OptimizerArg>,
+    /// Clip the gradient to this L2 norm.
+    #[arg(long, value_name = "NORM")]
+    max_grad_norm: Option<f64>,
+    /// Evaluate every N episodes (a few games, greedy and sampled) into evaluations.csv.
+    #[arg(long, value_name = "N")]
+    eval_every: Option<u64>,
+    /// Games of each such evaluation.
+    #[arg(long, value_name = "N")]
+    eval_games: Option<u64>,
     #[command(flatten)]
     start: StartFlags,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum ObservationArg {
+    Frame,
+    Difference,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum OptimizerArg {
+    Adam,
+    Rmsprop,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -192,6 +230,23 @@ fn main() {
 /// Ctrl-C asks the training loops to stop after the current episode and write a checkpoint;
 /// a second Ctrl-C exits at once.
 static STOP: AtomicBool = AtomicBool::new(false);
+
+/// Sets the stop flag after `minutes`, so that runs can be sized to the time a user has.
+fn stop_after(minutes: Option<f64>) -> Result<()> {
+    let Some(minutes) = minutes else {
+        return Ok(());
+    };
+    if !(minutes > 0.0 && minutes.is_finite()) {
+        bail!("--max-minutes must be a positive number of minutes");
+    }
+    std::thread::spawn(move || {
+        std::thread::sleep(std::time::Duration::from_secs_f64(minutes * 60.0));
+        if !STOP.swap(true, Ordering::SeqCst) {
+            eprintln!("\n{minutes} minutes are up: stopping after the current update");
+        }
+    });
+    Ok(())
+}
 
 fn install_stop_handler() -> Result<()> {
     ctrlc::set_handler(|| {
@@ -252,6 +307,7 @@ fn run(cli: Cli) -> Result<()> {
                 });
             }
             install_stop_handler()?;
+            stop_after(start.max_minutes)?;
             eprintln!(
                 "{}: {} agent(s) on {} into {}",
                 experiment.name,
@@ -269,6 +325,7 @@ fn run(cli: Cli) -> Result<()> {
                 .clone()
                 .unwrap_or_else(|| Path::new("artifacts/train").join(&name));
             install_stop_handler()?;
+            stop_after(args.start.max_minutes)?;
             train_all(&[AgentRun { name, config, out }], args.start.mode(), &STOP)?;
             Ok(())
         }
@@ -451,6 +508,32 @@ fn train_config(args: &TrainArgs, experiments_dir: &Path) -> Result<(String, Tra
     }
     if let Some(v) = args.checkpoint_every {
         config.checkpoint_every = v;
+    }
+    if let Some(v) = args.trajectories_per_update {
+        config.trajectories_per_update = v;
+    }
+    if let Some(v) = args.observation {
+        config.observation = match v {
+            ObservationArg::Frame => ObservationKind::Frame,
+            ObservationArg::Difference => ObservationKind::Difference,
+        };
+    }
+    if let Some(v) = args.optimizer {
+        config.optimizer = match v {
+            OptimizerArg::Adam => OptimizerKind::Adam,
+            OptimizerArg::Rmsprop => OptimizerKind::Rmsprop,
+        };
+    }
+    config.normalize_advantages |= args.normalize_advantages;
+    config.restart_return_at_point |= args.restart_return_at_point;
+    if args.max_grad_norm.is_some() {
+        config.max_grad_norm = args.max_grad_norm;
+    }
+    if args.eval_every.is_some() {
+        config.eval_every = args.eval_every;
+    }
+    if let Some(v) = args.eval_games {
+        config.eval_games = v;
     }
     let problems = config.problems();
     if !problems.is_empty() {
