@@ -99,6 +99,25 @@ pub const ADAM_EPSILON: f32 = 1e-8;
 pub const RMSPROP_DECAY: f32 = 0.99;
 
 impl TrainingConfig {
+    /// Reads a config saved by a run. Fields the file lacks (it may come from an older
+    /// version of this program) take their defaults, which are the paper's and those the
+    /// older version used.
+    pub fn read(path: &std::path::Path) -> anyhow::Result<Self> {
+        use anyhow::Context;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("could not read {}", path.display()))?;
+        let saved: serde_json::Value = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not valid JSON", path.display()))?;
+        let mut merged = serde_json::to_value(TrainingConfig::new())?;
+        if let (Some(merged), Some(saved)) = (merged.as_object_mut(), saved.as_object()) {
+            for (key, value) in saved {
+                merged.insert(key.clone(), value.clone());
+            }
+        }
+        serde_json::from_value(merged)
+            .with_context(|| format!("{} is not a training config", path.display()))
+    }
+
     /// Every problem with the hyperparameters, each naming the field and what it accepts.
     pub fn problems(&self) -> Vec<String> {
         let mut problems = Vec::new();
@@ -180,5 +199,30 @@ impl TrainingConfig {
             },
             ..pong_env::PongConfig::default()
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_config_saved_by_an_older_version_reads_with_defaults_for_new_fields() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("config.json");
+        std::fs::write(
+            &path,
+            r#"{"episodes": 7, "gamma": 0.5, "baseline": "mean", "max_steps": 1000}"#,
+        )
+        .unwrap();
+        let config = TrainingConfig::read(&path).unwrap();
+        let expected = TrainingConfig::new()
+            .with_episodes(7)
+            .with_gamma(0.5)
+            .with_baseline(Baseline::Mean)
+            .with_max_steps(Some(1000));
+        assert_eq!(config, expected);
+        std::fs::write(&path, r#"{"episodes": "many"}"#).unwrap();
+        assert!(TrainingConfig::read(&path).is_err());
     }
 }

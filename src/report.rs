@@ -16,7 +16,6 @@ use crate::eval::{evaluate, Evaluation};
 use crate::metrics::{read_metrics, EpisodeRecord};
 use crate::reinforce::ActionChoice;
 use crate::train::{CONFIG_FILE, METRICS_FILE, MODEL_STEM};
-use burn::config::Config;
 use model::PolicyConfig;
 
 /// Mean, sample variance (dividing by n - 1, as the paper), standard deviation and standard
@@ -409,6 +408,13 @@ pub fn write_report(target: &str, options: &ReportOptions) -> Result<PathBuf> {
     let (root, runs) = find_runs(target)?;
     let out = root.join("report");
     std::fs::create_dir_all(&out).with_context(|| format!("could not create {}", out.display()))?;
+    // Weight images of an earlier report may be of other units.
+    for entry in std::fs::read_dir(&out)?.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if (name.starts_with("weights_") || name.starts_with("change_")) && name.ends_with(".png") {
+            std::fs::remove_file(entry.path())?;
+        }
+    }
     register_font()?;
 
     // Table I.
@@ -504,8 +510,8 @@ pub fn write_report(target: &str, options: &ReportOptions) -> Result<PathBuf> {
     writeln!(
         md,
         "Each image is one hidden unit's 6,400 input weights as 80 x 80 pixels, scaled up {SCALE} \
-         times: white positive, black negative, mid-gray zero, scaled by the unit's largest \
-         absolute weight. Shown per agent are the two units whose learned change has the most \
+         times: white positive, black negative, mid-gray zero, scaled by the 99th percentile of \
+         the unit's absolute weights (the 1% beyond saturate). Shown per agent are the two units whose learned change has the most \
          spatial structure (correlation of neighbouring weights; noise scores 0): each unit's \
          weights, then the change training made to them (the weights minus their initial \
          values, drawn the same way); then a grid of all units' weights.\n"
@@ -522,7 +528,7 @@ pub fn write_report(target: &str, options: &ReportOptions) -> Result<PathBuf> {
         if policy.input_size() == SIDE * SIDE {
             // What training changed: the weights minus their initial values, which the run's
             // seed gives back. Early in training the raw weights are mostly that initial noise.
-            let initial = TrainingConfig::load(run.dir.join(CONFIG_FILE))
+            let initial = TrainingConfig::read(&run.dir.join(CONFIG_FILE))
                 .ok()
                 .map(|c| {
                     PolicyConfig::new()

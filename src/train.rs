@@ -6,7 +6,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use burn::config::Config;
 use burn::tensor::backend::AutodiffBackend;
 use model::PolicyConfig;
 use model::PolicySnapshot;
@@ -392,8 +391,7 @@ fn prepare_run_dir<B: AutodiffBackend>(
             }
         }
         StartMode::Resume if config_path.exists() => {
-            let saved = TrainingConfig::load(&config_path)
-                .map_err(|e| anyhow::anyhow!("could not read {}: {e}", config_path.display()))?;
+            let saved = TrainingConfig::read(&config_path)?;
             // Only the number of episodes may change: anything else would make a different run.
             let comparable = TrainingConfig {
                 episodes: config.episodes,
