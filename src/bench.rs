@@ -53,6 +53,7 @@ pub struct BenchReport {
 pub struct TrainingFigure {
     pub config: String,
     pub frames_per_s: f64,
+    /// To the raw emulator measured around this figure.
     pub ratio_to_emulator: f64,
 }
 
@@ -218,11 +219,15 @@ pub fn run<B: AutodiffBackend>(
     let mut training = Vec::new();
     for (name, config) in paper_configs() {
         say(&format!("training, {name}"));
+        // The machine's speed drifts: each figure is set against the emulator measured just
+        // before and just after it.
+        let before = raw_emulator_frames_per_second(&PongConfig::default(), duration / 2)?;
         let fps = training_frames_per_s::<B>(&config, seconds, device)?;
+        let after = raw_emulator_frames_per_second(&PongConfig::default(), duration / 2)?;
         training.push(TrainingFigure {
             config: name.to_string(),
             frames_per_s: fps,
-            ratio_to_emulator: fps / emulator,
+            ratio_to_emulator: fps / ((before + after) / 2.0),
         });
     }
 
@@ -260,7 +265,7 @@ pub fn run<B: AutodiffBackend>(
     let eval_fps = {
         // An untrained agent's game lasts about 0.3 s: enough games for `seconds` on every core,
         // emulator start-up included as in a real `eval`.
-        let games = cores as u64 * (seconds * 3.0).ceil().max(2.0) as u64;
+        let games = cores as u64 * (seconds * 6.0).ceil().max(4.0) as u64;
         let start = Instant::now();
         let result = evaluate(agent.snapshot(), games, 0, ActionChoice::Sample, cores)?;
         result.frames as f64 / start.elapsed().as_secs_f64()
@@ -340,6 +345,19 @@ pub fn print(report: &BenchReport) {
         format!(
             "{:.2}",
             report.parallel_training_frames_per_s / report.training_frames_per_s
+        ),
+        None,
+    );
+    row(
+        "one agent, 2 trajectories per update, frames/s",
+        format!("{:.0}", report.batched_training_frames_per_s),
+        Some(report.batched_training_frames_per_s / e),
+    );
+    row(
+        "  ... x one trajectory per update",
+        format!(
+            "{:.2}",
+            report.batched_training_frames_per_s / report.training_frames_per_s
         ),
         None,
     );

@@ -105,6 +105,14 @@ impl Emulator {
         unsafe { ale_sys::getFrameNumber(self.ptr) as u64 }
     }
 
+    /// Writes the screen as palette indices into `indices` (at least 210 x 160 bytes): a plain
+    /// copy, cheaper than the RGB conversion.
+    pub fn screen_indices(&mut self, indices: &mut [u8]) {
+        assert!(indices.len() >= crate::SCREEN_HEIGHT * crate::SCREEN_WIDTH);
+        // SAFETY: valid pointer; the buffer holds a whole screen, checked above.
+        unsafe { ale_sys::getScreen(self.ptr, indices.as_mut_ptr()) }
+    }
+
     /// Writes the screen as RGB into `rgb` (at least 210 x 160 x 3 bytes).
     pub fn screen_rgb(&mut self, rgb: &mut [u8]) {
         assert!(rgb.len() >= crate::SCREEN_HEIGHT * crate::SCREEN_WIDTH * 3);

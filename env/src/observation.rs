@@ -118,6 +118,31 @@ pub fn preprocess(rgb: &[u8]) -> Vec<u32> {
     active
 }
 
+/// [`preprocess`] from a screen of palette indices, given the red of each palette entry seen so
+/// far. Returns `false`, leaving `active` unspecified, if a kept pixel has a colour `reds` does
+/// not know yet; the caller then preprocesses the RGB screen and learns its colours.
+pub(crate) fn preprocess_indexed(
+    indices: &[u8],
+    reds: &[Option<u8>; 256],
+    active: &mut Vec<u32>,
+) -> bool {
+    const WIDTH: usize = crate::SCREEN_WIDTH;
+    active.clear();
+    for row in 0..PREPROCESSED_SIDE {
+        let screen_row = &indices[(CROP_TOP + 2 * row) * WIDTH..];
+        for col in 0..PREPROCESSED_SIDE {
+            match reds[screen_row[2 * col] as usize] {
+                Some(red) if red != 0 && !BACKGROUND_REDS.contains(&red) => {
+                    active.push((row * PREPROCESSED_SIDE + col) as u32)
+                }
+                Some(_) => {}
+                None => return false,
+            }
+        }
+    }
+    true
+}
+
 /// [`preprocess`] into a reused buffer.
 pub(crate) fn preprocess_into(rgb: &[u8], active: &mut Vec<u32>) {
     const WIDTH: usize = crate::SCREEN_WIDTH;

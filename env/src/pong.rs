@@ -1,7 +1,7 @@
 //! ALE Pong with the defaults of Gymnasium's `ALE/Pong-v5`.
 
 use crate::emulator::{Emulator, EmulatorSettings};
-use crate::observation::preprocess_into;
+use crate::observation::{preprocess_indexed, preprocess_into};
 use crate::{EnvError, Environment, Info, Observation, Step, INPUT_SIZE};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -143,6 +143,10 @@ pub struct Pong {
     /// The action the emulator played on the last frame (what a sticky frame repeats).
     previous_action: i32,
     screen: Vec<u8>,
+    /// The screen as palette indices, and the red of each palette entry met so far: most steps
+    /// are preprocessed from the indices, without converting the screen to RGB.
+    indices: Vec<u8>,
+    reds: [Option<u8>; 256],
     /// The last preprocessed frame, for difference observations (`None` right after a reset).
     previous_frame: Option<Vec<u32>>,
     info: Info,
@@ -160,6 +164,8 @@ impl Pong {
             config,
             emulator,
             screen: vec![0; SCREEN_HEIGHT * SCREEN_WIDTH * 3],
+            indices: vec![0; SCREEN_HEIGHT * SCREEN_WIDTH],
+            reds: [None; 256],
             previous_frame: None,
             info: Info::default(),
             over: true,
@@ -178,9 +184,21 @@ impl Pong {
     }
 
     fn observe(&mut self) -> Observation {
-        self.emulator.screen_rgb(&mut self.screen);
         let mut active = Vec::with_capacity(64);
-        preprocess_into(&self.screen, &mut active);
+        let indexed = !self.config.keep_frame && {
+            self.emulator.screen_indices(&mut self.indices);
+            preprocess_indexed(&self.indices, &self.reds, &mut active)
+        };
+        if !indexed {
+            self.emulator.screen_rgb(&mut self.screen);
+            preprocess_into(&self.screen, &mut active);
+            if !self.config.keep_frame {
+                // Learn this screen's colours (indices were read just above).
+                for (&i, rgb) in self.indices.iter().zip(self.screen.chunks_exact(3)) {
+                    self.reds[i as usize] = Some(rgb[0]);
+                }
+            }
+        }
         let observation = match self.config.observation {
             ObservationKind::Frame => Observation::from_sorted_active(active, INPUT_SIZE),
             ObservationKind::Difference => {

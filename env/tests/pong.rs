@@ -279,3 +279,27 @@ fn difference_observations_are_the_change_between_frames() {
         "the ball and paddles move in most steps ({moving})"
     );
 }
+
+#[test]
+fn observations_are_the_same_whether_or_not_the_rgb_frame_is_kept() {
+    // Without the frame, the screen is preprocessed from ALE's palette indices.
+    let config = PongConfig {
+        max_steps: Some(600),
+        ..PongConfig::default()
+    };
+    let mut plain = Pong::new(config.clone()).unwrap();
+    let mut with_frames = Pong::new(PongConfig {
+        keep_frame: true,
+        ..config
+    })
+    .unwrap();
+    let a = play(&mut plain, Some(8), scrambled);
+    let b = play(&mut with_frames, Some(8), scrambled);
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x.observation.active(), y.observation.active());
+        assert_eq!(
+            pong_env::preprocess(y.observation.frame().unwrap()),
+            x.observation.active()
+        );
+    }
+}
