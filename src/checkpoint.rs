@@ -146,9 +146,19 @@ fn load<B: AutodiffBackend>(
     device: &B::Device,
 ) -> Result<Counters> {
     let counters_path = dir.join("counters.json");
+    // Checkpoints of earlier versions hold the bare counters, without checksums.
     let manifest: Manifest = std::fs::read_to_string(&counters_path)
         .map_err(anyhow::Error::from)
-        .and_then(|s| Ok(serde_json::from_str(&s)?))
+        .and_then(|s| {
+            serde_json::from_str(&s).or_else(|e| {
+                serde_json::from_str::<Counters>(&s)
+                    .map(|counters| Manifest {
+                        counters,
+                        checksums: Vec::new(),
+                    })
+                    .map_err(|_| e.into())
+            })
+        })
         .with_context(|| format!("{} is unreadable", counters_path.display()))?;
     for (file, expected) in &manifest.checksums {
         let path = dir.join(file);
