@@ -297,10 +297,10 @@ pub fn print(report: &BenchReport) {
         "backend {}, {} cores, ~{} s per figure",
         report.backend, report.cores, report.seconds_per_figure
     );
-    println!("{:<46} {:>14} {:>10}", "what", "value", "x emulator");
+    println!("{:<58} {:>10} {:>10}", "what", "value", "x emulator");
     let row = |what: &str, value: String, ratio: Option<f64>| {
         let ratio = ratio.map_or(String::new(), |r| format!("{r:.2}"));
-        println!("{what:<46} {value:>14} {ratio:>10}");
+        println!("{what:<58} {value:>10} {ratio:>10}");
     };
     row(
         "raw emulator (ALE act loop), frames/s",

@@ -198,13 +198,25 @@ pub fn loss_gradient(
     trajectory: &Trajectory,
     advantages: &[f32],
 ) -> (f32, PolicyGradient) {
+    let mut gradient = PolicyGradient::zeros_like(policy);
+    let loss = add_loss_gradient(policy, trajectory, advantages, &mut gradient);
+    (loss, gradient)
+}
+
+/// [`loss_gradient`] added into `gradient` (the gradients of a sum of losses add up), without
+/// allocating; returns the loss.
+pub fn add_loss_gradient(
+    policy: &PolicySnapshot,
+    trajectory: &Trajectory,
+    advantages: &[f32],
+    gradient: &mut PolicyGradient,
+) -> f32 {
     let (h, a) = (policy.hidden_size(), policy.num_actions());
     assert_eq!(
         trajectory.hidden.len(),
         trajectory.len() * h,
         "activations were not kept"
     );
-    let mut gradient = PolicyGradient::zeros_like(policy);
     let mut loss = 0.0;
     let steps = trajectory
         .observations
@@ -213,10 +225,9 @@ pub fn loss_gradient(
         .zip(trajectory.probabilities.chunks_exact(a))
         .zip(trajectory.actions.iter().zip(advantages));
     for (((s, hidden), probabilities), (&action, &advantage)) in steps {
-        loss +=
-            policy.accumulate_gradient(&mut gradient, s, hidden, probabilities, action, advantage);
+        loss += policy.accumulate_gradient(gradient, s, hidden, probabilities, action, advantage);
     }
-    (loss, gradient)
+    loss
 }
 
 /// Steps per forward/backward pass of the update. The loss is a sum over steps, so the
@@ -313,12 +324,16 @@ impl<B: AutodiffBackend> AgentOptimizer<B> {
 
 /// The policy being trained, its optimizer, and a copy of its weights for sampling.
 pub struct Agent<B: AutodiffBackend> {
-    policy: Policy<B>,
+    /// Always `Some` but during an optimizer step, which takes the policy by value so that the
+    /// backend may update parameters it solely owns in place.
+    policy: Option<Policy<B>>,
     optimizer: AgentOptimizer<B>,
     kind: OptimizerKind,
     /// Always the weights of `policy`: refreshed after every change; shared with the sampling
     /// threads.
     snapshot: Arc<PolicySnapshot>,
+    /// The update's gradient, reused so that no update allocates or faults in 5 MB.
+    gradient: PolicyGradient,
     learning_rate: f64,
     max_grad_norm: Option<f64>,
 }
@@ -335,9 +350,11 @@ impl<B: AutodiffBackend> Agent<B> {
         kind: OptimizerKind,
         max_grad_norm: Option<f64>,
     ) -> Self {
+        let snapshot = policy.snapshot();
         Self {
-            snapshot: Arc::new(policy.snapshot()),
-            policy,
+            gradient: PolicyGradient::zeros_like(&snapshot),
+            snapshot: Arc::new(snapshot),
+            policy: Some(policy),
             optimizer: AgentOptimizer::new(kind),
             kind,
             learning_rate,
@@ -346,7 +363,9 @@ impl<B: AutodiffBackend> Agent<B> {
     }
 
     pub fn policy(&self) -> &Policy<B> {
-        &self.policy
+        self.policy
+            .as_ref()
+            .expect("the policy is back after each step")
     }
 
     /// The current weights, for sampling actions.
@@ -374,7 +393,7 @@ impl<B: AutodiffBackend> Agent<B> {
         let blank = std::mem::replace(&mut self.optimizer, AgentOptimizer::new(self.kind));
         self.optimizer = blank.with_state_bytes(optimizer_state, device)?;
         self.snapshot = Arc::new(policy.snapshot());
-        self.policy = policy;
+        self.policy = Some(policy);
         Ok(())
     }
 
@@ -392,19 +411,28 @@ impl<B: AutodiffBackend> Agent<B> {
     /// advantages; returns each trajectory's loss. A loss, gradient or resulting parameter that
     /// is not a finite number is an error: the step is not taken, or the agent must be dropped.
     pub fn update_batch(&mut self, batch: &[(&Trajectory, &[f32])]) -> Result<Vec<f32>, NotFinite> {
-        let mut losses = Vec::with_capacity(batch.len());
-        let mut total: Option<PolicyGradient> = None;
-        for (trajectory, advantages) in batch {
-            let (loss, gradient) = loss_gradient(&self.snapshot, trajectory, advantages);
-            losses.push(loss);
-            match &mut total {
-                Some(t) => t.add(&gradient),
-                None => total = Some(gradient),
-            }
+        if batch.is_empty() {
+            return Ok(Vec::new());
         }
-        let Some(mut gradient) = total else {
-            return Ok(losses);
-        };
+        let mut gradient = std::mem::take(&mut self.gradient);
+        gradient.clear();
+        let losses: Vec<f32> = batch
+            .iter()
+            .map(|(trajectory, advantages)| {
+                add_loss_gradient(&self.snapshot, trajectory, advantages, &mut gradient)
+            })
+            .collect();
+        let result = self.step_along(&mut gradient, &losses);
+        self.gradient = gradient;
+        result.map(|()| losses)
+    }
+
+    /// Checks and clips `gradient`, then takes the step.
+    fn step_along(
+        &mut self,
+        gradient: &mut PolicyGradient,
+        losses: &[f32],
+    ) -> Result<(), NotFinite> {
         let norm = gradient.norm();
         if losses.iter().any(|l| !l.is_finite()) || !norm.is_finite() {
             return Err(NotFinite::Gradient {
@@ -416,20 +444,23 @@ impl<B: AutodiffBackend> Agent<B> {
                 gradient.scale((max / norm) as f32);
             }
         }
-        self.apply(&gradient);
+        self.apply(gradient);
         if !self.snapshot.is_finite() {
             return Err(NotFinite::Parameters);
         }
-        Ok(losses)
+        Ok(())
     }
 
     /// One optimizer step along `gradient`.
     pub fn apply(&mut self, gradient: &PolicyGradient) {
-        let params = gradient.to_params(&self.policy);
-        self.policy = self
-            .optimizer
-            .step(self.learning_rate, self.policy.clone(), params);
-        self.snapshot = Arc::new(self.policy.snapshot());
+        let policy = self
+            .policy
+            .take()
+            .expect("the policy is back after each step");
+        let params = gradient.to_params(&policy);
+        let policy = self.optimizer.step(self.learning_rate, policy, params);
+        self.snapshot = Arc::new(policy.snapshot());
+        self.policy = Some(policy);
     }
 
     /// The loss of `trajectory` and its gradient through Burn's autodiff, chunk by chunk: the
@@ -444,21 +475,21 @@ impl<B: AutodiffBackend> Agent<B> {
         for start in (0..trajectory.len()).step_by(UPDATE_CHUNK) {
             let end = (start + UPDATE_CHUNK).min(trajectory.len());
             let chunk_loss = policy_loss(
-                &self.policy,
+                self.policy(),
                 &trajectory.observations[start..end],
                 &trajectory.actions[start..end],
                 &advantages[start..end],
             );
             loss += chunk_loss.clone().into_scalar().elem::<f32>();
-            let grads = GradientsParams::from_grads(chunk_loss.backward(), &self.policy);
-            accumulated.accumulate(&self.policy, grads);
+            let grads = GradientsParams::from_grads(chunk_loss.backward(), self.policy());
+            accumulated.accumulate(self.policy(), grads);
         }
         (loss, accumulated.grads())
     }
 
     /// The current policy without autodiff, for evaluation and saving.
     pub fn inference_policy(&self) -> Policy<B::InnerBackend> {
-        self.policy.valid()
+        self.policy().valid()
     }
 }
 

@@ -13,9 +13,9 @@ use serde::{Deserialize, Serialize};
 use crate::backend::{self, Compute};
 use crate::config::TrainingConfig;
 use crate::eval::{evaluate, Evaluation};
-use crate::metrics::{read_metrics, EpisodeRecord};
+use crate::metrics::{read_metrics, read_rows, EpisodeRecord, EvaluationRecord};
 use crate::reinforce::ActionChoice;
-use crate::train::{CONFIG_FILE, METRICS_FILE, MODEL_STEM};
+use crate::train::{CONFIG_FILE, EVALUATIONS_FILE, METRICS_FILE, MODEL_STEM};
 use model::PolicyConfig;
 
 /// Mean, sample variance (dividing by n - 1, as the paper), standard deviation and standard
@@ -93,6 +93,8 @@ struct AgentRun {
     name: String,
     dir: PathBuf,
     metrics: Vec<EpisodeRecord>,
+    /// Evaluations made during training (empty if the run made none).
+    evaluations: Vec<EvaluationRecord>,
 }
 
 /// The paper's Table I: (agent, loss mean, variance, std, SEM, reward mean, variance, std, SEM).
@@ -177,7 +179,18 @@ fn find_runs(target: &str) -> Result<(PathBuf, Vec<AgentRun>)> {
         let name = dir
             .file_name()
             .map_or("run".into(), |n| n.to_string_lossy().into_owned());
-        runs.push(AgentRun { name, dir, metrics });
+        let evaluations_path = dir.join(EVALUATIONS_FILE);
+        let evaluations = if evaluations_path.is_file() {
+            read_rows(&evaluations_path)?
+        } else {
+            Vec::new()
+        };
+        runs.push(AgentRun {
+            name,
+            dir,
+            metrics,
+            evaluations,
+        });
     }
     Ok((root, runs))
 }
@@ -202,6 +215,7 @@ fn register_font() -> Result<()> {
 fn draw_curves<DB: DrawingBackend>(
     backend: DB,
     title: &str,
+    x_label: &str,
     y_label: &str,
     series: &[(String, Vec<(f64, f64)>)],
 ) -> Result<()>
@@ -230,8 +244,14 @@ where
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     chart
         .configure_mesh()
-        .x_desc("episode")
-        .x_label_formatter(&|x| format!("{x:.0}"))
+        .x_desc(x_label)
+        .x_label_formatter(&|x| {
+            if x_max < 10.0 {
+                format!("{x:.1}")
+            } else {
+                format!("{x:.0}")
+            }
+        })
         .y_desc(y_label)
         .label_style(("sans-serif", 16))
         .axis_desc_style(("sans-serif", 18))
@@ -266,13 +286,14 @@ where
 fn plot(
     stem: &Path,
     title: &str,
-    y_label: &str,
+    (x_label, y_label): (&str, &str),
     series: &[(String, Vec<(f64, f64)>)],
 ) -> Result<()> {
     let png = stem.with_extension("png");
     draw_curves(
         BitMapBackend::new(&png, (WIDTH, HEIGHT)),
         title,
+        x_label,
         y_label,
         series,
     )
@@ -281,6 +302,7 @@ fn plot(
     draw_curves(
         SVGBackend::new(&svg, (WIDTH, HEIGHT)),
         title,
+        x_label,
         y_label,
         series,
     )
@@ -398,6 +420,83 @@ fn win_rate(
     Ok(saved)
 }
 
+/// Training times at which the progress table looks at every run: those up to the longest run.
+fn progress_minutes(longest_s: f64) -> Vec<f64> {
+    let marks = [
+        5.0, 10.0, 15.0, 20.0, 30.0, 45.0, 60.0, 90.0, 120.0, 180.0, 240.0,
+    ];
+    let mut minutes: Vec<f64> = marks
+        .into_iter()
+        .take_while(|&m| m * 60.0 <= longest_s)
+        .collect();
+    let mut hour = 360.0;
+    while hour * 60.0 <= longest_s {
+        minutes.push(hour);
+        hour += 120.0;
+    }
+    minutes
+}
+
+/// How far each run had got after the same training times: episodes, frames, the mean total
+/// reward of the last 100 episodes before then, and the latest evaluation before then.
+fn write_progress_table(md: &mut String, runs: &[AgentRun]) -> Result<()> {
+    let longest = runs
+        .iter()
+        .filter_map(|r| r.metrics.last())
+        .map(|m| m.wall_clock_s)
+        .fold(0.0, f64::max);
+    let minutes = progress_minutes(longest);
+    if minutes.is_empty() {
+        return Ok(());
+    }
+    writeln!(md, "## Progress against training time\n")?;
+    writeln!(
+        md,
+        "Each run as it stood after the same training time: episodes and emulator frames so \
+         far, the mean total reward of the last 100 episodes, and the win rate of the latest \
+         evaluation during training (sampled actions; games in brackets).\n"
+    )?;
+    writeln!(
+        md,
+        "| time | agent | episodes | frames | total reward (last 100) | win rate (latest eval) |"
+    )?;
+    writeln!(md, "|---|---|---|---|---|---|")?;
+    for &m in &minutes {
+        let t = m * 60.0;
+        for run in runs {
+            let done = run.metrics.partition_point(|r| r.wall_clock_s <= t);
+            let stopped =
+                done == run.metrics.len() && run.metrics[done - 1].wall_clock_s < t - 60.0;
+            if done == 0 || stopped {
+                // Not started yet, or stopped more than a minute before this time.
+                writeln!(md, "| {} | {} | - | - | - | - |", hours(t), run.name)?;
+                continue;
+            }
+            let last = &run.metrics[done - 1];
+            let window = &run.metrics[done.saturating_sub(100)..done];
+            let reward =
+                window.iter().map(|r| r.total_reward as f64).sum::<f64>() / window.len() as f64;
+            let eval = run
+                .evaluations
+                .iter()
+                .rfind(|e| e.actions == "sampled" && e.wall_clock_s <= t)
+                .map_or("-".to_string(), |e| {
+                    format!("{:.0}% ({})", 100.0 * e.win_rate, e.games)
+                });
+            writeln!(
+                md,
+                "| {} | {} | {} | {:.1} M | {reward:.2} | {eval} |",
+                hours(t),
+                run.name,
+                last.episode,
+                last.total_frames as f64 / 1e6,
+            )?;
+        }
+    }
+    writeln!(md)?;
+    Ok(())
+}
+
 fn hours(seconds: f64) -> String {
     let minutes = (seconds / 60.0).round() as u64;
     format!("{} h {:02} min", minutes / 60, minutes % 60)
@@ -465,45 +564,118 @@ pub fn write_report(target: &str, options: &ReportOptions) -> Result<PathBuf> {
         serde_json::to_string_pretty(&table)?,
     )?;
 
-    // Figures 2, 4, 5: the smoothed curves.
+    // Figures 2, 4, 5: the smoothed curves, against episodes as in the paper, and against
+    // wall-clock time and emulator frames, the axes on which configurations compare fairly.
     let names: Vec<&str> = runs.iter().map(|r| r.name.as_str()).collect();
-    let curve = |f: fn(&EpisodeRecord) -> f64| -> Vec<(String, Vec<(f64, f64)>)> {
+    let curve = |x: fn(&EpisodeRecord) -> f64,
+                 y: fn(&EpisodeRecord) -> f64|
+     -> Vec<(String, Vec<(f64, f64)>)> {
         runs.iter()
             .map(|r| {
-                let values: Vec<f64> = r.metrics.iter().map(f).collect();
+                let values: Vec<f64> = r.metrics.iter().map(y).collect();
                 let points = smooth(&values, 100)
                     .into_iter()
                     .zip(&r.metrics)
-                    .map(|(v, m)| (m.episode as f64, v))
+                    .map(|(v, m)| (x(m), v))
                     .collect();
                 (r.name.clone(), points)
             })
             .collect()
     };
     let agents = names.join(", ");
+    let reward = |m: &EpisodeRecord| m.total_reward as f64;
+    let reward_title = format!("Total reward per episode, smoothed over 100 episodes ({agents})");
+    const REWARD_AXIS: &str = "total reward (agent points - computer points)";
     plot(
         &out.join("total_reward"),
-        &format!("Total reward per episode, smoothed over 100 episodes ({agents})"),
-        "total reward (agent points - computer points)",
-        &curve(|m| m.total_reward as f64),
+        &reward_title,
+        ("episode", REWARD_AXIS),
+        &curve(|m| m.episode as f64, reward),
+    )?;
+    plot(
+        &out.join("total_reward_by_time"),
+        &reward_title,
+        ("training time (minutes)", REWARD_AXIS),
+        &curve(|m| m.wall_clock_s / 60.0, reward),
+    )?;
+    plot(
+        &out.join("total_reward_by_frames"),
+        &reward_title,
+        ("emulator frames (millions)", REWARD_AXIS),
+        &curve(|m| m.total_frames as f64 / 1e6, reward),
     )?;
     plot(
         &out.join("loss"),
         &format!("Loss per episode, smoothed over 100 episodes ({agents})"),
-        "loss",
-        &curve(|m| m.loss as f64),
+        ("episode", "loss"),
+        &curve(|m| m.episode as f64, |m| m.loss as f64),
     )?;
     writeln!(md, "\n## Learning curves\n")?;
     writeln!(
         md,
         "Total reward per episode (the paper's Figures 2 and 5) and the loss (its Figure 4), each \
-         smoothed over 100 episodes.\n"
+         smoothed over 100 episodes. The reward is also drawn against training time and emulator \
+         frames, on which agents whose episodes differ in length compare fairly.\n"
     )?;
-    writeln!(
-        md,
-        "![total reward](total_reward.png) ([SVG](total_reward.svg))\n"
-    )?;
-    writeln!(md, "![loss](loss.png) ([SVG](loss.svg))\n")?;
+    for (file, what) in [
+        ("total_reward", "total reward"),
+        ("total_reward_by_time", "total reward against training time"),
+        (
+            "total_reward_by_frames",
+            "total reward against emulator frames",
+        ),
+        ("loss", "loss"),
+    ] {
+        writeln!(md, "![{what}]({file}.png) ([SVG]({file}.svg))\n")?;
+    }
+    if runs.iter().any(|r| !r.evaluations.is_empty()) {
+        let series = |x: fn(&EvaluationRecord) -> f64| -> Vec<(String, Vec<(f64, f64)>)> {
+            let mut series = Vec::new();
+            for run in &runs {
+                for actions in ["sampled", "greedy"] {
+                    let points: Vec<(f64, f64)> = run
+                        .evaluations
+                        .iter()
+                        .filter(|e| e.actions == actions)
+                        .map(|e| (x(e), 100.0 * e.win_rate))
+                        .collect();
+                    if !points.is_empty() {
+                        series.push((format!("{} ({actions})", run.name), points));
+                    }
+                }
+            }
+            series
+        };
+        let title = format!("Win rate of the evaluations during training ({agents})");
+        plot(
+            &out.join("win_rate_by_time"),
+            &title,
+            ("training time (minutes)", "games won (%)"),
+            &series(|e| e.wall_clock_s / 60.0),
+        )?;
+        plot(
+            &out.join("win_rate_by_frames"),
+            &title,
+            ("emulator frames (millions)", "games won (%)"),
+            &series(|e| e.total_frames as f64 / 1e6),
+        )?;
+        writeln!(md, "## Win rate during training\n")?;
+        writeln!(
+            md,
+            "The evaluations made while training (`eval_every`), each of a few whole games with \
+             actions sampled from the policy (as the paper evaluates) and with the most likely \
+             action (greedy).\n"
+        )?;
+        writeln!(
+            md,
+            "![win rate against training time](win_rate_by_time.png) ([SVG](win_rate_by_time.svg))\n"
+        )?;
+        writeln!(
+            md,
+            "![win rate against emulator frames](win_rate_by_frames.png) ([SVG](win_rate_by_frames.svg))\n"
+        )?;
+    }
+    write_progress_table(&mut md, &runs)?;
 
     // Figure 3 and the win rates need the models.
     writeln!(md, "## First-layer weights (Figure 3)\n")?;

@@ -102,6 +102,85 @@ fn the_report_has_hand_computed_statistics_and_images_of_the_right_sizes() {
     );
 }
 
+/// A run of `episodes` episodes, one every `seconds_each` of training, episode i scoring i and
+/// ending at 100,000 i frames; and its evaluations (seconds, "sampled"/"greedy", win rate).
+fn write_timed_run(dir: &Path, episodes: u64, seconds_each: f64, evaluations: &[(f64, &str, f64)]) {
+    std::fs::create_dir_all(dir).unwrap();
+    let mut metrics = String::from("episode,steps,episode_frames,total_frames,total_reward,mean_reward_per_step,loss,agent_points,computer_points,wall_clock_s\n");
+    for i in 1..=episodes {
+        metrics += &format!(
+            "{i},100,400,{},{i}.0,0.1,1.0,21,0,{}\n",
+            100_000 * i,
+            seconds_each * i as f64
+        );
+    }
+    std::fs::write(dir.join("metrics.csv"), metrics).unwrap();
+    let mut evals = String::from("episode,total_frames,wall_clock_s,actions,games,wins,losses,win_rate,mean_points_for,mean_points_against\n");
+    for (t, actions, rate) in evaluations {
+        let wins = (rate * 10.0).round();
+        evals += &format!(
+            "1,1,{t},{actions},10,{wins},{},{rate},20.0,19.0\n",
+            10.0 - wins
+        );
+    }
+    std::fs::write(dir.join("evaluations.csv"), evals).unwrap();
+}
+
+#[test]
+fn the_progress_table_reads_every_run_at_the_same_training_times() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("cmp");
+    write_timed_run(
+        &root.join("slow"),
+        200,
+        3.5,
+        &[
+            (250.0, "sampled", 0.2),
+            (250.0, "greedy", 0.5),
+            (550.0, "sampled", 0.6),
+        ],
+    );
+    write_timed_run(&root.join("quick"), 50, 2.0, &[]);
+    let options = ReportOptions {
+        games: 2,
+        seed: 0,
+        threads: 1,
+        fresh_eval: false,
+    };
+    let out = write_report(root.to_str().unwrap(), &options).unwrap();
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    // After 300 s: episodes 1-85 (3.5 s each), mean of 1..85 = 43, frames 8.5 M, the 250 s
+    // evaluation. After 600 s: episodes 1-171, the last 100 are 72..171 (mean 121.5).
+    assert!(
+        md.contains("| 0 h 05 min | slow | 85 | 8.5 M | 43.00 | 20% (10) |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| 0 h 10 min | slow | 171 | 17.1 M | 121.50 | 60% (10) |"),
+        "{md}"
+    );
+    // `quick` stopped at 100 s: nothing to read at 5 or 10 minutes.
+    assert!(
+        md.contains("| 0 h 05 min | quick | - | - | - | - |"),
+        "{md}"
+    );
+    assert!(!md.contains("0 h 15 min"), "{md}");
+    for curve in [
+        "total_reward_by_time",
+        "total_reward_by_frames",
+        "win_rate_by_time",
+        "win_rate_by_frames",
+    ] {
+        assert_eq!(png_size(&out.join(format!("{curve}.png"))), (1000, 600));
+        assert!(
+            md.contains(&format!("({curve}.png)")),
+            "{curve} is not linked"
+        );
+    }
+    let svg = std::fs::read_to_string(out.join("win_rate_by_time.svg")).unwrap();
+    assert!(svg.contains("slow (sampled)") && svg.contains("slow (greedy)"));
+}
+
 #[test]
 fn record_writes_a_gif_that_decodes_at_the_scaled_size() {
     let dir = tempfile::tempdir().unwrap();

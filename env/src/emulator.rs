@@ -95,14 +95,23 @@ impl Emulator {
         unsafe { ale_sys::reset_game(self.ptr) }
     }
 
+    /// The emulator's state (machine, cartridge and frame counters), to return to later.
+    pub fn clone_state(&mut self) -> EmulatorState {
+        // SAFETY: valid pointer; ALE allocates the state, which EmulatorState frees.
+        EmulatorState {
+            ptr: unsafe { ale_sys::cloneState(self.ptr) },
+        }
+    }
+
+    /// Returns the emulator to `state`, frame counters included.
+    pub fn restore_state(&mut self, state: &EmulatorState) {
+        // SAFETY: both pointers are valid; ALE only reads the state.
+        unsafe { ale_sys::restoreState(self.ptr, state.ptr) }
+    }
+
     pub fn episode_frame_number(&mut self) -> u64 {
         // SAFETY: valid pointer.
         unsafe { ale_sys::getEpisodeFrameNumber(self.ptr) as u64 }
-    }
-
-    pub fn frame_number(&mut self) -> u64 {
-        // SAFETY: valid pointer.
-        unsafe { ale_sys::getFrameNumber(self.ptr) as u64 }
     }
 
     /// Writes the screen as palette indices into `indices` (at least 210 x 160 bytes): a plain
@@ -118,6 +127,18 @@ impl Emulator {
         assert!(rgb.len() >= crate::SCREEN_HEIGHT * crate::SCREEN_WIDTH * 3);
         // SAFETY: valid pointer; the buffer holds a whole screen, checked above.
         unsafe { ale_sys::getScreenRGB(self.ptr, rgb.as_mut_ptr()) }
+    }
+}
+
+/// A saved emulator state, owned (freed on drop).
+pub(crate) struct EmulatorState {
+    ptr: *mut ale_sys::ALEState,
+}
+
+impl Drop for EmulatorState {
+    fn drop(&mut self) {
+        // SAFETY: the pointer came from cloneState and is freed exactly once.
+        unsafe { ale_sys::deleteState(self.ptr) }
     }
 }
 

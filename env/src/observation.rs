@@ -118,25 +118,49 @@ pub fn preprocess(rgb: &[u8]) -> Vec<u32> {
     active
 }
 
-/// [`preprocess`] from a screen of palette indices, given the red of each palette entry seen so
-/// far. Returns `false`, leaving `active` unspecified, if a kept pixel has a colour `reds` does
-/// not know yet; the caller then preprocesses the RGB screen and learns its colours.
+/// Whether a pixel of this red is on after preprocessing.
+fn red_is_on(red: u8) -> bool {
+    red != 0 && !BACKGROUND_REDS.contains(&red)
+}
+
+/// What preprocessing makes of a palette entry, as far as it has been seen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub(crate) enum Pixel {
+    #[default]
+    Unknown,
+    Off,
+    On,
+}
+
+impl Pixel {
+    /// The preprocessed value of a pixel of this red.
+    pub(crate) fn of_red(red: u8) -> Self {
+        if red_is_on(red) {
+            Pixel::On
+        } else {
+            Pixel::Off
+        }
+    }
+}
+
+/// [`preprocess`] from a screen of palette indices, given what each palette entry seen so far
+/// becomes. Returns `false`, leaving `active` unspecified, if a kept pixel has a colour
+/// `palette` does not know yet; the caller then preprocesses the RGB screen and learns its
+/// colours.
 pub(crate) fn preprocess_indexed(
     indices: &[u8],
-    reds: &[Option<u8>; 256],
+    palette: &[Pixel; 256],
     active: &mut Vec<u32>,
 ) -> bool {
     const WIDTH: usize = crate::SCREEN_WIDTH;
     active.clear();
     for row in 0..PREPROCESSED_SIDE {
-        let screen_row = &indices[(CROP_TOP + 2 * row) * WIDTH..];
-        for col in 0..PREPROCESSED_SIDE {
-            match reds[screen_row[2 * col] as usize] {
-                Some(red) if red != 0 && !BACKGROUND_REDS.contains(&red) => {
-                    active.push((row * PREPROCESSED_SIDE + col) as u32)
-                }
-                Some(_) => {}
-                None => return false,
+        let screen_row = &indices[(CROP_TOP + 2 * row) * WIDTH..][..WIDTH];
+        for (col, pair) in screen_row.chunks_exact(2).enumerate() {
+            match palette[pair[0] as usize] {
+                Pixel::Off => {}
+                Pixel::On => active.push((row * PREPROCESSED_SIDE + col) as u32),
+                Pixel::Unknown => return false,
             }
         }
     }
@@ -154,8 +178,7 @@ pub(crate) fn preprocess_into(rgb: &[u8], active: &mut Vec<u32>) {
     for row in 0..PREPROCESSED_SIDE {
         let screen_row = CROP_TOP + 2 * row;
         for col in 0..PREPROCESSED_SIDE {
-            let red = rgb[(screen_row * WIDTH + 2 * col) * 3];
-            if red != 0 && !BACKGROUND_REDS.contains(&red) {
+            if red_is_on(rgb[(screen_row * WIDTH + 2 * col) * 3]) {
                 active.push((row * PREPROCESSED_SIDE + col) as u32);
             }
         }

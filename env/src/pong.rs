@@ -1,7 +1,7 @@
 //! ALE Pong with the defaults of Gymnasium's `ALE/Pong-v5`.
 
-use crate::emulator::{Emulator, EmulatorSettings};
-use crate::observation::{preprocess_indexed, preprocess_into};
+use crate::emulator::{Emulator, EmulatorSettings, EmulatorState};
+use crate::observation::{preprocess_indexed, preprocess_into, Pixel};
 use crate::{EnvError, Environment, Info, Observation, Step, INPUT_SIZE};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -135,6 +135,13 @@ impl PongConfig {
 }
 
 /// Atari Pong; the agent plays the right paddle.
+struct Start {
+    state: EmulatorState,
+    observation: Observation,
+    /// The preprocessed screen, for the first difference.
+    frame: Option<Vec<u32>>,
+}
+
 pub struct Pong {
     config: PongConfig,
     emulator: Emulator,
@@ -146,9 +153,17 @@ pub struct Pong {
     /// The screen as palette indices, and the red of each palette entry met so far: most steps
     /// are preprocessed from the indices, without converting the screen to RGB.
     indices: Vec<u8>,
-    reds: [Option<u8>; 256],
+    /// What each palette index preprocesses to, learnt from the RGB screens seen.
+    palette: [Pixel; 256],
     /// The last preprocessed frame, for difference observations (`None` right after a reset).
     previous_frame: Option<Vec<u32>>,
+    /// The state right after ALE's first reset, with the observation it gave. ALE's reset
+    /// emulates about 70 frames and resets the whole machine (several ms); returning to this
+    /// state takes microseconds and starts the same game (tested against ALE's reset). The
+    /// saved state holds no screen, hence the saved observation.
+    start: Option<Start>,
+    /// Frames of the episodes before the current one (restoring rewinds ALE's own counters).
+    frames_before_episode: u64,
     info: Info,
     over: bool,
 }
@@ -158,20 +173,20 @@ impl Pong {
     pub fn new(config: PongConfig) -> Result<Self, EnvError> {
         config.validate()?;
         let emulator = Emulator::pong(&config.emulator_settings())?;
-        let mut pong = Self {
+        Ok(Self {
             rng: ChaCha8Rng::seed_from_u64(config.seed),
             previous_action: NOOP,
             config,
             emulator,
             screen: vec![0; SCREEN_HEIGHT * SCREEN_WIDTH * 3],
             indices: vec![0; SCREEN_HEIGHT * SCREEN_WIDTH],
-            reds: [None; 256],
+            palette: [Pixel::Unknown; 256],
             previous_frame: None,
+            start: None,
+            frames_before_episode: 0,
             info: Info::default(),
             over: true,
-        };
-        pong.info.total_frames = pong.emulator.frame_number();
-        Ok(pong)
+        })
     }
 
     pub fn config(&self) -> &PongConfig {
@@ -187,7 +202,7 @@ impl Pong {
         let mut active = Vec::with_capacity(64);
         let indexed = !self.config.keep_frame && {
             self.emulator.screen_indices(&mut self.indices);
-            preprocess_indexed(&self.indices, &self.reds, &mut active)
+            preprocess_indexed(&self.indices, &self.palette, &mut active)
         };
         if !indexed {
             self.emulator.screen_rgb(&mut self.screen);
@@ -195,7 +210,7 @@ impl Pong {
             if !self.config.keep_frame {
                 // Learn this screen's colours (indices were read just above).
                 for (&i, rgb) in self.indices.iter().zip(self.screen.chunks_exact(3)) {
-                    self.reds[i as usize] = Some(rgb[0]);
+                    self.palette[i as usize] = Pixel::of_red(rgb[0]);
                 }
             }
         }
@@ -248,17 +263,35 @@ impl Environment for Pong {
         if let Some(seed) = seed {
             self.rng = ChaCha8Rng::seed_from_u64(seed);
         }
-        self.emulator.reset_game();
+        self.frames_before_episode = self.info.total_frames;
         // As ALE's reset does: the next sticky frame repeats nothing but a no-op.
         self.previous_action = NOOP;
-        self.previous_frame = None;
         self.over = false;
+        let observation = match &self.start {
+            Some(start) => {
+                self.emulator.restore_state(&start.state);
+                self.previous_frame = start.frame.clone();
+                start.observation.clone()
+            }
+            None => {
+                self.emulator.reset_game();
+                self.previous_frame = None;
+                let observation = self.observe();
+                self.start = Some(Start {
+                    state: self.emulator.clone_state(),
+                    observation: observation.clone(),
+                    frame: self.previous_frame.clone(),
+                });
+                observation
+            }
+        };
+        let episode_frames = self.emulator.episode_frame_number();
         self.info = Info {
-            total_frames: self.emulator.frame_number(),
-            episode_frames: self.emulator.episode_frame_number(),
+            total_frames: self.frames_before_episode + episode_frames,
+            episode_frames,
             ..Info::default()
         };
-        Ok((self.observe(), self.info))
+        Ok((observation, self.info))
     }
 
     fn step(&mut self, action: usize) -> Result<Step, EnvError> {
@@ -291,7 +324,7 @@ impl Environment for Pong {
         }
         self.info.episode_steps += 1;
         self.info.episode_frames = self.emulator.episode_frame_number();
-        self.info.total_frames = self.emulator.frame_number();
+        self.info.total_frames = self.frames_before_episode + self.info.episode_frames;
 
         let terminated = self.info.agent_points >= 21 || self.info.computer_points >= 21;
         let truncated = !terminated

@@ -1,6 +1,8 @@
 //! Pong through the `Environment` trait, on the real emulator.
 
-use pong_env::{ActionSet, EnvError, Environment, Observation, Pong, PongConfig, Step};
+use pong_env::{
+    ActionSet, EnvError, Environment, Info, Observation, ObservationKind, Pong, PongConfig, Step,
+};
 
 /// Plays one episode with actions from `policy(step index)`; returns the steps.
 fn play(
@@ -8,14 +10,23 @@ fn play(
     seed: Option<u64>,
     policy: impl Fn(usize) -> usize,
 ) -> Vec<Step> {
-    env.reset(seed).unwrap();
+    play_from_reset(env, seed, policy).1
+}
+
+/// [`play`], also returning the reset's observation and info.
+fn play_from_reset(
+    env: &mut impl Environment,
+    seed: Option<u64>,
+    policy: impl Fn(usize) -> usize,
+) -> ((Observation, Info), Vec<Step>) {
+    let start = env.reset(seed).unwrap();
     let mut steps = Vec::new();
     loop {
         let step = env.step(policy(steps.len())).unwrap();
         let done = step.done();
         steps.push(step);
         if done {
-            return steps;
+            return (start, steps);
         }
     }
 }
@@ -240,6 +251,59 @@ fn a_seeded_reset_replays_an_episode_whatever_came_before() {
     let again = play(&mut used, Some(21), scrambled);
     assert_eq!(observations(&expected), observations(&again));
     assert_eq!(rewards(&expected), rewards(&again));
+}
+
+#[test]
+fn later_resets_start_the_game_that_ales_reset_starts() {
+    // The first reset of an instance is ALE's own; later ones return to the state it left.
+    // Whole games with sticky actions, and a cut-off episode before (which leaves another
+    // screen behind): every observation, the reset's included, reward and counter must agree.
+    for observation in [ObservationKind::Frame, ObservationKind::Difference] {
+        for keep_frame in [false, true] {
+            let config = PongConfig {
+                observation,
+                keep_frame,
+                ..PongConfig::default()
+            };
+            let mut fresh = Pong::new(config.clone()).unwrap();
+            let (expected_start, expected) = play_from_reset(&mut fresh, Some(8), scrambled);
+            // Another instance plays 300 steps of another game, then starts over.
+            let mut used = Pong::new(config.clone()).unwrap();
+            used.reset(Some(2)).unwrap();
+            for t in 0..300 {
+                used.step(t % 2).unwrap();
+            }
+            let (start, again) = play_from_reset(&mut used, Some(8), scrambled);
+            assert_eq!(
+                start.0, expected_start.0,
+                "{observation:?}, keep_frame {keep_frame}"
+            );
+            assert_eq!(start.1.episode_frames, expected_start.1.episode_frames);
+            assert_eq!(observations(&expected), observations(&again));
+            assert_eq!(rewards(&expected), rewards(&again));
+            let frames = |steps: &[Step]| -> Vec<u64> {
+                steps.iter().map(|s| s.info.episode_frames).collect()
+            };
+            assert_eq!(frames(&expected), frames(&again));
+        }
+    }
+}
+
+#[test]
+fn total_frames_keep_counting_across_restored_resets() {
+    let mut pong = Pong::new(PongConfig {
+        max_steps: Some(200),
+        ..PongConfig::default()
+    })
+    .unwrap();
+    let first = play(&mut pong, Some(1), scrambled);
+    let second = play(&mut pong, Some(2), scrambled);
+    let (first, second) = (first.last().unwrap().info, second.last().unwrap().info);
+    assert_eq!(first.total_frames, first.episode_frames);
+    assert_eq!(
+        second.total_frames,
+        first.episode_frames + second.episode_frames
+    );
 }
 
 #[test]

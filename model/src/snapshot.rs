@@ -85,7 +85,7 @@ impl PolicySnapshot {
             &self.output_bias,
         ]
         .iter()
-        .all(|v| v.iter().all(|x| x.is_finite()))
+        .all(|v| all_finite(v))
     }
 
     /// The first-layer weights of hidden unit `neuron`, one per input (an 80 x 80 image for Pong).
@@ -194,8 +194,8 @@ impl PolicySnapshot {
 /// The most actions [`PolicySnapshot::accumulate_gradient`] supports (Pong's full set is 6).
 pub const MAX_ACTIONS: usize = 18;
 
-/// A gradient of the policy's parameters, laid out as in [`PolicySnapshot`].
-#[derive(Debug, Clone, PartialEq)]
+/// A gradient of the policy's parameters, laid out as in [`PolicySnapshot`] (empty by default).
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct PolicyGradient {
     hidden_weight: Vec<f32>,
     hidden_bias: Vec<f32>,
@@ -241,12 +241,30 @@ impl PolicyGradient {
             .copied()
     }
 
-    /// The L2 norm over every parameter.
+    /// Sets every value to zero, keeping the buffers.
+    pub fn clear(&mut self) {
+        for v in [
+            &mut self.hidden_weight,
+            &mut self.hidden_bias,
+            &mut self.output_weight,
+            &mut self.output_bias,
+        ] {
+            v.fill(0.0);
+        }
+    }
+
+    /// The L2 norm over every parameter (NaN or infinite if any value is).
     pub fn norm(&self) -> f64 {
-        self.values()
-            .map(|v| (v as f64) * (v as f64))
-            .sum::<f64>()
-            .sqrt()
+        [
+            &self.hidden_weight,
+            &self.hidden_bias,
+            &self.output_weight,
+            &self.output_bias,
+        ]
+        .iter()
+        .map(|v| sum_of_squares(v))
+        .sum::<f64>()
+        .sqrt()
     }
 
     /// Multiplies every value by `factor`.
@@ -292,6 +310,41 @@ impl PolicyGradient {
     }
 }
 
+/// Lanes of the reductions below: independent partial sums let the compiler use SIMD, where
+/// one running sum would serialise 1.28 M additions (about 1 ms per update).
+const LANES: usize = 16;
+
+/// Sum of squares, in `LANES` partial f32 sums over blocks, each block added in f64.
+fn sum_of_squares(values: &[f32]) -> f64 {
+    values
+        .chunks(LANES * 256)
+        .map(|block| {
+            let mut lanes = [0.0f32; LANES];
+            let mut chunks = block.chunks_exact(LANES);
+            for chunk in &mut chunks {
+                for (lane, &x) in lanes.iter_mut().zip(chunk) {
+                    *lane += x * x;
+                }
+            }
+            let rest: f32 = chunks.remainder().iter().map(|x| x * x).sum();
+            lanes.iter().map(|&l| l as f64).sum::<f64>() + rest as f64
+        })
+        .sum()
+}
+
+/// Whether every value is finite: `x * 0` is 0 for finite `x` and NaN for infinite or NaN
+/// `x`, so a sum of them is 0 exactly when all are finite, and it vectorises.
+fn all_finite(values: &[f32]) -> bool {
+    let mut lanes = [0.0f32; LANES];
+    let mut chunks = values.chunks_exact(LANES);
+    for chunk in &mut chunks {
+        for (lane, &x) in lanes.iter_mut().zip(chunk) {
+            *lane += x * 0.0;
+        }
+    }
+    lanes.iter().all(|l| *l == 0.0) && chunks.remainder().iter().all(|x| x.is_finite())
+}
+
 fn softmax_in_place(logits: &mut [f32]) {
     let max = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
     let mut sum = 0.0;
@@ -301,5 +354,47 @@ fn softmax_in_place(logits: &mut [f32]) {
     }
     for l in logits.iter_mut() {
         *l /= sum;
+    }
+}
+
+#[cfg(test)]
+mod reductions {
+    use super::*;
+
+    fn values(n: usize) -> Vec<f32> {
+        (0..n)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) / 7.0)
+            .collect()
+    }
+
+    #[test]
+    fn sum_of_squares_matches_the_plain_sum_for_any_length() {
+        assert_eq!(sum_of_squares(&[]), 0.0);
+        assert_eq!(sum_of_squares(&[3.0, 4.0]), 25.0);
+        for n in [1, 15, 16, 17, 4095, 4096, 4097, 1_280_000] {
+            let v = values(n);
+            let plain: f64 = v.iter().map(|&x| (x as f64) * (x as f64)).sum();
+            let ours = sum_of_squares(&v);
+            assert!(
+                (ours - plain).abs() <= 1e-6 * plain,
+                "n = {n}: {ours} vs {plain}"
+            );
+        }
+    }
+
+    #[test]
+    fn all_finite_finds_any_infinite_or_nan_value() {
+        assert!(all_finite(&[]));
+        for n in [1, 15, 16, 17, 100] {
+            let v = values(n);
+            assert!(all_finite(&v));
+            for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+                for at in [0, n / 2, n - 1] {
+                    let mut w = v.clone();
+                    w[at] = bad;
+                    assert!(!all_finite(&w), "n = {n}, {bad} at {at}");
+                }
+            }
+        }
     }
 }
