@@ -37,14 +37,22 @@ pub struct BenchReport {
     pub training: Vec<TrainingFigure>,
     /// Training frames/s of the first config (agent 1's), the headline figure.
     pub training_frames_per_s: f64,
-    /// Two agents (agents 1 and 2's configs) trained at once, frames/s together.
+    /// Two agents (agents 1 and 2's configs, experiment 1) trained at once, frames/s together.
     pub parallel_training_frames_per_s: f64,
+    /// That, over the mean of the same two agents trained alone in the same rounds.
+    pub parallel_over_one_agent: f64,
     /// One agent (agent 1's config) with two trajectories per update on two threads.
     pub batched_training_frames_per_s: f64,
+    /// That, over one trajectory per update in the same rounds.
+    pub batched_over_one_trajectory: f64,
     /// Raw emulators on every core at once, frames/s together.
     pub parallel_emulator_frames_per_s: f64,
     /// `eval` on every core, frames/s together.
     pub eval_frames_per_s: f64,
+    /// `eval`'s frames/s per core over one raw emulator's, measured around it.
+    pub eval_per_core_ratio: f64,
+    /// Paired rounds behind each ratio (its median is reported).
+    pub rounds: usize,
     /// Peak resident memory of this process after a 5,000-step episode and its update, MB.
     pub peak_resident_mb: f64,
 }
@@ -94,8 +102,13 @@ fn training_frames_per_s<B: AutodiffBackend>(
     let config = config.clone().with_episodes(u64::MAX / 2);
     std::thread::scope(|scope| {
         scope.spawn(|| {
+            // Stop after `seconds`, but not before an episode is done (on a busy machine the
+            // emulator's start can take longer than a short figure).
             let until = Instant::now() + Duration::from_secs_f64(seconds);
-            while Instant::now() < until && !stop.load(Ordering::Relaxed) {
+            let metrics = dir.path().join(crate::train::METRICS_FILE);
+            let has_episode =
+                || std::fs::read_to_string(&metrics).is_ok_and(|text| text.lines().count() >= 2);
+            while !stop.load(Ordering::Relaxed) && (Instant::now() < until || !has_episode()) {
                 std::thread::sleep(Duration::from_millis(20));
             }
             stop.store(true, Ordering::SeqCst);
@@ -112,6 +125,9 @@ fn training_frames_per_s<B: AutodiffBackend>(
         );
         stop.store(true, Ordering::SeqCst);
         let summary = summary?;
+        if summary.counters.episodes == 0 || summary.counters.elapsed_s <= 0.0 {
+            anyhow::bail!("no episode finished in {seconds:.2} s: give bench more --seconds");
+        }
         Ok(summary.counters.total_frames as f64 / summary.counters.elapsed_s)
     })
 }
@@ -147,6 +163,27 @@ fn peak_resident_mb() -> f64 {
                 .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
         })
         .map_or(0.0, |kb| kb / 1024.0)
+}
+
+/// Rounds of each paired measurement. The machine's speed drifts by 10-20% within a minute, so
+/// each ratio is taken within a round, between figures measured seconds apart, and the median
+/// over rounds is reported.
+const ROUNDS: usize = 3;
+
+fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values[values.len() / 2]
+}
+
+/// Runs `round` [`ROUNDS`] times; each gives (a figure, a ratio); returns their medians.
+fn paired(mut round: impl FnMut() -> Result<(f64, f64)>) -> Result<(f64, f64)> {
+    let (mut figures, mut ratios) = (Vec::new(), Vec::new());
+    for _ in 0..ROUNDS {
+        let (figure, ratio) = round()?;
+        figures.push(figure);
+        ratios.push(ratio);
+    }
+    Ok((median(figures), median(ratios)))
 }
 
 /// Runs every measurement, about `seconds` each.
@@ -216,39 +253,58 @@ pub fn run<B: AutodiffBackend>(
     let update_5000 = update_ms(5000);
     let peak = peak_resident_mb();
 
+    let raw = |d: Duration| raw_emulator_frames_per_second(&PongConfig::default(), d);
+    // Long enough for a few of agent 2's 5,000-step episodes.
+    let round_seconds = seconds / 2.0;
     let mut training = Vec::new();
     for (name, config) in paper_configs() {
         say(&format!("training, {name}"));
-        // The machine's speed drifts: each figure is set against the emulator measured just
-        // before and just after it.
-        let before = raw_emulator_frames_per_second(&PongConfig::default(), duration / 2)?;
-        let fps = training_frames_per_s::<B>(&config, seconds, device)?;
-        let after = raw_emulator_frames_per_second(&PongConfig::default(), duration / 2)?;
+        // Each round sets the figure against the emulator measured just before and after it.
+        let (fps, ratio) = paired(|| {
+            let before = raw(duration / (2 * ROUNDS as u32))?;
+            let fps = training_frames_per_s::<B>(&config, round_seconds, device)?;
+            let after = raw(duration / (2 * ROUNDS as u32))?;
+            Ok((fps, fps / ((before + after) / 2.0)))
+        })?;
         training.push(TrainingFigure {
             config: name.to_string(),
             frames_per_s: fps,
-            ratio_to_emulator: fps / ((before + after) / 2.0),
+            ratio_to_emulator: ratio,
         });
     }
 
     say("two agents at once");
     let configs = paper_configs();
-    let parallel: f64 = std::thread::scope(|scope| {
-        let handles: Vec<_> = configs[..2]
+    let (parallel, parallel_over_one_agent) = paired(|| {
+        let alone: f64 = configs[..2]
             .iter()
-            .map(|(_, c)| scope.spawn(move || training_frames_per_s::<B>(c, seconds, device)))
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().expect("bench thread"))
-            .sum::<Result<f64>>()
+            .map(|(_, c)| training_frames_per_s::<B>(c, round_seconds / 2.0, device))
+            .sum::<Result<f64>>()?
+            / 2.0;
+        let together: f64 = std::thread::scope(|scope| {
+            let handles: Vec<_> = configs[..2]
+                .iter()
+                .map(|(_, c)| {
+                    scope.spawn(move || training_frames_per_s::<B>(c, round_seconds, device))
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("bench thread"))
+                .sum::<Result<f64>>()
+        })?;
+        Ok((together, together / alone))
     })?;
     say("one agent, two trajectories per update");
-    let batched = training_frames_per_s::<B>(
-        &configs[0].1.clone().with_trajectories_per_update(2),
-        seconds,
-        device,
-    )?;
+    let (batched, batched_over_one_trajectory) = paired(|| {
+        let one = training_frames_per_s::<B>(&configs[0].1, round_seconds, device)?;
+        let two = training_frames_per_s::<B>(
+            &configs[0].1.clone().with_trajectories_per_update(2),
+            round_seconds,
+            device,
+        )?;
+        Ok((two, two / one))
+    })?;
     say("emulators on every core");
     let parallel_emulator: f64 = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..cores)
@@ -262,14 +318,17 @@ pub fn run<B: AutodiffBackend>(
             .sum::<Result<f64, _>>()
     })?;
     say("eval on every core");
-    let eval_fps = {
-        // An untrained agent's game lasts about 0.3 s: enough games for `seconds` on every core,
-        // emulator start-up included as in a real `eval`.
-        let games = cores as u64 * (seconds * 6.0).ceil().max(4.0) as u64;
+    let (eval_fps, eval_per_core_ratio) = paired(|| {
+        // An untrained agent's game lasts about 0.3 s: enough games for the round on every
+        // core, emulator start-up included as in a real `eval`.
+        let games = cores as u64 * (round_seconds * 6.0).ceil().max(4.0) as u64;
+        let before = raw(duration / (2 * ROUNDS as u32))?;
         let start = Instant::now();
         let result = evaluate(agent.snapshot(), games, 0, ActionChoice::Sample, cores)?;
-        result.frames as f64 / start.elapsed().as_secs_f64()
-    };
+        let fps = result.frames as f64 / start.elapsed().as_secs_f64();
+        let after = raw(duration / (2 * ROUNDS as u32))?;
+        Ok((fps, fps / cores as f64 / ((before + after) / 2.0)))
+    })?;
 
     Ok(BenchReport {
         backend: backend.to_string(),
@@ -283,9 +342,13 @@ pub fn run<B: AutodiffBackend>(
         training_frames_per_s: training[0].frames_per_s,
         training,
         parallel_training_frames_per_s: parallel,
+        parallel_over_one_agent,
         batched_training_frames_per_s: batched,
+        batched_over_one_trajectory,
         parallel_emulator_frames_per_s: parallel_emulator,
         eval_frames_per_s: eval_fps,
+        eval_per_core_ratio,
+        rounds: ROUNDS,
         peak_resident_mb: peak,
     })
 }
@@ -294,8 +357,8 @@ pub fn run<B: AutodiffBackend>(
 pub fn print(report: &BenchReport) {
     let e = report.emulator_frames_per_s;
     println!(
-        "backend {}, {} cores, ~{} s per figure",
-        report.backend, report.cores, report.seconds_per_figure
+        "backend {}, {} cores, ~{} s per figure; training ratios are medians of {} paired rounds",
+        report.backend, report.cores, report.seconds_per_figure, report.rounds
     );
     println!("{:<58} {:>10} {:>10}", "what", "value", "x emulator");
     let row = |what: &str, value: String, ratio: Option<f64>| {
@@ -341,11 +404,8 @@ pub fn print(report: &BenchReport) {
         Some(report.parallel_training_frames_per_s / e),
     );
     row(
-        "  ... x one agent",
-        format!(
-            "{:.2}",
-            report.parallel_training_frames_per_s / report.training_frames_per_s
-        ),
+        "  ... x the same agents alone",
+        format!("{:.2}", report.parallel_over_one_agent),
         None,
     );
     row(
@@ -355,10 +415,7 @@ pub fn print(report: &BenchReport) {
     );
     row(
         "  ... x one trajectory per update",
-        format!(
-            "{:.2}",
-            report.batched_training_frames_per_s / report.training_frames_per_s
-        ),
+        format!("{:.2}", report.batched_over_one_trajectory),
         None,
     );
     row(
@@ -374,7 +431,7 @@ pub fn print(report: &BenchReport) {
     row(
         "  ... per core",
         format!("{:.0}", report.eval_frames_per_s / report.cores as f64),
-        Some(report.eval_frames_per_s / report.cores as f64 / e),
+        Some(report.eval_per_core_ratio),
     );
     row(
         "peak resident memory, MB",

@@ -113,7 +113,7 @@ enum Command {
     /// Measure where training time goes: emulator, preprocessing, forward, update, training
     /// frames/s of one and two agents, eval; each beside the raw emulator.
     Bench {
-        /// Seconds per measurement.
+        /// Seconds per measurement (at least 1).
         #[arg(long, default_value_t = 5.0)]
         seconds: f64,
         /// Print one JSON object instead of a table.
@@ -370,8 +370,8 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Bench { seconds, json } => {
-            if !(seconds > 0.0 && seconds.is_finite()) {
-                bail!("--seconds must be a positive number");
+            if !(seconds >= 1.0 && seconds.is_finite()) {
+                bail!("--seconds must be a number of seconds, at least 1 (each training figure needs whole episodes)");
             }
             let report = pixel_perfect::bench::run::<backend::Training>(
                 seconds,

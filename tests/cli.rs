@@ -198,3 +198,37 @@ fn eval_of_a_missing_or_corrupt_model_is_a_clear_error() {
         &["model.mpk", "corrupt"],
     );
 }
+
+#[test]
+fn bench_json_has_every_figure_and_bad_seconds_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let output = pixel_perfect(dir.path(), &["bench", "--seconds", "1", "--json"]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let report: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    for key in [
+        "emulator_frames_per_s",
+        "environment_frames_per_s",
+        "training_frames_per_s",
+        "parallel_training_frames_per_s",
+        "parallel_over_one_agent",
+        "batched_over_one_trajectory",
+        "eval_per_core_ratio",
+        "peak_resident_mb",
+    ] {
+        let value = report[key].as_f64().unwrap_or_else(|| panic!("no {key}"));
+        assert!(value > 0.0 && value.is_finite(), "{key} = {value}");
+    }
+    let training = report["training"].as_array().unwrap();
+    assert_eq!(training.len(), 3, "one figure per paper config");
+    for t in training {
+        let ratio = t["ratio_to_emulator"].as_f64().unwrap();
+        // Training cannot outrun the emulator it runs on by much, nor should it crawl.
+        assert!(ratio > 0.2 && ratio < 1.5, "{t}");
+    }
+    for bad in ["0", "0.5", "-1", "nan"] {
+        assert_user_error(
+            &pixel_perfect(dir.path(), &["bench", &format!("--seconds={bad}")]),
+            &["--seconds"],
+        );
+    }
+}

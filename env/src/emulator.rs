@@ -3,6 +3,13 @@
 use std::ffi::CString;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
+
+/// Held while an emulator is made or freed. ALE keeps state shared by all instances that its
+/// construction writes (Stella's `Cartridge::myAboutString`, a static `std::string` assigned on
+/// every ROM load): emulators made at once on several threads corrupted the heap. Playing needs
+/// no lock.
+static CONSTRUCTION: Mutex<()> = Mutex::new(());
 
 /// One ALE emulator instance. Not `Send`: ALE must be used on the thread that created it.
 pub(crate) struct Emulator {
@@ -21,6 +28,7 @@ impl Emulator {
     /// Creates an emulator with Pong loaded under `settings`.
     pub fn pong(settings: &EmulatorSettings) -> std::io::Result<Self> {
         // The banner and the "mismatched MD5" warning for the bundled ROM are not errors.
+        let _guard = CONSTRUCTION.lock().unwrap_or_else(|e| e.into_inner());
         ale::Ale::set_logger_mode(ale::LoggerMode::Error);
         // SAFETY: ALE_new returns a fresh instance, owned by this struct and freed in Drop.
         let ptr = unsafe { ale_sys::ALE_new() };
@@ -144,6 +152,7 @@ impl Drop for EmulatorState {
 
 impl Drop for Emulator {
     fn drop(&mut self) {
+        let _guard = CONSTRUCTION.lock().unwrap_or_else(|e| e.into_inner());
         // SAFETY: the pointer came from ALE_new and is freed exactly once.
         unsafe { ale_sys::ALE_del(self.ptr) }
     }

@@ -367,3 +367,39 @@ fn observations_are_the_same_whether_or_not_the_rgb_frame_is_kept() {
         );
     }
 }
+
+#[test]
+fn emulators_made_and_dropped_on_many_threads_at_once_play_correctly() {
+    // ALE's construction writes state shared between instances (a static string); the crate
+    // serialises it. Unserialised, emulators made at once on four threads corrupted the heap.
+    let expected = {
+        let mut pong = Pong::new(PongConfig::default()).unwrap();
+        play(&mut pong, Some(3), scrambled)
+    };
+    std::thread::scope(|scope| {
+        for _ in 0..8 {
+            scope.spawn(|| {
+                for _ in 0..8 {
+                    let mut pong = Pong::new(PongConfig::default()).unwrap();
+                    pong.reset(Some(1)).unwrap();
+                    pong.step(0).unwrap();
+                }
+            });
+        }
+    });
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..8)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut pong = Pong::new(PongConfig::default()).unwrap();
+                    play(&mut pong, Some(3), scrambled)
+                })
+            })
+            .collect();
+        for h in handles {
+            let steps = h.join().unwrap();
+            assert_eq!(observations(&steps), observations(&expected));
+            assert_eq!(rewards(&steps), rewards(&expected));
+        }
+    });
+}
