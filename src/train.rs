@@ -109,11 +109,12 @@ pub fn train<B: AutodiffBackend, E: Environment>(
         )?),
         None => None,
     };
-    let started = Instant::now();
     let elapsed_before = counters.elapsed_s;
 
     std::thread::scope(|scope| -> Result<TrainingSummary> {
         let workers = Workers::start(scope, make_env, config.trajectories_per_update - 1);
+        // Training time counts from when every emulator is ready (loading one takes ~0.1 s).
+        let started = Instant::now();
         while counters.episodes < config.episodes && !stop.load(Ordering::SeqCst) {
             let first = counters.episodes;
             let n = (config.episodes - first).min(config.trajectories_per_update as u64) as usize;
@@ -277,12 +278,16 @@ impl Workers {
         count: usize,
     ) -> Self {
         let (mut jobs, mut results) = (Vec::new(), Vec::new());
+        let (ready_tx, ready_rx) = channel::<()>();
         for _ in 0..count {
             let (job_tx, job_rx) = channel::<Job>();
             let (result_tx, result_rx) = channel();
+            let ready_tx = ready_tx.clone();
             scope.spawn(move || {
                 // The emulator is made on the thread that uses it (ALE is not Send).
                 let mut env = make_env();
+                let _ = ready_tx.send(());
+                drop(ready_tx);
                 for job in job_rx {
                     let result = match &mut env {
                         Ok(env) => play_episode(job.seed, job.episode, env, &job.policy)
@@ -296,6 +301,14 @@ impl Workers {
             });
             jobs.push(job_tx);
             results.push(result_rx);
+        }
+        // Each worker says when its emulator is made (or failed to be: the error comes with
+        // its first result).
+        drop(ready_tx);
+        for _ in 0..count {
+            if ready_rx.recv().is_err() {
+                break; // a worker died before its emulator was made
+            }
         }
         Self { jobs, results }
     }
