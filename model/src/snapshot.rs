@@ -216,15 +216,28 @@ impl PolicyGradient {
         }
     }
 
+    /// The four parameter buffers, in the order of [`Self::values`].
+    fn parts(&self) -> [&[f32]; 4] {
+        [
+            &self.hidden_weight,
+            &self.hidden_bias,
+            &self.output_weight,
+            &self.output_bias,
+        ]
+    }
+
+    fn parts_mut(&mut self) -> [&mut [f32]; 4] {
+        [
+            &mut self.hidden_weight,
+            &mut self.hidden_bias,
+            &mut self.output_weight,
+            &mut self.output_bias,
+        ]
+    }
+
     /// Adds another gradient of the same sizes (gradients of a sum of losses add up).
     pub fn add(&mut self, other: &PolicyGradient) {
-        let pairs = [
-            (&mut self.hidden_weight, &other.hidden_weight),
-            (&mut self.hidden_bias, &other.hidden_bias),
-            (&mut self.output_weight, &other.output_weight),
-            (&mut self.output_bias, &other.output_bias),
-        ];
-        for (mine, theirs) in pairs {
+        for (mine, theirs) in self.parts_mut().into_iter().zip(other.parts()) {
             for (m, t) in mine.iter_mut().zip(theirs) {
                 *m += t;
             }
@@ -233,49 +246,28 @@ impl PolicyGradient {
 
     /// Every value, for checks (NaN guards, norms).
     pub fn values(&self) -> impl Iterator<Item = f32> + '_ {
-        self.hidden_weight
-            .iter()
-            .chain(&self.hidden_bias)
-            .chain(&self.output_weight)
-            .chain(&self.output_bias)
-            .copied()
+        self.parts().into_iter().flatten().copied()
     }
 
     /// Sets every value to zero, keeping the buffers.
     pub fn clear(&mut self) {
-        for v in [
-            &mut self.hidden_weight,
-            &mut self.hidden_bias,
-            &mut self.output_weight,
-            &mut self.output_bias,
-        ] {
-            v.fill(0.0);
+        for part in self.parts_mut() {
+            part.fill(0.0);
         }
     }
 
     /// The L2 norm over every parameter (NaN or infinite if any value is).
     pub fn norm(&self) -> f64 {
-        [
-            &self.hidden_weight,
-            &self.hidden_bias,
-            &self.output_weight,
-            &self.output_bias,
-        ]
-        .iter()
-        .map(|v| sum_of_squares(v))
-        .sum::<f64>()
-        .sqrt()
+        self.parts()
+            .into_iter()
+            .map(sum_of_squares)
+            .sum::<f64>()
+            .sqrt()
     }
 
     /// Multiplies every value by `factor`.
     pub fn scale(&mut self, factor: f32) {
-        for v in self
-            .hidden_weight
-            .iter_mut()
-            .chain(&mut self.hidden_bias)
-            .chain(&mut self.output_weight)
-            .chain(&mut self.output_bias)
-        {
+        for v in self.parts_mut().into_iter().flatten() {
             *v *= factor;
         }
     }
