@@ -47,9 +47,12 @@ pub struct BenchReport {
     pub batched_over_one_trajectory: f64,
     /// Raw emulators on every core at once, frames/s together.
     pub parallel_emulator_frames_per_s: f64,
-    /// `eval` on every core, frames/s together.
+    /// Games of each `eval` measured (100 at the default `--seconds`).
+    pub eval_games: u64,
+    /// `eval` on every core, frames/s together, emulator start-up included.
     pub eval_frames_per_s: f64,
-    /// `eval`'s frames/s per core over one raw emulator's, measured around it.
+    /// `eval`'s frames/s per core over the raw emulator's per core, with emulators running
+    /// on every core just before and after it.
     pub eval_per_core_ratio: f64,
     /// Paired rounds behind each ratio (its median is reported).
     pub rounds: usize,
@@ -113,7 +116,7 @@ fn training_frames_per_s<B: AutodiffBackend>(
             }
             stop.store(true, Ordering::SeqCst);
         });
-        let mut progress = ProgressBoard::plain().agent("bench", 0, config.episodes);
+        let mut progress = ProgressBoard::hidden().agent("bench", 0, config.episodes);
         let summary = train::<B, _>(
             &config,
             &make_env,
@@ -147,6 +150,22 @@ fn environment_frames_per_s(seconds: f64) -> Result<f64> {
     }
     frames += env_info_frames(&env);
     Ok(frames as f64 / start.elapsed().as_secs_f64())
+}
+
+/// Raw emulators on every core at once for `duration`, frames/s together.
+fn raw_on_every_core(cores: usize, duration: Duration) -> Result<f64> {
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..cores)
+            .map(|_| {
+                scope.spawn(|| raw_emulator_frames_per_second(&PongConfig::default(), duration))
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("bench thread"))
+            .sum::<Result<f64, _>>()
+            .map_err(Into::into)
+    })
 }
 
 fn env_info_frames(env: &Pong) -> u64 {
@@ -306,28 +325,19 @@ pub fn run<B: AutodiffBackend>(
         Ok((two, two / one))
     })?;
     say("emulators on every core");
-    let parallel_emulator: f64 = std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..cores)
-            .map(|_| {
-                scope.spawn(|| raw_emulator_frames_per_second(&PongConfig::default(), duration))
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().expect("bench thread"))
-            .sum::<Result<f64, _>>()
-    })?;
+    let parallel_emulator = raw_on_every_core(cores, duration)?;
     say("eval on every core");
+    // The target is an `eval` of 100 games; shorter figures play fewer.
+    let eval_games = ((100.0 * seconds / 5.0).round() as u64).clamp(4 * cores as u64, 100);
     let (eval_fps, eval_per_core_ratio) = paired(|| {
-        // An untrained agent's game lasts about 0.3 s: enough games for the round on every
-        // core, emulator start-up included as in a real `eval`.
-        let games = cores as u64 * (round_seconds * 6.0).ceil().max(4.0) as u64;
-        let before = raw(duration / (2 * ROUNDS as u32))?;
+        // Against emulators on every core just before and after: what each core does
+        // when all of them play, so the ratio is eval's own cost, emulator start-up included.
+        let before = raw_on_every_core(cores, duration / (2 * ROUNDS as u32))?;
         let start = Instant::now();
-        let result = evaluate(agent.snapshot(), games, 0, ActionChoice::Sample, cores)?;
+        let result = evaluate(agent.snapshot(), eval_games, 0, ActionChoice::Sample, cores)?;
         let fps = result.frames as f64 / start.elapsed().as_secs_f64();
-        let after = raw(duration / (2 * ROUNDS as u32))?;
-        Ok((fps, fps / cores as f64 / ((before + after) / 2.0)))
+        let after = raw_on_every_core(cores, duration / (2 * ROUNDS as u32))?;
+        Ok((fps, fps / ((before + after) / 2.0)))
     })?;
 
     Ok(BenchReport {
@@ -346,6 +356,7 @@ pub fn run<B: AutodiffBackend>(
         batched_training_frames_per_s: batched,
         batched_over_one_trajectory,
         parallel_emulator_frames_per_s: parallel_emulator,
+        eval_games,
         eval_frames_per_s: eval_fps,
         eval_per_core_ratio,
         rounds: ROUNDS,
@@ -357,7 +368,7 @@ pub fn run<B: AutodiffBackend>(
 pub fn print(report: &BenchReport) {
     let e = report.emulator_frames_per_s;
     println!(
-        "backend {}, {} cores, ~{} s per figure; training ratios are medians of {} paired rounds",
+        "backend {}, {} cores, ~{} s per figure; ratios are medians of {} paired rounds",
         report.backend, report.cores, report.seconds_per_figure, report.rounds
     );
     println!("{:<58} {:>10} {:>10}", "what", "value", "x emulator");
@@ -424,12 +435,15 @@ pub fn print(report: &BenchReport) {
         Some(report.parallel_emulator_frames_per_s / e),
     );
     row(
-        "eval on every core, frames/s (sum)",
+        &format!(
+            "eval of {} games on every core, frames/s (sum)",
+            report.eval_games
+        ),
         format!("{:.0}", report.eval_frames_per_s),
         Some(report.eval_frames_per_s / e),
     );
     row(
-        "  ... per core",
+        "  ... per core, x raw emulators on every core",
         format!("{:.0}", report.eval_frames_per_s / report.cores as f64),
         Some(report.eval_per_core_ratio),
     );

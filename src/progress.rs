@@ -12,6 +12,8 @@ use crate::metrics::EpisodeRecord;
 #[derive(Clone)]
 pub struct ProgressBoard {
     bars: Option<MultiProgress>,
+    /// Plain lines are printed (false: nothing is, as in `bench`'s timed runs).
+    lines: bool,
 }
 
 impl ProgressBoard {
@@ -20,12 +22,24 @@ impl ProgressBoard {
         let live = std::io::stderr().is_terminal();
         Self {
             bars: live.then(|| MultiProgress::with_draw_target(ProgressDrawTarget::stderr())),
+            lines: true,
         }
     }
 
     /// Plain lines only (tests, scripts).
     pub fn plain() -> Self {
-        Self { bars: None }
+        Self {
+            bars: None,
+            lines: true,
+        }
+    }
+
+    /// Nothing shown (runs whose progress is not the point, as `bench`'s).
+    pub fn hidden() -> Self {
+        Self {
+            bars: None,
+            lines: false,
+        }
     }
 
     /// A progress line for `agent`, `done` of `total` episodes done.
@@ -47,6 +61,7 @@ impl ProgressBoard {
             agent: agent.to_string(),
             total,
             bar,
+            lines: self.lines,
             recent: VecDeque::with_capacity(100),
             last_line: None,
             started: Instant::now(),
@@ -66,6 +81,7 @@ pub struct AgentProgress {
     agent: String,
     total: u64,
     bar: Option<ProgressBar>,
+    lines: bool,
     recent: VecDeque<f32>,
     last_line: Option<Instant>,
     started: Instant,
@@ -102,6 +118,7 @@ impl AgentProgress {
                 bar.set_position(record.episode);
                 bar.set_message(message);
             }
+            None if !self.lines => {}
             None => {
                 let due = self
                     .last_line
@@ -120,6 +137,7 @@ impl AgentProgress {
     pub fn finish(&self, note: &str) {
         match &self.bar {
             Some(bar) => bar.finish_with_message(note.to_string()),
+            None if !self.lines => {}
             None => eprintln!("{}: {note}", self.agent),
         }
     }

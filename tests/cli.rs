@@ -212,6 +212,7 @@ fn bench_json_has_every_figure_and_bad_seconds_are_refused() {
         "parallel_training_frames_per_s",
         "parallel_over_one_agent",
         "batched_over_one_trajectory",
+        "eval_games",
         "eval_per_core_ratio",
         "peak_resident_mb",
     ] {
