@@ -242,7 +242,12 @@ fn stop_after(minutes: Option<f64>) -> Result<()> {
     std::thread::spawn(move || {
         std::thread::sleep(std::time::Duration::from_secs_f64(minutes * 60.0));
         if !STOP.swap(true, Ordering::SeqCst) {
-            eprintln!("\n{minutes} minutes are up: stopping after the current update");
+            let span = if minutes == 1.0 {
+                "1 minute is".to_string()
+            } else {
+                format!("{minutes} minutes are")
+            };
+            eprintln!("\n{span} up: stopping after the current update");
         }
     });
     Ok(())
