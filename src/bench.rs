@@ -152,20 +152,43 @@ fn environment_frames_per_s(seconds: f64) -> Result<f64> {
     Ok(frames as f64 / start.elapsed().as_secs_f64())
 }
 
-/// Raw emulators on every core at once for `duration`, frames/s together.
-fn raw_on_every_core(cores: usize, duration: Duration) -> Result<f64> {
+/// `figure` of each item, all on threads of their own at once, summed.
+fn sum_at_once<T: Sync>(items: &[T], figure: impl Fn(&T) -> Result<f64> + Sync) -> Result<f64> {
     std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..cores)
-            .map(|_| {
-                scope.spawn(|| raw_emulator_frames_per_second(&PongConfig::default(), duration))
-            })
+        let handles: Vec<_> = items
+            .iter()
+            .map(|item| scope.spawn(|| figure(item)))
             .collect();
         handles
             .into_iter()
             .map(|h| h.join().expect("bench thread"))
-            .sum::<Result<f64, _>>()
-            .map_err(Into::into)
+            .sum()
     })
+}
+
+/// One raw emulator (ALE's act loop alone) for `duration`, frames/s.
+fn raw_alone(duration: Duration) -> Result<f64> {
+    Ok(raw_emulator_frames_per_second(
+        &PongConfig::default(),
+        duration,
+    )?)
+}
+
+/// Raw emulators on every core at once for `duration`, frames/s together.
+fn raw_on_every_core(cores: usize, duration: Duration) -> Result<f64> {
+    let threads: Vec<usize> = (0..cores).collect();
+    sum_at_once(&threads, |_| raw_alone(duration))
+}
+
+/// `figure`, and it over the mean of `reference` measured just before and just after it.
+fn against(
+    reference: impl Fn() -> Result<f64>,
+    figure: impl FnOnce() -> Result<f64>,
+) -> Result<(f64, f64)> {
+    let before = reference()?;
+    let value = figure()?;
+    let after = reference()?;
+    Ok((value, value / ((before + after) / 2.0)))
 }
 
 fn env_info_frames(env: &Pong) -> u64 {
@@ -216,7 +239,7 @@ pub fn run<B: AutodiffBackend>(
     let say = |what: &str| eprintln!("bench: {what}");
 
     say("raw emulator");
-    let emulator = raw_emulator_frames_per_second(&PongConfig::default(), duration)?;
+    let emulator = raw_alone(duration)?;
     say("environment with preprocessing");
     let environment = environment_frames_per_s(seconds)?;
 
@@ -272,7 +295,7 @@ pub fn run<B: AutodiffBackend>(
     let update_5000 = update_ms(5000);
     let peak = peak_resident_mb();
 
-    let raw = |d: Duration| raw_emulator_frames_per_second(&PongConfig::default(), d);
+    let reference = duration / (2 * ROUNDS as u32);
     // Long enough for a few of agent 2's 5,000-step episodes.
     let round_seconds = seconds / 2.0;
     let mut training = Vec::new();
@@ -280,10 +303,10 @@ pub fn run<B: AutodiffBackend>(
         say(&format!("training, {name}"));
         // Each round sets the figure against the emulator measured just before and after it.
         let (fps, ratio) = paired(|| {
-            let before = raw(duration / (2 * ROUNDS as u32))?;
-            let fps = training_frames_per_s::<B>(&config, round_seconds, device)?;
-            let after = raw(duration / (2 * ROUNDS as u32))?;
-            Ok((fps, fps / ((before + after) / 2.0)))
+            against(
+                || raw_alone(reference),
+                || training_frames_per_s::<B>(&config, round_seconds, device),
+            )
         })?;
         training.push(TrainingFigure {
             config: name.to_string(),
@@ -300,17 +323,8 @@ pub fn run<B: AutodiffBackend>(
             .map(|(_, c)| training_frames_per_s::<B>(c, round_seconds / 2.0, device))
             .sum::<Result<f64>>()?
             / 2.0;
-        let together: f64 = std::thread::scope(|scope| {
-            let handles: Vec<_> = configs[..2]
-                .iter()
-                .map(|(_, c)| {
-                    scope.spawn(move || training_frames_per_s::<B>(c, round_seconds, device))
-                })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().expect("bench thread"))
-                .sum::<Result<f64>>()
+        let together = sum_at_once(&configs[..2], |(_, c)| {
+            training_frames_per_s::<B>(c, round_seconds, device)
         })?;
         Ok((together, together / alone))
     })?;
@@ -332,12 +346,15 @@ pub fn run<B: AutodiffBackend>(
     let (eval_fps, eval_per_core_ratio) = paired(|| {
         // Against emulators on every core just before and after: what each core does
         // when all of them play, so the ratio is eval's own cost, emulator start-up included.
-        let before = raw_on_every_core(cores, duration / (2 * ROUNDS as u32))?;
-        let start = Instant::now();
-        let result = evaluate(agent.snapshot(), eval_games, 0, ActionChoice::Sample, cores)?;
-        let fps = result.frames as f64 / start.elapsed().as_secs_f64();
-        let after = raw_on_every_core(cores, duration / (2 * ROUNDS as u32))?;
-        Ok((fps, fps / ((before + after) / 2.0)))
+        against(
+            || raw_on_every_core(cores, reference),
+            || {
+                let start = Instant::now();
+                let result =
+                    evaluate(agent.snapshot(), eval_games, 0, ActionChoice::Sample, cores)?;
+                Ok(result.frames as f64 / start.elapsed().as_secs_f64())
+            },
+        )
     })?;
 
     Ok(BenchReport {

@@ -12,8 +12,6 @@ use crate::metrics::EpisodeRecord;
 #[derive(Clone)]
 pub struct ProgressBoard {
     bars: Option<MultiProgress>,
-    /// Plain lines are printed (false: nothing is, as in `bench`'s timed runs).
-    lines: bool,
 }
 
 impl ProgressBoard {
@@ -22,23 +20,18 @@ impl ProgressBoard {
         let live = std::io::stderr().is_terminal();
         Self {
             bars: live.then(|| MultiProgress::with_draw_target(ProgressDrawTarget::stderr())),
-            lines: true,
         }
     }
 
     /// Plain lines only (tests, scripts).
     pub fn plain() -> Self {
-        Self {
-            bars: None,
-            lines: true,
-        }
+        Self { bars: None }
     }
 
-    /// Nothing shown (runs whose progress is not the point, as `bench`'s).
+    /// Nothing shown (runs whose progress is not the point, as `bench`'s): bars drawn nowhere.
     pub fn hidden() -> Self {
         Self {
-            bars: None,
-            lines: false,
+            bars: Some(MultiProgress::with_draw_target(ProgressDrawTarget::hidden())),
         }
     }
 
@@ -61,7 +54,6 @@ impl ProgressBoard {
             agent: agent.to_string(),
             total,
             bar,
-            lines: self.lines,
             recent: VecDeque::with_capacity(100),
             last_line: None,
             started: Instant::now(),
@@ -81,7 +73,6 @@ pub struct AgentProgress {
     agent: String,
     total: u64,
     bar: Option<ProgressBar>,
-    lines: bool,
     recent: VecDeque<f32>,
     last_line: Option<Instant>,
     started: Instant,
@@ -118,7 +109,6 @@ impl AgentProgress {
                 bar.set_position(record.episode);
                 bar.set_message(message);
             }
-            None if !self.lines => {}
             None => {
                 let due = self
                     .last_line
@@ -137,7 +127,6 @@ impl AgentProgress {
     pub fn finish(&self, note: &str) {
         match &self.bar {
             Some(bar) => bar.finish_with_message(note.to_string()),
-            None if !self.lines => {}
             None => eprintln!("{}: {note}", self.agent),
         }
     }
