@@ -15,8 +15,11 @@ use serde::Serialize;
 use crate::config::{Baseline, TrainingConfig};
 use crate::eval::evaluate;
 use crate::progress::ProgressBoard;
-use crate::reinforce::{advantages, reward_to_go, sample_trajectory, ActionChoice, Agent, Keep};
-use crate::train::{train, StartMode};
+use crate::agent::Agent;
+use crate::reinforce::{advantages, reward_to_go, update};
+use crate::rollout::{sample_trajectory, ActionChoice, Keep};
+use crate::run_dir::{StartMode, METRICS_FILE};
+use crate::train::train;
 
 /// Every figure `bench` measures.
 #[derive(Debug, Clone, Serialize)]
@@ -108,7 +111,7 @@ fn training_frames_per_s<B: AutodiffBackend>(
             // Stop after `seconds`, but not before an episode is done (on a busy machine the
             // emulator's start can take longer than a short figure).
             let until = Instant::now() + Duration::from_secs_f64(seconds);
-            let metrics = dir.path().join(crate::train::METRICS_FILE);
+            let metrics = dir.path().join(METRICS_FILE);
             let has_episode =
                 || std::fs::read_to_string(&metrics).is_ok_and(|text| text.lines().count() >= 2);
             while !stop.load(Ordering::Relaxed) && (Instant::now() < until || !has_episode()) {
@@ -284,8 +287,7 @@ pub fn run<B: AutodiffBackend>(
         while n < 3 || start.elapsed() < duration / 4 {
             // Each update changes the policy; the activations kept in `part` are from the
             // first, which does not change the work done.
-            agent
-                .update(&part, &adv)
+            update(&mut agent, &[(&part, &adv)])
                 .expect("an untrained policy's update is finite");
             n += 1;
         }

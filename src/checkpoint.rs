@@ -14,7 +14,7 @@ use model::Policy;
 use serde::{Deserialize, Serialize};
 
 use crate::files::{checksum, write_atomically};
-use crate::reinforce::Agent;
+use crate::agent::Agent;
 
 const KEEP: usize = 2;
 const PREFIX: &str = "episode-";

@@ -1,10 +1,23 @@
-//! The hyperparameters of one agent, as a serialisable Burn config.
+//! The hyperparameters of one agent, each defined once, in the [`settings!`] list below.
+//!
+//! From that list come [`TrainingConfig`], the Burn config a run saves as `config.json`, and
+//! [`Settings`], the same fields as optional overrides: what an experiment file's agent or
+//! `train`'s flags give. A config is resolved once from the defaults and its layers of
+//! settings ([`resolve`]), and checked there, once.
+
+use std::fmt;
+use std::str::FromStr;
 
 use burn::config::Config;
+use serde::de::{Deserializer, MapAccess};
 use serde::{Deserialize, Serialize};
 
+pub use pong_env::ObservationKind;
+
 /// The baseline subtracted from the reward-to-go.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Baseline {
     /// b = 0 (the paper's agents 1 and 2).
@@ -14,82 +27,17 @@ pub enum Baseline {
     Mean,
 }
 
-/// What the policy sees.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum ObservationKind {
-    /// The current preprocessed frame (the paper).
-    #[default]
-    Frame,
-    /// The change since the previous frame, which shows the ball's motion.
-    Difference,
-}
-
 /// The optimizer of the update.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum OptimizerKind {
     /// Adam, betas 0.9 / 0.999, eps 1e-8 (the paper).
     #[default]
     Adam,
-    /// RMSProp, decay 0.99, eps 1e-8 (Karpathy's pg-pong).
+    /// RMSProp, decay 0.99, eps 1e-8, no momentum.
     Rmsprop,
-}
-
-/// Everything that defines a training run of one agent. The defaults are the paper's.
-#[derive(Config, Debug, PartialEq)]
-pub struct TrainingConfig {
-    /// Episodes to train for; one update per episode.
-    #[config(default = 20000)]
-    pub episodes: u64,
-    /// Discount factor of the reward-to-go.
-    #[config(default = 0.99)]
-    pub gamma: f64,
-    /// Adam's learning rate (betas 0.9 / 0.999, eps 1e-8, as the paper).
-    #[config(default = 1e-4)]
-    pub learning_rate: f64,
-    /// Hidden units of the policy.
-    #[config(default = 200)]
-    pub hidden_size: usize,
-    /// Steps after which an episode is cut off; none plays whole games.
-    #[config(default = "None")]
-    pub max_steps: Option<u64>,
-    #[config(default = "Baseline::None")]
-    pub baseline: Baseline,
-    /// Seed of the network's initialisation, the action sampling and the emulator.
-    #[config(default = 0)]
-    pub seed: u64,
-    /// Episodes between checkpoints (one is also written at the end).
-    #[config(default = 100)]
-    pub checkpoint_every: u64,
-    /// Emulator frames per step.
-    #[config(default = 4)]
-    pub frameskip: u32,
-    /// Probability that the emulator repeats the previous action on a frame.
-    #[config(default = 0.25)]
-    pub sticky_action_probability: f32,
-    /// Trajectories sampled (on as many emulators and threads) for each update; 1 is the paper.
-    #[config(default = 1)]
-    pub trajectories_per_update: usize,
-    #[config(default = "ObservationKind::Frame")]
-    pub observation: ObservationKind,
-    /// Scale the advantages of each update to zero mean and unit variance.
-    #[config(default = false)]
-    pub normalize_advantages: bool,
-    /// Restart the reward-to-go at each point scored: a point ends the credit of the rally.
-    #[config(default = false)]
-    pub restart_return_at_point: bool,
-    #[config(default = "OptimizerKind::Adam")]
-    pub optimizer: OptimizerKind,
-    /// Scale the update's gradient down to this L2 norm when it is longer.
-    #[config(default = "None")]
-    pub max_grad_norm: Option<f64>,
-    /// Evaluate the policy every this many episodes (greedy and sampled), into evaluations.csv.
-    #[config(default = "None")]
-    pub eval_every: Option<u64>,
-    /// Games of each such evaluation.
-    #[config(default = 10)]
-    pub eval_games: u64,
 }
 
 /// Adam's settings, the paper's (PyTorch's defaults).
@@ -97,6 +45,189 @@ pub const ADAM_BETAS: (f32, f32) = (0.9, 0.999);
 pub const ADAM_EPSILON: f32 = 1e-8;
 /// RMSProp's decay of its mean square (Karpathy's pg-pong).
 pub const RMSPROP_DECAY: f32 = 0.99;
+
+/// Defines [`TrainingConfig`] and [`Settings`] from one list of fields: each field's doc
+/// comment, its flag's extra `clap` attributes, its name, type and default (Burn's
+/// `#[config(default = ...)]` syntax).
+macro_rules! settings {
+    ($(
+        $(#[doc = $doc:literal])+
+        $(#[arg($($arg:tt)*)])*
+        $field:ident: $ty:ty = $default:literal,
+    )+) => {
+        /// Everything that defines a training run of one agent. The defaults are the paper's.
+        #[derive(Config, Debug, PartialEq)]
+        pub struct TrainingConfig {
+            $(
+                $(#[doc = $doc])+
+                #[config(default = $default)]
+                pub $field: $ty,
+            )+
+        }
+
+        /// The fields of [`TrainingConfig`], each optional: a layer of values on top of the
+        /// defaults or of another layer. Experiment files give one per agent; `train`'s flags
+        /// are one (`--gamma 0.9`, `--max-steps 0` for whole games, a bare `--normalize-advantages`).
+        #[derive(Debug, Clone, Default, PartialEq, clap::Args)]
+        pub struct Settings {
+            $(
+                $(#[doc = $doc])+
+                #[arg(long $(, $($arg)*)*)]
+                pub $field: Option<<$ty as Setting>::Given>,
+            )+
+        }
+
+        impl Settings {
+            /// The name of every field, in the config's order.
+            pub const FIELDS: &'static [&'static str] = &[$(stringify!($field)),+];
+
+            /// Sets in `config` every field this layer gives.
+            pub fn apply(&self, config: &mut TrainingConfig) {
+                $(
+                    if let Some(given) = &self.$field {
+                        config.$field.set(given.clone());
+                    }
+                )+
+            }
+
+            /// Reads the value of the field `key` from `map` into this layer; `false` when
+            /// no field has that name (the caller reports it).
+            pub fn read_field<'de, M: MapAccess<'de>>(
+                &mut self,
+                key: &str,
+                map: &mut M,
+            ) -> Result<bool, M::Error> {
+                match key {
+                    $(stringify!($field) => self.$field = Some(map.next_value()?),)+
+                    _ => return Ok(false),
+                }
+                Ok(true)
+            }
+        }
+    };
+}
+
+settings! {
+    /// Episodes to train for; one update per episode.
+    episodes: u64 = 20000,
+    /// Discount factor of the reward-to-go.
+    gamma: f64 = 0.99,
+    /// The optimizer's learning rate (the paper's Adam: 1e-4).
+    learning_rate: f64 = 1e-4,
+    /// Hidden units of the policy.
+    hidden_size: usize = 200,
+    /// Steps after which an episode is cut off; none plays whole games (0 on the command line).
+    #[arg(value_name = "N", value_parser = parse_step_cap)]
+    max_steps: Option<u64> = "None",
+    /// The baseline b subtracted from the reward-to-go: none (b = 0) or the trajectory's mean.
+    baseline: Baseline = "Baseline::None",
+    /// Seed of the network's initialisation, the action sampling and the emulator.
+    seed: u64 = 0,
+    /// Episodes between checkpoints (one is also written at the end).
+    checkpoint_every: u64 = 100,
+    /// Emulator frames per step.
+    frameskip: u32 = 4,
+    /// Probability that the emulator repeats the previous action on a frame.
+    sticky_action_probability: f32 = 0.25,
+    /// Trajectories sampled (on as many emulators and threads) for each update; 1 is the paper.
+    #[arg(value_name = "N")]
+    trajectories_per_update: usize = 1,
+    /// What the policy sees: the frame (the paper) or the difference of frames.
+    observation: ObservationKind = "ObservationKind::Frame",
+    /// Scale the advantages of each update to zero mean and unit variance.
+    #[arg(num_args = 0..=1, default_missing_value = "true", value_name = "BOOL")]
+    normalize_advantages: bool = false,
+    /// Restart the reward-to-go at each point scored: a point ends the credit of the rally.
+    #[arg(num_args = 0..=1, default_missing_value = "true", value_name = "BOOL")]
+    restart_return_at_point: bool = false,
+    /// The optimizer of the update.
+    optimizer: OptimizerKind = "OptimizerKind::Adam",
+    /// Scale the update's gradient down to this L2 norm when it is longer.
+    #[arg(value_name = "NORM")]
+    max_grad_norm: Option<f64> = "None",
+    /// Evaluate the policy every this many episodes (greedy and sampled), into evaluations.csv.
+    #[arg(value_name = "N")]
+    eval_every: Option<u64> = "None",
+    /// Games of each such evaluation.
+    #[arg(value_name = "N")]
+    eval_games: u64 = 10,
+}
+
+/// How a value given for a field sets it.
+pub trait Setting {
+    /// What is given: the field's own type, or for an optional field [`OrNone`] of its value.
+    type Given: Clone;
+    fn set(&mut self, given: Self::Given);
+}
+
+macro_rules! plain_settings {
+    ($($ty:ty),+) => {$(
+        impl Setting for $ty {
+            type Given = $ty;
+            fn set(&mut self, given: $ty) {
+                *self = given;
+            }
+        }
+    )+};
+}
+plain_settings!(u64, u32, usize, f32, f64, bool, Baseline, OptimizerKind, ObservationKind);
+
+impl<U: Clone> Setting for Option<U> {
+    type Given = OrNone<U>;
+    fn set(&mut self, given: OrNone<U>) {
+        *self = given.0;
+    }
+}
+
+/// A value given for an optional field: `Some` value, or `None` to leave it unset. Files give
+/// only values (TOML has no null); on the command line `none` unsets.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OrNone<U>(pub Option<U>);
+
+impl<U: FromStr> FromStr for OrNone<U>
+where
+    U::Err: fmt::Display,
+{
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "none" {
+            return Ok(Self(None));
+        }
+        s.parse().map(|v| Self(Some(v))).map_err(|e| format!("{e}"))
+    }
+}
+
+impl<'de, U: Deserialize<'de>> Deserialize<'de> for OrNone<U> {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        U::deserialize(deserializer).map(|v| Self(Some(v)))
+    }
+}
+
+/// `--max-steps N`: 0 (or none) plays whole games.
+fn parse_step_cap(s: &str) -> Result<OrNone<u64>, String> {
+    let OrNone(cap) = s.parse::<OrNone<u64>>()?;
+    Ok(OrNone(cap.filter(|&n| n > 0)))
+}
+
+/// Hyperparameters that training cannot run with, each named with what it accepts.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{}", .0.join("\n  "))]
+pub struct Problems(pub Vec<String>);
+
+/// The config the paper's defaults and `layers` (each on top of the one before) give,
+/// checked.
+pub fn resolve(layers: &[&Settings]) -> Result<TrainingConfig, Problems> {
+    let mut config = TrainingConfig::new();
+    for layer in layers {
+        layer.apply(&mut config);
+    }
+    let problems = config.problems();
+    if problems.is_empty() {
+        Ok(config)
+    } else {
+        Err(Problems(problems))
+    }
+}
 
 impl TrainingConfig {
     /// Reads a config saved by a run. Fields the file lacks (it may come from an older
@@ -193,36 +324,11 @@ impl TrainingConfig {
             sticky_action_probability: self.sticky_action_probability,
             seed: self.seed,
             max_steps: self.max_steps,
-            observation: match self.observation {
-                ObservationKind::Frame => pong_env::ObservationKind::Frame,
-                ObservationKind::Difference => pong_env::ObservationKind::Difference,
-            },
+            observation: self.observation,
             ..pong_env::PongConfig::default()
         }
     }
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_config_saved_by_an_older_version_reads_with_defaults_for_new_fields() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("config.json");
-        std::fs::write(
-            &path,
-            r#"{"episodes": 7, "gamma": 0.5, "baseline": "mean", "max_steps": 1000}"#,
-        )
-        .unwrap();
-        let config = TrainingConfig::read(&path).unwrap();
-        let expected = TrainingConfig::new()
-            .with_episodes(7)
-            .with_gamma(0.5)
-            .with_baseline(Baseline::Mean)
-            .with_max_steps(Some(1000));
-        assert_eq!(config, expected);
-        std::fs::write(&path, r#"{"episodes": "many"}"#).unwrap();
-        assert!(TrainingConfig::read(&path).is_err());
-    }
-}
+mod tests;

@@ -10,8 +10,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::reinforce::{sample_trajectory, ActionChoice, Keep};
-use crate::train::episode_seeds;
+use crate::rollout::{episode_seeds, sample_trajectory, ActionChoice, Keep};
 
 /// What `eval` reports.
 #[derive(Debug, Clone, PartialEq, Serialize)]

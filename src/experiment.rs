@@ -10,10 +10,13 @@
 
 use std::path::{Path, PathBuf};
 
+use std::sync::LazyLock;
+
 use anyhow::{bail, Context, Result};
+use serde::de::{DeserializeSeed, Deserializer, Error as _, MapAccess, Visitor};
 use serde::Deserialize;
 
-use crate::config::{Baseline, ObservationKind, OptimizerKind, TrainingConfig};
+use crate::config::{resolve, Settings, TrainingConfig};
 
 /// The experiment files shipped with the program (the same files as in `experiments/`).
 const BUILT_IN: &[(&str, &str)] = &[
@@ -36,76 +39,129 @@ pub struct ExperimentFile {
     pub agents: Vec<AgentSpec>,
 }
 
-/// One agent of an experiment file; unset fields take the paper's defaults.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// One agent of an experiment file: its name and the settings it gives; the others keep the
+/// paper's defaults.
+#[derive(Debug, Clone)]
 pub struct AgentSpec {
     pub name: String,
-    pub episodes: Option<u64>,
-    pub gamma: Option<f64>,
-    pub learning_rate: Option<f64>,
-    pub hidden_size: Option<usize>,
-    pub max_steps: Option<u64>,
-    pub baseline: Option<Baseline>,
-    pub seed: Option<u64>,
-    pub checkpoint_every: Option<u64>,
-    pub frameskip: Option<u32>,
-    pub sticky_action_probability: Option<f32>,
-    pub trajectories_per_update: Option<usize>,
-    pub observation: Option<ObservationKind>,
-    pub normalize_advantages: Option<bool>,
-    pub restart_return_at_point: Option<bool>,
-    pub optimizer: Option<OptimizerKind>,
-    pub max_grad_norm: Option<f64>,
-    pub eval_every: Option<u64>,
-    pub eval_games: Option<u64>,
+    pub settings: Settings,
 }
 
-impl AgentSpec {
-    /// The paper's defaults (agent 4's: whole games, no baseline unless set).
-    pub fn default_config() -> TrainingConfig {
-        TrainingConfig::new()
+/// `name` and the config's fields, in the order an unknown field's error lists them.
+static AGENT_FIELDS: LazyLock<Vec<&'static str>> = LazyLock::new(|| {
+    std::iter::once("name")
+        .chain(Settings::FIELDS.iter().copied())
+        .collect()
+});
+
+impl<'de> Deserialize<'de> for AgentSpec {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        deserializer.deserialize_map(AgentVisitor)
+    }
+}
+
+struct AgentVisitor;
+
+impl<'de> Visitor<'de> for AgentVisitor {
+    type Value = AgentSpec;
+
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("an agent: a table with a name and hyperparameters")
     }
 
-    /// The full config of this agent.
-    pub fn resolve(&self) -> TrainingConfig {
-        let d = TrainingConfig::new();
-        TrainingConfig {
-            episodes: self.episodes.unwrap_or(d.episodes),
-            gamma: self.gamma.unwrap_or(d.gamma),
-            learning_rate: self.learning_rate.unwrap_or(d.learning_rate),
-            hidden_size: self.hidden_size.unwrap_or(d.hidden_size),
-            max_steps: self.max_steps.or(d.max_steps),
-            baseline: self.baseline.unwrap_or(d.baseline),
-            seed: self.seed.unwrap_or(d.seed),
-            checkpoint_every: self.checkpoint_every.unwrap_or(d.checkpoint_every),
-            frameskip: self.frameskip.unwrap_or(d.frameskip),
-            sticky_action_probability: self
-                .sticky_action_probability
-                .unwrap_or(d.sticky_action_probability),
-            trajectories_per_update: self
-                .trajectories_per_update
-                .unwrap_or(d.trajectories_per_update),
-            observation: self.observation.unwrap_or(d.observation),
-            normalize_advantages: self.normalize_advantages.unwrap_or(d.normalize_advantages),
-            restart_return_at_point: self
-                .restart_return_at_point
-                .unwrap_or(d.restart_return_at_point),
-            optimizer: self.optimizer.unwrap_or(d.optimizer),
-            max_grad_norm: self.max_grad_norm.or(d.max_grad_norm),
-            eval_every: self.eval_every.or(d.eval_every),
-            eval_games: self.eval_games.unwrap_or(d.eval_games),
+    fn visit_map<M: MapAccess<'de>>(self, mut map: M) -> Result<AgentSpec, M::Error> {
+        let mut name = None;
+        let mut settings = Settings::default();
+        // The key is checked as it is read, so that an unknown one is reported at its line.
+        while let Some(key) = map.next_key_seed(KnownField)? {
+            if key == "name" {
+                name = Some(map.next_value()?);
+            } else if !settings.read_field(key, &mut map)? {
+                return Err(M::Error::unknown_field(key, &AGENT_FIELDS));
+            }
         }
+        let name = name.ok_or_else(|| M::Error::missing_field("name"))?;
+        Ok(AgentSpec { name, settings })
     }
 }
 
-/// A loaded experiment: its name, where it came from, and its agents' resolved configs.
+/// A key of an agent's table that must be one of [`AGENT_FIELDS`].
+struct KnownField;
+
+impl<'de> DeserializeSeed<'de> for KnownField {
+    type Value = &'static str;
+
+    fn deserialize<D: Deserializer<'de>>(self, deserializer: D) -> Result<Self::Value, D::Error> {
+        deserializer.deserialize_identifier(self)
+    }
+}
+
+impl<'de> Visitor<'de> for KnownField {
+    type Value = &'static str;
+
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("a field name")
+    }
+
+    fn visit_str<E: serde::de::Error>(self, key: &str) -> Result<&'static str, E> {
+        AGENT_FIELDS
+            .iter()
+            .find(|f| **f == key)
+            .copied()
+            .ok_or_else(|| E::unknown_field(key, &AGENT_FIELDS))
+    }
+}
+
+/// A loaded experiment: its name, where it came from, and its agents.
 #[derive(Debug, Clone)]
 pub struct Experiment {
     pub name: String,
     pub source: String,
     pub description: String,
-    pub agents: Vec<(String, TrainingConfig)>,
+    pub agents: Vec<AgentSpec>,
+}
+
+impl Experiment {
+    /// The names of its agents.
+    pub fn agent_names(&self) -> Vec<&str> {
+        self.agents.iter().map(|a| a.name.as_str()).collect()
+    }
+
+    /// The configs of the agents named in `select` (all of them when it is empty), each the
+    /// paper's defaults with the agent's settings and then `overrides` on top, checked.
+    pub fn configs(
+        &self,
+        select: &[String],
+        overrides: &Settings,
+    ) -> Result<Vec<(String, TrainingConfig)>> {
+        for wanted in select {
+            if !self.agents.iter().any(|a| &a.name == wanted) {
+                bail!(
+                    "{} has no agent '{wanted}'; its agents: {}",
+                    self.source,
+                    self.agent_names().join(", ")
+                );
+            }
+        }
+        let mut configs = Vec::new();
+        let mut problems = Vec::new();
+        for agent in &self.agents {
+            if !select.is_empty() && !select.contains(&agent.name) {
+                continue;
+            }
+            match resolve(&[&agent.settings, overrides]) {
+                Ok(config) => configs.push((agent.name.clone(), config)),
+                Err(e) => problems.extend(
+                    e.0.into_iter()
+                        .map(|p| format!("agent '{}': {p}", agent.name)),
+                ),
+            }
+        }
+        if !problems.is_empty() {
+            bail!("{}:\n  {}", self.source, problems.join("\n  "));
+        }
+        Ok(configs)
+    }
 }
 
 /// Names of the experiments available: the files in `experiments/` and the built-in ones.
@@ -152,38 +208,30 @@ pub fn load(name: &str, dir: &Path) -> Result<Experiment> {
     parse(&stem, &source, &text)
 }
 
-/// Parses and checks an experiment file's text; errors name `source`, the line and the field.
+/// Parses an experiment file's text and checks its agents' names; errors name `source`, the
+/// line and the field. Values are checked when the agents' configs are resolved
+/// ([`Experiment::configs`]).
 pub fn parse(name: &str, source: &str, text: &str) -> Result<Experiment> {
-    let file: ExperimentFile =
-        toml::from_str(text).map_err(|e| anyhow::anyhow!("{source}: {e}"))?;
+    let file: ExperimentFile = toml::from_str(text).with_context(|| source.to_string())?;
     if file.agents.is_empty() {
         bail!("{source}: the experiment lists no agents; add an [[agents]] table with a name");
     }
-    let mut agents: Vec<(String, TrainingConfig)> = Vec::new();
     let mut problems = Vec::new();
-    for spec in &file.agents {
-        let valid_name = !spec.name.is_empty()
-            && spec
+    for (i, agent) in file.agents.iter().enumerate() {
+        let valid_name = !agent.name.is_empty()
+            && agent
                 .name
                 .chars()
                 .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
         if !valid_name {
             problems.push(format!(
                 "agent name '{}': use letters, digits, '-' and '_' only (it names a folder)",
-                spec.name
+                agent.name
             ));
         }
-        if agents.iter().any(|(n, _)| *n == spec.name) {
-            problems.push(format!("agent name '{}' is used twice", spec.name));
+        if file.agents[..i].iter().any(|a| a.name == agent.name) {
+            problems.push(format!("agent name '{}' is used twice", agent.name));
         }
-        let config = spec.resolve();
-        problems.extend(
-            config
-                .problems()
-                .into_iter()
-                .map(|p| format!("agent '{}': {p}", spec.name)),
-        );
-        agents.push((spec.name.clone(), config));
     }
     if !problems.is_empty() {
         bail!("{source}:\n  {}", problems.join("\n  "));
@@ -192,6 +240,6 @@ pub fn parse(name: &str, source: &str, text: &str) -> Result<Experiment> {
         name: name.to_string(),
         source: source.to_string(),
         description: file.description,
-        agents,
+        agents: file.agents,
     })
 }

@@ -1,10 +1,16 @@
 //! Pixel Perfect: REINFORCE on Atari Pong from pixels, as in the paper "Pixel Perfect -
 //! Playing Atari Pong with Policy Gradient Reinforcement Learning".
 //!
-//! The algorithm is in [`reinforce`] (trajectory sampling, reward-to-go, baseline, loss,
-//! update) and [`train`] (Algorithm 1's loop); [`experiment`] reads experiment files and
-//! [`eval`] measures win rates. The binary is a thin CLI over these.
+//! - [`config`]: every hyperparameter, defined once; [`experiment`] reads experiment files.
+//! - [`reinforce`]: the algorithm, one iteration of Algorithm 1 (sampling, reward-to-go,
+//!   baseline, loss, update), read top to bottom; [`agent`] holds the policy and its
+//!   optimizer; [`rollout`] plays episodes with a policy, for training and evaluation alike.
+//! - [`train`]: the loop of iterations with a resumable run's bookkeeping, in a [`run_dir`]
+//!   ([`checkpoint`], [`metrics`], [`files`]); [`run`] trains several agents at once.
+//! - [`eval`], [`report`], [`record`] and [`bench`]: what the commands of the binary do with
+//!   runs and models. The binary (`src/main.rs`, `src/commands/`) parses flags and calls these.
 
+pub mod agent;
 pub mod backend;
 pub mod bench;
 pub mod checkpoint;
@@ -17,5 +23,7 @@ pub mod progress;
 pub mod record;
 pub mod reinforce;
 pub mod report;
+pub mod rollout;
 pub mod run;
+pub mod run_dir;
 pub mod train;

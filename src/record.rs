@@ -11,7 +11,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::eval::{action_set_for, observation_for};
-use crate::reinforce::{choose_action, ActionChoice};
+use crate::rollout::{choose_action, ActionChoice};
 
 /// What a recording holds.
 #[derive(Debug, Clone, PartialEq, Eq)]

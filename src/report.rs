@@ -14,8 +14,8 @@ use crate::backend::{self, Compute};
 use crate::config::TrainingConfig;
 use crate::eval::{evaluate, Evaluation};
 use crate::metrics::{read_metrics, read_rows, EpisodeRecord, EvaluationRecord};
-use crate::reinforce::ActionChoice;
-use crate::train::{CONFIG_FILE, EVALUATIONS_FILE, METRICS_FILE, MODEL_STEM};
+use crate::rollout::ActionChoice;
+use crate::run_dir::{CONFIG_FILE, EVALUATIONS_FILE, METRICS_FILE, MODEL_STEM};
 use model::PolicyConfig;
 
 /// Mean, sample variance (dividing by n - 1, as the paper), standard deviation and standard

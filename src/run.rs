@@ -1,6 +1,6 @@
 //! Running agents: an experiment's agents concurrently, a thread and an emulator each.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 
 use anyhow::{bail, Context, Result};
@@ -10,7 +10,8 @@ use pong_env::Pong;
 use crate::backend::{self, Training};
 use crate::config::TrainingConfig;
 use crate::progress::ProgressBoard;
-use crate::train::{holds_run, train, StartMode, TrainingSummary};
+use crate::run_dir::{RunDir, StartMode};
+use crate::train::{train, TrainingSummary};
 
 /// One agent to train into a run directory.
 #[derive(Debug, Clone)]
@@ -62,23 +63,8 @@ pub fn train_all(
     stop: &AtomicBool,
 ) -> Result<Vec<TrainingSummary>> {
     if mode == StartMode::New {
-        let taken: Vec<&Path> = runs
-            .iter()
-            .map(|r| r.out.as_path())
-            .filter(|p| holds_run(p))
-            .collect();
-        if !taken.is_empty() {
-            bail!(
-                "{} already hold{} a run: pass --resume to continue, --force to delete and start \
-                 over, or --out to write elsewhere",
-                taken
-                    .iter()
-                    .map(|p| p.display().to_string())
-                    .collect::<Vec<_>>()
-                    .join(", "),
-                if taken.len() == 1 { "s" } else { "" }
-            );
-        }
+        let dirs: Vec<RunDir> = runs.iter().map(|r| RunDir::new(&r.out)).collect();
+        RunDir::refuse_taken(&dirs)?;
     }
     let board = ProgressBoard::new();
     let results: Vec<Result<TrainingSummary>> = std::thread::scope(|scope| {

@@ -40,7 +40,9 @@ impl ActionSet {
 }
 
 /// What an observation shows.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum ObservationKind {
     /// The paper's: the current preprocessed frame, 6,400 inputs.
     #[default]

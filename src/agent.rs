@@ -1,0 +1,217 @@
+//! The agent being trained: the policy, its optimizer with its state, and a copy of its
+//! weights for sampling. An algorithm writes the gradient of its loss; the agent checks it,
+//! clips it and takes the optimizer's step.
+
+use std::sync::Arc;
+
+use burn::module::AutodiffModule;
+use burn::optim::adaptor::OptimizerAdaptor;
+use burn::optim::{Adam, AdamConfig, GradientsParams, Optimizer, RmsProp, RmsPropConfig};
+use burn::record::{FullPrecisionSettings, NamedMpkBytesRecorder, Recorder};
+use burn::tensor::backend::AutodiffBackend;
+use model::{Policy, PolicyGradient, PolicySnapshot};
+
+use crate::config::{OptimizerKind, ADAM_BETAS, ADAM_EPSILON, RMSPROP_DECAY};
+
+/// An update that produced a number that is not finite.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum NotFinite {
+    #[error("the loss ({loss}) or its gradient is not a finite number")]
+    Gradient { loss: f32 },
+    #[error("a parameter of the policy became infinite or NaN after the update")]
+    Parameters,
+}
+
+/// The optimizer of an agent, with its state.
+pub enum AgentOptimizer<B: AutodiffBackend> {
+    Adam(OptimizerAdaptor<Adam, Policy<B>, B>),
+    RmsProp(OptimizerAdaptor<RmsProp, Policy<B>, B>),
+}
+
+fn state_recorder() -> NamedMpkBytesRecorder<FullPrecisionSettings> {
+    NamedMpkBytesRecorder::new()
+}
+
+impl<B: AutodiffBackend> AgentOptimizer<B> {
+    pub fn new(kind: OptimizerKind) -> Self {
+        match kind {
+            OptimizerKind::Adam => Self::Adam(
+                AdamConfig::new()
+                    .with_beta_1(ADAM_BETAS.0)
+                    .with_beta_2(ADAM_BETAS.1)
+                    .with_epsilon(ADAM_EPSILON)
+                    .init(),
+            ),
+            OptimizerKind::Rmsprop => Self::RmsProp(
+                RmsPropConfig::new()
+                    .with_alpha(RMSPROP_DECAY)
+                    .with_momentum(0.0)
+                    .with_epsilon(ADAM_EPSILON)
+                    .init(),
+            ),
+        }
+    }
+
+    fn step(
+        &mut self,
+        learning_rate: f64,
+        policy: Policy<B>,
+        gradients: GradientsParams,
+    ) -> Policy<B> {
+        match self {
+            Self::Adam(o) => o.step(learning_rate, policy, gradients),
+            Self::RmsProp(o) => o.step(learning_rate, policy, gradients),
+        }
+    }
+
+    /// The optimizer's state as bytes (Burn's named MessagePack).
+    pub fn state_bytes(&self) -> anyhow::Result<Vec<u8>> {
+        let bytes = match self {
+            Self::Adam(o) => state_recorder().record(o.to_record(), ()),
+            Self::RmsProp(o) => state_recorder().record(o.to_record(), ()),
+        };
+        Ok(bytes?)
+    }
+
+    /// This optimizer with the state `bytes` hold.
+    pub fn with_state_bytes(self, bytes: Vec<u8>, device: &B::Device) -> anyhow::Result<Self> {
+        Ok(match self {
+            Self::Adam(o) => Self::Adam(o.load_record(state_recorder().load(bytes, device)?)),
+            Self::RmsProp(o) => Self::RmsProp(o.load_record(state_recorder().load(bytes, device)?)),
+        })
+    }
+}
+
+/// The policy being trained, its optimizer, and a copy of its weights for sampling.
+pub struct Agent<B: AutodiffBackend> {
+    /// Always `Some` but during an optimizer step, which takes the policy by value so that the
+    /// backend may update parameters it solely owns in place.
+    policy: Option<Policy<B>>,
+    optimizer: AgentOptimizer<B>,
+    kind: OptimizerKind,
+    /// Always the weights of `policy`: refreshed after every change; shared with the sampling
+    /// threads.
+    snapshot: Arc<PolicySnapshot>,
+    /// The update's gradient, reused so that no update allocates or faults in 5 MB.
+    gradient: PolicyGradient,
+    learning_rate: f64,
+    max_grad_norm: Option<f64>,
+}
+
+impl<B: AutodiffBackend> Agent<B> {
+    /// An agent with the paper's optimizer (Adam) and no gradient clipping.
+    pub fn new(policy: Policy<B>, learning_rate: f64) -> Self {
+        Self::with_optimizer(policy, learning_rate, OptimizerKind::Adam, None)
+    }
+
+    pub fn with_optimizer(
+        policy: Policy<B>,
+        learning_rate: f64,
+        kind: OptimizerKind,
+        max_grad_norm: Option<f64>,
+    ) -> Self {
+        let snapshot = policy.snapshot();
+        Self {
+            gradient: PolicyGradient::zeros_like(&snapshot),
+            snapshot: Arc::new(snapshot),
+            policy: Some(policy),
+            optimizer: AgentOptimizer::new(kind),
+            kind,
+            learning_rate,
+            max_grad_norm,
+        }
+    }
+
+    pub fn policy(&self) -> &Policy<B> {
+        self.policy
+            .as_ref()
+            .expect("the policy is back after each step")
+    }
+
+    /// The current weights, for sampling actions.
+    pub fn snapshot(&self) -> &PolicySnapshot {
+        &self.snapshot
+    }
+
+    /// The current weights, to share with other threads.
+    pub fn shared_snapshot(&self) -> &Arc<PolicySnapshot> {
+        &self.snapshot
+    }
+
+    /// The optimizer's state, as saved in checkpoints.
+    pub fn optimizer_state(&self) -> anyhow::Result<Vec<u8>> {
+        self.optimizer.state_bytes()
+    }
+
+    /// Replaces the policy and the optimizer's state with saved ones.
+    pub fn restore(
+        &mut self,
+        policy: Policy<B>,
+        optimizer_state: Vec<u8>,
+        device: &B::Device,
+    ) -> anyhow::Result<()> {
+        let blank = std::mem::replace(&mut self.optimizer, AgentOptimizer::new(self.kind));
+        self.optimizer = blank.with_state_bytes(optimizer_state, device)?;
+        self.snapshot = Arc::new(policy.snapshot());
+        self.policy = Some(policy);
+        Ok(())
+    }
+
+    /// One optimizer step along the gradient that `gradient_of` writes, from the current
+    /// weights into a zeroed buffer, while returning the losses it is of. A loss, gradient or
+    /// resulting parameter that is not a finite number is an error: the step is not taken, or
+    /// the agent must be dropped.
+    pub fn step_with(
+        &mut self,
+        gradient_of: impl FnOnce(&PolicySnapshot, &mut PolicyGradient) -> Vec<f32>,
+    ) -> Result<Vec<f32>, NotFinite> {
+        let mut gradient = std::mem::take(&mut self.gradient);
+        gradient.clear();
+        let losses = gradient_of(&self.snapshot, &mut gradient);
+        let result = self.step_along(&mut gradient, &losses);
+        self.gradient = gradient;
+        result.map(|()| losses)
+    }
+
+    /// Checks and clips `gradient`, then takes the step.
+    fn step_along(
+        &mut self,
+        gradient: &mut PolicyGradient,
+        losses: &[f32],
+    ) -> Result<(), NotFinite> {
+        let norm = gradient.norm();
+        if losses.iter().any(|l| !l.is_finite()) || !norm.is_finite() {
+            return Err(NotFinite::Gradient {
+                loss: losses.iter().sum(),
+            });
+        }
+        if let Some(max) = self.max_grad_norm {
+            if norm > max {
+                gradient.scale((max / norm) as f32);
+            }
+        }
+        self.apply(gradient);
+        if !self.snapshot.is_finite() {
+            return Err(NotFinite::Parameters);
+        }
+        Ok(())
+    }
+
+    /// One optimizer step along `gradient`.
+    pub fn apply(&mut self, gradient: &PolicyGradient) {
+        let policy = self
+            .policy
+            .take()
+            .expect("the policy is back after each step");
+        let params = gradient.to_params(&policy);
+        let policy = self.optimizer.step(self.learning_rate, policy, params);
+        self.snapshot = Arc::new(policy.snapshot());
+        self.policy = Some(policy);
+    }
+
+    /// The current policy without autodiff, for evaluation and saving.
+    pub fn inference_policy(&self) -> Policy<B::InnerBackend> {
+        self.policy().valid()
+    }
+}
+

@@ -1,0 +1,66 @@
+//! `eval --model PATH`: how often a trained agent wins whole games.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Result};
+use model::Policy;
+use pixel_perfect::backend::{self, Compute};
+use pixel_perfect::eval::evaluate;
+
+use super::{action_choice, cores};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// A model record (.mpk) or a run directory holding model.mpk.
+    #[arg(long, value_name = "PATH")]
+    model: PathBuf,
+    /// Games to play.
+    #[arg(long, default_value_t = 100)]
+    games: u64,
+    /// Seed of the games (emulator and action sampling).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Take the most likely action instead of sampling from the policy.
+    #[arg(long)]
+    greedy: bool,
+    /// Emulators to run at once [default: the number of cores].
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    if args.games == 0 {
+        bail!("--games must be at least 1");
+    }
+    let policy = Policy::<Compute>::load(&args.model, &backend::device())?;
+    let threads = args.threads.unwrap_or_else(cores);
+    let result = evaluate(
+        &policy.snapshot(),
+        args.games,
+        args.seed,
+        action_choice(args.greedy),
+        threads,
+    )?;
+    if args.json {
+        println!("{}", serde_json::to_string(&result)?);
+        return Ok(());
+    }
+    println!("model          {}", args.model.display());
+    println!("games          {}", result.games);
+    println!("wins           {}", result.wins);
+    println!("losses         {}", result.losses);
+    println!(
+        "win rate       {:.1}% (95% CI {:.1}%-{:.1}%)",
+        100.0 * result.win_rate,
+        100.0 * result.win_rate_low,
+        100.0 * result.win_rate_high
+    );
+    println!(
+        "mean points    {:.2} for, {:.2} against",
+        result.mean_points_for, result.mean_points_against
+    );
+    Ok(())
+}

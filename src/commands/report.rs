@@ -1,0 +1,36 @@
+//! `report TARGET`: the paper's results regenerated from runs.
+
+use anyhow::{bail, Result};
+use pixel_perfect::report::{write_report, ReportOptions};
+
+use super::cores;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// An experiment name (its runs under artifacts/), a folder of runs, or a run directory.
+    target: String,
+    /// Games per agent for the win rate (evaluated once per model and saved).
+    #[arg(long, default_value_t = 100)]
+    games: u64,
+    /// Seed of the evaluation games.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Evaluate again even where a saved evaluation of the current model exists.
+    #[arg(long)]
+    fresh_eval: bool,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    if args.games == 0 {
+        bail!("--games must be at least 1");
+    }
+    let options = ReportOptions {
+        games: args.games,
+        seed: args.seed,
+        threads: cores(),
+        fresh_eval: args.fresh_eval,
+    };
+    let out = write_report(&args.target, &options)?;
+    println!("report written to {}", out.join("report.md").display());
+    Ok(())
+}

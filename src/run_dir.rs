@@ -1,0 +1,219 @@
+//! A run directory: the files a training run writes there, the lock a training process
+//! holds on it, and what starting, resuming or restarting a run does to it.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use burn::tensor::backend::AutodiffBackend;
+
+use crate::agent::Agent;
+use crate::checkpoint::{self, Counters};
+use crate::config::TrainingConfig;
+use crate::files::{write_atomically, RunLock};
+use crate::metrics::{CsvLog, EvaluationRecord, MetricsWriter};
+
+/// File names inside a run directory.
+pub const CONFIG_FILE: &str = "config.json";
+pub const METRICS_FILE: &str = "metrics.csv";
+pub const CHECKPOINTS_DIR: &str = "checkpoints";
+pub const EVALUATIONS_FILE: &str = "evaluations.csv";
+/// The latest trained policy (`model.mpk` + `model.json`), what `eval` loads from a run directory.
+pub const MODEL_STEM: &str = "model";
+
+/// What to do with a run directory that already holds a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StartMode {
+    /// Refuse it.
+    New,
+    /// Continue it from its last checkpoint (or start, if there is none).
+    Resume,
+    /// Delete it and start over.
+    Force,
+}
+
+/// The directory of one agent's run.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RunDir {
+    path: PathBuf,
+}
+
+impl RunDir {
+    pub fn new(path: impl Into<PathBuf>) -> Self {
+        Self { path: path.into() }
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The resolved hyperparameters of the run (a Burn config).
+    pub fn config(&self) -> PathBuf {
+        self.path.join(CONFIG_FILE)
+    }
+
+    /// One row per episode.
+    pub fn metrics(&self) -> PathBuf {
+        self.path.join(METRICS_FILE)
+    }
+
+    /// The evaluations made during training.
+    pub fn evaluations(&self) -> PathBuf {
+        self.path.join(EVALUATIONS_FILE)
+    }
+
+    /// The folder of the run's checkpoints.
+    pub fn checkpoints(&self) -> PathBuf {
+        self.path.join(CHECKPOINTS_DIR)
+    }
+
+    /// The latest policy, without extension (`model.mpk` and `model.json`).
+    pub fn model(&self) -> PathBuf {
+        self.path.join(MODEL_STEM)
+    }
+
+    /// Files a run writes in its directory.
+    fn files(&self) -> [PathBuf; 6] {
+        [
+            self.config(),
+            self.metrics(),
+            self.evaluations(),
+            self.checkpoints(),
+            self.path.join(format!("{MODEL_STEM}.mpk")),
+            self.path.join(format!("{MODEL_STEM}.json")),
+        ]
+    }
+
+    /// Whether the directory holds (part of) a run.
+    pub fn holds_run(&self) -> bool {
+        self.files().iter().any(|p| p.exists())
+    }
+
+    /// Refuses, naming them, the directories of `dirs` that already hold a run.
+    pub fn refuse_taken<'a>(dirs: impl IntoIterator<Item = &'a RunDir>) -> Result<()> {
+        let taken: Vec<String> = dirs
+            .into_iter()
+            .filter(|d| d.holds_run())
+            .map(|d| d.path.display().to_string())
+            .collect();
+        if !taken.is_empty() {
+            bail!(
+                "{} already hold{} a run: pass --resume to continue, --force to delete and start \
+                 over, or --out to write elsewhere",
+                taken.join(", "),
+                if taken.len() == 1 { "s" } else { "" }
+            );
+        }
+        Ok(())
+    }
+
+    /// Locks the directory (creating it) for this process's training.
+    pub fn lock(&self) -> Result<RunLock> {
+        RunLock::acquire(&self.path)
+    }
+
+    /// Makes the directory ready for `config` under `mode`; returns the agent and counters to
+    /// start from: `fresh` from nothing, or restored from the last checkpoint.
+    pub fn prepare<B: AutodiffBackend>(
+        &self,
+        config: &TrainingConfig,
+        mode: StartMode,
+        fresh: Agent<B>,
+        device: &B::Device,
+    ) -> Result<(Agent<B>, Counters)> {
+        match mode {
+            StartMode::New => Self::refuse_taken([self])?,
+            StartMode::Force => self.clear()?,
+            StartMode::Resume if self.config().exists() => {
+                self.check_same_run(config)?;
+                let mut agent = fresh;
+                if let Some(counters) =
+                    checkpoint::load_latest(&self.checkpoints(), &mut agent, device)?
+                {
+                    // The number of episodes may have changed.
+                    write_atomically(&self.config(), config.to_string().as_bytes())?;
+                    return Ok((agent, counters));
+                }
+                // A run that stopped before its first checkpoint starts again from scratch.
+                return self.start(config, agent);
+            }
+            StartMode::Resume => {}
+        }
+        self.start(config, fresh)
+    }
+
+    /// Refuses to resume a run under other hyperparameters: only the number of episodes may
+    /// change, anything else would make a different run.
+    fn check_same_run(&self, config: &TrainingConfig) -> Result<()> {
+        let saved = TrainingConfig::read(&self.config())?;
+        let comparable = TrainingConfig {
+            episodes: config.episodes,
+            ..saved.clone()
+        };
+        if &comparable != config {
+            bail!(
+                "{} was started with other hyperparameters than these; resume it with the \
+                 same settings (only the number of episodes may change), or use --force to \
+                 start over.\n  saved: {}\n  given: {}",
+                self.path.display(),
+                compact(&saved),
+                compact(config)
+            );
+        }
+        Ok(())
+    }
+
+    /// Deletes every file of a run.
+    fn clear(&self) -> Result<()> {
+        for path in self.files() {
+            if path.is_dir() {
+                std::fs::remove_dir_all(&path)
+            } else if path.exists() {
+                std::fs::remove_file(&path)
+            } else {
+                Ok(())
+            }
+            .with_context(|| format!("could not remove {}", path.display()))?;
+        }
+        Ok(())
+    }
+
+    fn start<B: AutodiffBackend>(
+        &self,
+        config: &TrainingConfig,
+        fresh: Agent<B>,
+    ) -> Result<(Agent<B>, Counters)> {
+        std::fs::create_dir_all(&self.path).with_context(|| {
+            format!(
+                "could not create the run directory {}",
+                self.path.display()
+            )
+        })?;
+        write_atomically(&self.config(), config.to_string().as_bytes())?;
+        Ok((fresh, Counters::default()))
+    }
+
+    /// `metrics.csv`, cut back to the `episodes` a checkpoint holds, for appending.
+    pub fn open_metrics(&self, episodes: u64) -> Result<MetricsWriter> {
+        MetricsWriter::open_complete(&self.metrics(), episodes)
+    }
+
+    /// `evaluations.csv`, likewise.
+    pub fn open_evaluations(&self, episodes: u64) -> Result<CsvLog<EvaluationRecord>> {
+        CsvLog::open(&self.evaluations(), episodes)
+    }
+
+    /// Writes a checkpoint of `agent` and `counters`, and the latest policy beside it.
+    pub fn save_checkpoint<B: AutodiffBackend>(
+        &self,
+        agent: &Agent<B>,
+        counters: &Counters,
+    ) -> Result<()> {
+        checkpoint::save(&self.checkpoints(), agent, counters)?;
+        agent.inference_policy().save(&self.model())?;
+        Ok(())
+    }
+}
+
+fn compact(config: &TrainingConfig) -> String {
+    serde_json::to_string(config).unwrap_or_default()
+}
