@@ -214,4 +214,3 @@ impl<B: AutodiffBackend> Agent<B> {
         self.policy().valid()
     }
 }
-

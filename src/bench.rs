@@ -12,10 +12,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+use crate::agent::Agent;
 use crate::config::{Baseline, TrainingConfig};
 use crate::eval::evaluate;
 use crate::progress::ProgressBoard;
-use crate::agent::Agent;
 use crate::reinforce::{advantages, reward_to_go, update};
 use crate::rollout::{sample_trajectory, ActionChoice, Keep};
 use crate::run_dir::{StartMode, METRICS_FILE};
@@ -287,8 +287,7 @@ pub fn run<B: AutodiffBackend>(
         while n < 3 || start.elapsed() < duration / 4 {
             // Each update changes the policy; the activations kept in `part` are from the
             // first, which does not change the work done.
-            update(&mut agent, &[(&part, &adv)])
-                .expect("an untrained policy's update is finite");
+            update(&mut agent, &[(&part, &adv)]).expect("an untrained policy's update is finite");
             n += 1;
         }
         start.elapsed().as_secs_f64() * 1e3 / n as f64

@@ -13,8 +13,8 @@ use burn::tensor::backend::AutodiffBackend;
 use model::Policy;
 use serde::{Deserialize, Serialize};
 
-use crate::files::{checksum, write_atomically};
 use crate::agent::Agent;
+use crate::files::{checksum, write_atomically};
 
 const KEEP: usize = 2;
 const PREFIX: &str = "episode-";

@@ -15,9 +15,7 @@ use serde::{Deserialize, Serialize};
 pub use pong_env::ObservationKind;
 
 /// The baseline subtracted from the reward-to-go.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Baseline {
     /// b = 0 (the paper's agents 1 and 2).
@@ -28,9 +26,7 @@ pub enum Baseline {
 }
 
 /// The optimizer of the update.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum OptimizerKind {
     /// Adam, betas 0.9 / 0.999, eps 1e-8 (the paper).
@@ -170,7 +166,17 @@ macro_rules! plain_settings {
         }
     )+};
 }
-plain_settings!(u64, u32, usize, f32, f64, bool, Baseline, OptimizerKind, ObservationKind);
+plain_settings!(
+    u64,
+    u32,
+    usize,
+    f32,
+    f64,
+    bool,
+    Baseline,
+    OptimizerKind,
+    ObservationKind
+);
 
 impl<U: Clone> Setting for Option<U> {
     type Given = OrNone<U>;

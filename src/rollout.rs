@@ -243,4 +243,3 @@ impl Workers {
         Self { jobs, results }
     }
 }
-

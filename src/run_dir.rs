@@ -183,10 +183,7 @@ impl RunDir {
         fresh: Agent<B>,
     ) -> Result<(Agent<B>, Counters)> {
         std::fs::create_dir_all(&self.path).with_context(|| {
-            format!(
-                "could not create the run directory {}",
-                self.path.display()
-            )
+            format!("could not create the run directory {}", self.path.display())
         })?;
         write_atomically(&self.config(), config.to_string().as_bytes())?;
         Ok((fresh, Counters::default()))

@@ -1,7 +1,7 @@
 //! No input makes the experiment-file parser or the hyperparameter checks panic, and whatever
 //! they accept is a config training can run.
 
-use pixel_perfect::config::TrainingConfig;
+use pixel_perfect::config::{Settings, TrainingConfig};
 use pixel_perfect::experiment::parse;
 use proptest::prelude::*;
 
@@ -53,9 +53,11 @@ fn agent_table() -> impl Strategy<Value = String> {
 }
 
 fn check_accepted(text: &str) {
-    if let Ok(experiment) = parse("prop", "prop.toml", text) {
-        assert!(!experiment.agents.is_empty());
-        for (name, config) in &experiment.agents {
+    let accepted =
+        parse("prop", "prop.toml", text).and_then(|e| e.configs(&[], &Settings::default()));
+    if let Ok(agents) = accepted {
+        assert!(!agents.is_empty());
+        for (name, config) in &agents {
             assert!(!name.is_empty());
             assert!(
                 config.problems().is_empty(),

@@ -1,17 +1,18 @@
 //! Runs that survive crashes: kill -9 at random moments, damaged checkpoints, two processes on
 //! one run, NaN, a full disk.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
-use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
-use burn::backend::{Autodiff, NdArray};
+use burn::backend::NdArray;
+use common::{train_in, without_wall_clock, Lights};
 use pixel_perfect::config::TrainingConfig;
-use pixel_perfect::metrics::{read_metrics, EpisodeRecord};
-use pixel_perfect::progress::ProgressBoard;
-use pixel_perfect::train::{train, StartMode};
-use pong_env::{EnvError, Environment, Info, Observation, Pong, PongConfig, Step};
+use pixel_perfect::metrics::read_metrics;
+use pixel_perfect::run_dir::StartMode;
+use pong_env::{Environment, Pong, PongConfig};
 use rand::{Rng, SeedableRng};
 
 const BIN: &str = env!("CARGO_BIN_EXE_pixel-perfect");
@@ -42,15 +43,6 @@ fn train_command(out: &Path, extra: &[&str]) -> Command {
 
 fn finish(child: Child) -> Output {
     child.wait_with_output().unwrap()
-}
-
-fn without_wall_clock(rows: Vec<EpisodeRecord>) -> Vec<EpisodeRecord> {
-    rows.into_iter()
-        .map(|r| EpisodeRecord {
-            wall_clock_s: 0.0,
-            ..r
-        })
-        .collect()
 }
 
 fn newest_checkpoint(run: &Path) -> u64 {
@@ -247,47 +239,6 @@ fn a_second_process_on_a_run_is_refused_and_a_crashed_ones_lock_does_not_block()
     );
 }
 
-/// An environment whose rewards become NaN from episode `nan_from` on (0-based).
-struct Poisoned {
-    episode: u64,
-    nan_from: u64,
-    t: u32,
-}
-
-impl Environment for Poisoned {
-    fn reset(&mut self, seed: Option<u64>) -> Result<(Observation, Info), EnvError> {
-        if seed.is_some() || self.t > 0 {
-            self.episode += 1;
-        }
-        self.t = 0;
-        Ok((Observation::from_active(vec![0], 2), Info::default()))
-    }
-    fn step(&mut self, action: usize) -> Result<Step, EnvError> {
-        self.t += 1;
-        let reward = if self.episode > self.nan_from {
-            f32::NAN
-        } else {
-            action as f32
-        };
-        Ok(Step {
-            observation: Observation::from_active(vec![1], 2),
-            reward,
-            terminated: self.t == 10,
-            truncated: false,
-            info: Info {
-                episode_frames: self.t as u64,
-                ..Info::default()
-            },
-        })
-    }
-    fn num_actions(&self) -> usize {
-        2
-    }
-    fn observation_size(&self) -> usize {
-        2
-    }
-}
-
 #[test]
 fn a_nan_stops_training_and_keeps_the_last_good_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
@@ -295,24 +246,8 @@ fn a_nan_stops_training_and_keeps_the_last_good_checkpoint() {
         .with_episodes(10)
         .with_checkpoint_every(1)
         .with_hidden_size(4);
-    let make_env = || {
-        Ok(Poisoned {
-            episode: 0,
-            nan_from: 3,
-            t: 0,
-        })
-    };
-    let mut progress = ProgressBoard::plain().agent("nan", 0, 10);
-    let err = train::<Autodiff<NdArray>, _>(
-        &config,
-        &make_env,
-        dir.path(),
-        StartMode::New,
-        &mut progress,
-        &AtomicBool::new(false),
-        &Default::default(),
-    )
-    .unwrap_err();
+    let make_env = || Ok(Lights::poisoned_after(3));
+    let err = train_in(&config, &make_env, dir.path(), StartMode::New).unwrap_err();
     let message = format!("{err:#}");
     assert!(
         message.contains("episode 4") && message.contains("not a finite number"),

@@ -1,83 +1,16 @@
 //! The training loop end to end: it learns an environment with a known best policy, and a
 //! resumed run writes exactly the metrics of an uninterrupted one.
 
-use std::path::Path;
-use std::sync::atomic::AtomicBool;
+mod common;
 
-use burn::backend::{Autodiff, NdArray};
+use std::path::Path;
+
+use burn::backend::NdArray;
+use common::{train_in, without_wall_clock, Lights};
 use pixel_perfect::config::TrainingConfig;
 use pixel_perfect::metrics::{read_metrics, EpisodeRecord};
-use pixel_perfect::progress::ProgressBoard;
-use pixel_perfect::train::{train, StartMode};
-use pong_env::{EnvError, Environment, Info, Observation, Pong, Step};
-use rand::{Rng, SeedableRng};
-
-type B = Autodiff<NdArray>;
-
-/// Each step shows one of two lights; the right action is the light's index (+1, else -1).
-/// The best policy scores `LENGTH` per episode, a random one 0 on average.
-struct Lights {
-    rng: rand_chacha::ChaCha8Rng,
-    light: u32,
-    t: u64,
-}
-
-const LENGTH: u64 = 20;
-
-impl Lights {
-    fn new() -> Self {
-        Self {
-            rng: rand_chacha::ChaCha8Rng::seed_from_u64(0),
-            light: 0,
-            t: 0,
-        }
-    }
-    fn observe(&mut self) -> Observation {
-        self.light = self.rng.random_range(0..2);
-        Observation::from_active(vec![self.light], 2)
-    }
-}
-
-impl Environment for Lights {
-    fn reset(&mut self, seed: Option<u64>) -> Result<(Observation, Info), EnvError> {
-        if let Some(seed) = seed {
-            self.rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        }
-        self.t = 0;
-        Ok((self.observe(), Info::default()))
-    }
-    fn step(&mut self, action: usize) -> Result<Step, EnvError> {
-        if action >= 2 {
-            return Err(EnvError::InvalidAction {
-                action,
-                num_actions: 2,
-            });
-        }
-        let reward = if action as u32 == self.light {
-            1.0
-        } else {
-            -1.0
-        };
-        self.t += 1;
-        Ok(Step {
-            observation: self.observe(),
-            reward,
-            terminated: self.t == LENGTH,
-            truncated: false,
-            info: Info {
-                episode_steps: self.t,
-                episode_frames: self.t,
-                ..Info::default()
-            },
-        })
-    }
-    fn num_actions(&self) -> usize {
-        2
-    }
-    fn observation_size(&self) -> usize {
-        2
-    }
-}
+use pixel_perfect::run_dir::StartMode;
+use pong_env::{EnvError, Environment, Pong};
 
 fn run<E: Environment>(
     config: &TrainingConfig,
@@ -85,17 +18,7 @@ fn run<E: Environment>(
     out: &Path,
     mode: StartMode,
 ) {
-    let mut progress = ProgressBoard::plain().agent("test", 0, config.episodes);
-    train::<B, E>(
-        config,
-        make_env,
-        out,
-        mode,
-        &mut progress,
-        &AtomicBool::new(false),
-        &Default::default(),
-    )
-    .unwrap();
+    train_in(config, make_env, out, mode).unwrap();
 }
 
 #[test]
@@ -120,15 +43,6 @@ fn learns_an_environment_with_a_known_best_policy() {
         last > 16.0,
         "did not learn: mean of the last 20 episodes {last}"
     );
-}
-
-fn without_wall_clock(rows: Vec<EpisodeRecord>) -> Vec<EpisodeRecord> {
-    rows.into_iter()
-        .map(|r| EpisodeRecord {
-            wall_clock_s: 0.0,
-            ..r
-        })
-        .collect()
 }
 
 #[test]

@@ -136,7 +136,7 @@ impl PongConfig {
     }
 }
 
-/// Atari Pong; the agent plays the right paddle.
+/// The state an episode starts from, saved after ALE's first reset, with what it showed.
 struct Start {
     state: EmulatorState,
     observation: Observation,
@@ -144,6 +144,7 @@ struct Start {
     frame: Option<Vec<u32>>,
 }
 
+/// Atari Pong; the agent plays the right paddle.
 pub struct Pong {
     config: PongConfig,
     emulator: Emulator,

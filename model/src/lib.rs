@@ -5,9 +5,18 @@
 //! a few dozen of Pong's 6,400 inputs are on, the list of its active inputs
 //! ([`ActiveInputs`]); both give the same probabilities to float rounding. This crate knows
 //! nothing of the emulator.
+//!
+//! Training does not run Burn's forward and backward per step. Actions are sampled from a
+//! plain copy of the weights, [`PolicySnapshot`] (`forward.rs`), which keeps each step's
+//! activations; the gradient of the loss comes from backpropagation written out for the two
+//! layers ([`PolicySnapshot::accumulate_gradient`], `backward.rs`), and Burn's optimizer
+//! applies it to this module. Burn's autodiff through [`Policy`] is the reference the tests
+//! hold both to, to float rounding.
 
+mod backward;
+mod forward;
 mod record;
-mod snapshot;
+mod reductions;
 
 use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
@@ -16,8 +25,9 @@ use burn::tensor::activation::{log_softmax, relu, softmax};
 use burn::tensor::IndexingUpdateOp;
 use rand::{Rng, SeedableRng};
 
+pub use backward::{PolicyGradient, MAX_ACTIONS};
+pub use forward::{PolicySnapshot, Scratch};
 pub use record::{record_stem, PolicyError};
-pub use snapshot::{PolicyGradient, PolicySnapshot, Scratch, MAX_ACTIONS};
 
 /// Sizes of the policy; the defaults are the paper's.
 #[derive(Config, Debug, PartialEq, Eq)]

@@ -18,8 +18,7 @@ pub fn run(args: Args) -> Result<()> {
     if !(args.seconds >= 1.0 && args.seconds.is_finite()) {
         bail!("--seconds must be a number of seconds, at least 1 (each training figure needs whole episodes)");
     }
-    let report =
-        bench::run::<backend::Training>(args.seconds, backend::NAME, &backend::device())?;
+    let report = bench::run::<backend::Training>(args.seconds, backend::NAME, &backend::device())?;
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {

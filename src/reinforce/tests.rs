@@ -56,7 +56,6 @@ fn autodiff_gradients(
     (loss, accumulated.grads())
 }
 
-
 fn assert_close(a: &[f32], b: &[f32]) {
     assert_eq!(a.len(), b.len());
     for (x, y) in a.iter().zip(b) {
@@ -316,8 +315,7 @@ fn clipping_scales_a_long_gradient_to_the_limit() {
     assert!(norm > 1.0);
     // With RMSProp the step depends on the gradient's scale, so clipping shows.
     let step = |clip| {
-        let mut agent =
-            Agent::with_optimizer(small_policy(), 1e-3, OptimizerKind::Rmsprop, clip);
+        let mut agent = Agent::with_optimizer(small_policy(), 1e-3, OptimizerKind::Rmsprop, clip);
         update(&mut agent, &[(&t, &w)]).unwrap();
         agent.snapshot().clone()
     };

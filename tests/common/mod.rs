@@ -1,0 +1,130 @@
+//! What the integration tests share: a small environment with a known best policy, training
+//! into a directory without a progress display, and metrics compared without wall clock.
+#![allow(dead_code)] // each test crate uses its own part of this module
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+
+use burn::backend::{Autodiff, NdArray};
+use pixel_perfect::config::TrainingConfig;
+use pixel_perfect::metrics::EpisodeRecord;
+use pixel_perfect::progress::ProgressBoard;
+use pixel_perfect::run_dir::StartMode;
+use pixel_perfect::train::{train, TrainingSummary};
+use pong_env::{EnvError, Environment, Info, Observation, Step};
+use rand::{Rng, SeedableRng};
+
+/// The backend the tests train on.
+pub type B = Autodiff<NdArray>;
+
+/// Each step shows one of two lights; the right action is the light's index (+1, else -1).
+/// The best policy scores `LENGTH` per episode, a random one 0 on average.
+pub struct Lights {
+    rng: rand_chacha::ChaCha8Rng,
+    light: u32,
+    t: u64,
+    /// Episodes started (resets).
+    episodes: u64,
+    /// From this many episodes on, every reward is NaN.
+    nan_after: Option<u64>,
+}
+
+pub const LENGTH: u64 = 20;
+
+impl Lights {
+    pub fn new() -> Self {
+        Self {
+            rng: rand_chacha::ChaCha8Rng::seed_from_u64(0),
+            light: 0,
+            t: 0,
+            episodes: 0,
+            nan_after: None,
+        }
+    }
+
+    /// Lights whose rewards are NaN from episode `episodes + 1` on.
+    pub fn poisoned_after(episodes: u64) -> Self {
+        Self {
+            nan_after: Some(episodes),
+            ..Self::new()
+        }
+    }
+
+    fn observe(&mut self) -> Observation {
+        self.light = self.rng.random_range(0..2);
+        Observation::from_active(vec![self.light], 2)
+    }
+}
+
+impl Environment for Lights {
+    fn reset(&mut self, seed: Option<u64>) -> Result<(Observation, Info), EnvError> {
+        if let Some(seed) = seed {
+            self.rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        }
+        self.t = 0;
+        self.episodes += 1;
+        Ok((self.observe(), Info::default()))
+    }
+    fn step(&mut self, action: usize) -> Result<Step, EnvError> {
+        if action >= 2 {
+            return Err(EnvError::InvalidAction {
+                action,
+                num_actions: 2,
+            });
+        }
+        let reward = if self.nan_after.is_some_and(|n| self.episodes > n) {
+            f32::NAN
+        } else if action as u32 == self.light {
+            1.0
+        } else {
+            -1.0
+        };
+        self.t += 1;
+        Ok(Step {
+            observation: self.observe(),
+            reward,
+            terminated: self.t == LENGTH,
+            truncated: false,
+            info: Info {
+                episode_steps: self.t,
+                episode_frames: self.t,
+                ..Info::default()
+            },
+        })
+    }
+    fn num_actions(&self) -> usize {
+        2
+    }
+    fn observation_size(&self) -> usize {
+        2
+    }
+}
+
+/// Trains `config` in the environments `make_env` makes into `out`, with plain progress lines.
+pub fn train_in<E: Environment>(
+    config: &TrainingConfig,
+    make_env: &(dyn Fn() -> Result<E, EnvError> + Sync),
+    out: &Path,
+    mode: StartMode,
+) -> anyhow::Result<TrainingSummary> {
+    let mut progress = ProgressBoard::plain().agent("test", 0, config.episodes);
+    train::<B, E>(
+        config,
+        make_env,
+        out,
+        mode,
+        &mut progress,
+        &AtomicBool::new(false),
+        &Default::default(),
+    )
+}
+
+/// The rows with their wall clock zeroed: what two runs of the same seed must agree on.
+pub fn without_wall_clock(rows: Vec<EpisodeRecord>) -> Vec<EpisodeRecord> {
+    rows.into_iter()
+        .map(|r| EpisodeRecord {
+            wall_clock_s: 0.0,
+            ..r
+        })
+        .collect()
+}

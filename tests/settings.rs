@@ -1,0 +1,131 @@
+//! Every hyperparameter, taken from the config's own list of fields: it can be set from an
+//! experiment file and from `train`'s flags, and it survives `config.json`.
+
+use clap::{CommandFactory, Parser};
+use pixel_perfect::config::{resolve, Settings, TrainingConfig};
+use pixel_perfect::experiment::parse;
+use serde_json::Value;
+
+/// `train`'s hyperparameter flags alone.
+#[derive(Parser)]
+struct Flags {
+    #[command(flatten)]
+    settings: Settings,
+}
+
+/// A valid value of `field` other than its default, in JSON.
+fn changed_value(field: &str, default: &Value) -> Value {
+    match default {
+        Value::Bool(b) => Value::Bool(!b),
+        Value::Number(n) if n.is_u64() => Value::from(n.as_u64().unwrap() + 1),
+        // Halving keeps probabilities, rates and discounts within their ranges.
+        Value::Number(n) => Value::from(n.as_f64().unwrap() / 2.0),
+        // An optional setting left unset by default.
+        Value::Null => Value::from(3),
+        Value::String(s) => {
+            let command = Flags::command();
+            let arg = command
+                .get_arguments()
+                .find(|a| a.get_id() == field)
+                .unwrap_or_else(|| panic!("no flag for {field}"));
+            let other = arg
+                .get_possible_values()
+                .into_iter()
+                .map(|v| v.get_name().to_string())
+                .find(|v| v != s)
+                .unwrap_or_else(|| panic!("{field} has one value only"));
+            Value::String(other)
+        }
+        other => panic!("{field}: no way to change {other}"),
+    }
+}
+
+/// The default config with `field` set to `value`.
+fn expected(field: &str, value: &Value) -> TrainingConfig {
+    let mut config = serde_json::to_value(TrainingConfig::new()).unwrap();
+    config[field] = value.clone();
+    serde_json::from_value(config).unwrap()
+}
+
+/// `value` as the text a flag takes.
+fn flag_text(value: &Value) -> String {
+    match value {
+        Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+#[test]
+fn every_field_is_set_by_an_experiment_file_and_by_a_flag_and_survives_config_json() {
+    let defaults = serde_json::to_value(TrainingConfig::new()).unwrap();
+    let in_config: Vec<&String> = defaults.as_object().unwrap().keys().collect();
+    assert_eq!(
+        in_config.len(),
+        Settings::FIELDS.len(),
+        "the settings and the config have the same fields"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    for &field in Settings::FIELDS {
+        let value = changed_value(field, &defaults[field]);
+        let wanted = expected(field, &value);
+        assert_ne!(wanted, TrainingConfig::new(), "{field} did not change");
+
+        // value.to_string() is JSON, which is also TOML for numbers, booleans and strings.
+        let text = format!("[[agents]]\nname = \"a\"\n{field} = {value}\n");
+        let from_file = parse("t", "t.toml", &text)
+            .and_then(|e| e.configs(&[], &Settings::default()))
+            .unwrap_or_else(|e| panic!("{field} from a file: {e:#}"));
+        assert_eq!(from_file[0].1, wanted, "{field} from a file");
+
+        let flag = format!("--{}", field.replace('_', "-"));
+        let flags = Flags::try_parse_from(["train", &flag, &flag_text(&value)])
+            .unwrap_or_else(|e| panic!("{field} from a flag: {e}"));
+        let from_flag = resolve(&[&flags.settings]).unwrap();
+        assert_eq!(from_flag, wanted, "{field} from {flag}");
+
+        let path = dir.path().join("config.json");
+        std::fs::write(&path, wanted.to_string()).unwrap();
+        assert_eq!(
+            TrainingConfig::read(&path).unwrap(),
+            wanted,
+            "{field} through config.json"
+        );
+    }
+}
+
+#[test]
+fn flags_keep_their_shorthands() {
+    let config = |args: &[&str]| {
+        let flags =
+            Flags::try_parse_from(std::iter::once("train").chain(args.iter().copied())).unwrap();
+        resolve(&[&flags.settings]).unwrap()
+    };
+    // A bare boolean flag turns its setting on.
+    assert!(config(&["--normalize-advantages"]).normalize_advantages);
+    assert!(
+        config(&["--restart-return-at-point", "--normalize-advantages"]).restart_return_at_point
+    );
+    // --max-steps 0 plays whole games, on top of a layer that caps them.
+    let capped = Settings {
+        max_steps: Flags::try_parse_from(["train", "--max-steps", "1000"])
+            .unwrap()
+            .settings
+            .max_steps,
+        ..Settings::default()
+    };
+    let whole = Flags::try_parse_from(["train", "--max-steps", "0"]).unwrap();
+    assert_eq!(resolve(&[&capped]).unwrap().max_steps, Some(1000));
+    assert_eq!(
+        resolve(&[&capped, &whole.settings]).unwrap().max_steps,
+        None
+    );
+    // A later layer wins, and an unset field keeps the earlier one's value.
+    let first = Flags::try_parse_from(["train", "--gamma", "0.5", "--seed", "7"]).unwrap();
+    let second = Flags::try_parse_from(["train", "--gamma", "0.9"]).unwrap();
+    let both = resolve(&[&first.settings, &second.settings]).unwrap();
+    assert_eq!((both.gamma, both.seed), (0.9, 7));
+    // Values training cannot run with are refused, each named.
+    let bad = Flags::try_parse_from(["train", "--gamma", "2", "--episodes", "0"]).unwrap();
+    let problems = resolve(&[&bad.settings]).unwrap_err().0;
+    assert_eq!(problems.len(), 2, "{problems:?}");
+}
