@@ -11,7 +11,7 @@ use burn::record::{FullPrecisionSettings, NamedMpkBytesRecorder, Recorder};
 use burn::tensor::backend::AutodiffBackend;
 use model::{Policy, PolicyGradient, PolicySnapshot};
 
-use crate::config::{OptimizerKind, ADAM_BETAS, ADAM_EPSILON, RMSPROP_DECAY};
+use crate::config::{OptimizerKind, ADAM_BETAS, ADAM_EPSILON, RMSPROP_DECAY, RMSPROP_EPSILON};
 
 /// An update that produced a number that is not finite.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
@@ -46,7 +46,7 @@ impl<B: AutodiffBackend> AgentOptimizer<B> {
                 RmsPropConfig::new()
                     .with_alpha(RMSPROP_DECAY)
                     .with_momentum(0.0)
-                    .with_epsilon(ADAM_EPSILON)
+                    .with_epsilon(RMSPROP_EPSILON)
                     .init(),
             ),
         }

@@ -14,7 +14,7 @@ use serde::Serialize;
 
 use crate::agent::Agent;
 use crate::config::{Baseline, TrainingConfig};
-use crate::eval::evaluate;
+use crate::eval::{evaluate, GameRules};
 use crate::progress::ProgressBoard;
 use crate::reinforce::{advantages, reward_to_go, update};
 use crate::rollout::{sample_trajectory, ActionChoice, Keep};
@@ -352,7 +352,14 @@ pub fn run<B: AutodiffBackend>(
             || {
                 let start = Instant::now();
                 let result =
-                    evaluate(agent.snapshot(), eval_games, 0, ActionChoice::Sample, cores)?;
+                    evaluate(
+                        agent.snapshot(),
+                        GameRules::default(),
+                        eval_games,
+                        0,
+                        ActionChoice::Sample,
+                        cores,
+                    )?;
                 Ok(result.frames as f64 / start.elapsed().as_secs_f64())
             },
         )

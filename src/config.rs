@@ -32,15 +32,17 @@ pub enum OptimizerKind {
     /// Adam, betas 0.9 / 0.999, eps 1e-8 (the paper).
     #[default]
     Adam,
-    /// RMSProp, decay 0.99, eps 1e-8, no momentum.
+    /// RMSProp, decay 0.99, eps 1e-5 outside the square root, no momentum (Karpathy's pg-pong).
     Rmsprop,
 }
 
 /// Adam's settings, the paper's (PyTorch's defaults).
 pub const ADAM_BETAS: (f32, f32) = (0.9, 0.999);
 pub const ADAM_EPSILON: f32 = 1e-8;
-/// RMSProp's decay of its mean square (Karpathy's pg-pong).
+/// RMSProp's decay of its mean square and the epsilon added to its root (Karpathy's pg-pong:
+/// `g / (sqrt(cache) + 1e-5)`; Burn adds it outside the root too).
 pub const RMSPROP_DECAY: f32 = 0.99;
+pub const RMSPROP_EPSILON: f32 = 1e-5;
 
 /// Defines [`TrainingConfig`] and [`Settings`] from one list of fields: each field's doc
 /// comment, its flag's extra `clap` attributes, its name, type and default (Burn's
@@ -215,6 +217,12 @@ fn parse_step_cap(s: &str) -> Result<OrNone<u64>, String> {
     Ok(OrNone(cap.filter(|&n| n > 0)))
 }
 
+/// The most hidden units a policy may have: its first layer, its gradient and the optimizer's
+/// state then take about 1 GB with frame differences' 12,800 inputs.
+pub const MAX_HIDDEN_SIZE: usize = 4096;
+/// The most emulator frames a step may take (ALE's Pong-v5 takes 4).
+pub const MAX_FRAMESKIP: u32 = 64;
+
 /// Hyperparameters that training cannot run with, each named with what it accepts.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{}", .0.join("\n  "))]
@@ -279,8 +287,11 @@ impl TrainingConfig {
             ),
         );
         check(
-            self.hidden_size >= 1,
-            "hidden_size = 0: must be at least 1".into(),
+            (1..=MAX_HIDDEN_SIZE).contains(&self.hidden_size),
+            format!(
+                "hidden_size = {}: must be within 1..={MAX_HIDDEN_SIZE}",
+                self.hidden_size
+            ),
         );
         check(
             self.max_steps != Some(0),
@@ -291,8 +302,11 @@ impl TrainingConfig {
             "checkpoint_every = 0: must be at least 1".into(),
         );
         check(
-            self.frameskip >= 1,
-            "frameskip = 0: must be at least 1".into(),
+            (1..=MAX_FRAMESKIP).contains(&self.frameskip),
+            format!(
+                "frameskip = {}: must be within 1..={MAX_FRAMESKIP}",
+                self.frameskip
+            ),
         );
         check(
             (0.0..=1.0).contains(&self.sticky_action_probability),

@@ -3,18 +3,79 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
 
+use std::path::{Path, PathBuf};
+
 use anyhow::{Context, Result};
 use model::PolicySnapshot;
 use pong_env::{ActionSet, ObservationKind, Pong, PongConfig};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
+
+use crate::config::TrainingConfig;
+use crate::run_dir::CONFIG_FILE;
 
 use crate::rollout::{episode_seeds, sample_trajectory, ActionChoice, Keep};
+
+/// How the emulator plays besides the policy: an agent is evaluated under the rules it was
+/// trained with.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GameRules {
+    /// Emulator frames per step.
+    pub frameskip: u32,
+    /// Probability that the emulator repeats the previous action on a frame.
+    pub sticky_action_probability: f32,
+}
+
+impl Default for GameRules {
+    /// `ALE/Pong-v5`'s, the paper's.
+    fn default() -> Self {
+        let pong = PongConfig::default();
+        Self {
+            frameskip: pong.frameskip,
+            sticky_action_probability: pong.sticky_action_probability,
+        }
+    }
+}
+
+impl GameRules {
+    /// The rules a run with `config` trains under.
+    pub fn of(config: &TrainingConfig) -> Self {
+        Self {
+            frameskip: config.frameskip,
+            sticky_action_probability: config.sticky_action_probability,
+        }
+    }
+
+    /// The rules the model at `path` (a record or a run directory, as `eval --model` takes)
+    /// was trained under, from the run's `config.json`: beside the record, or two folders up
+    /// for a checkpoint's. `None` when there is no such file (a record copied elsewhere).
+    pub fn of_model(path: &Path) -> Result<Option<(Self, PathBuf)>> {
+        let folder = if path.is_dir() {
+            path
+        } else {
+            path.parent().unwrap_or(Path::new("."))
+        };
+        let candidates = [
+            folder.join(CONFIG_FILE),
+            folder.join("../..").join(CONFIG_FILE),
+        ];
+        for candidate in candidates {
+            if candidate.is_file() {
+                let config = TrainingConfig::read(&candidate)?;
+                return Ok(Some((Self::of(&config), candidate)));
+            }
+        }
+        Ok(None)
+    }
+}
 
 /// What `eval` reports.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Evaluation {
+    /// The rules the games were played under.
+    #[serde(flatten)]
+    pub rules: GameRules,
     pub games: u64,
     /// Games where the agent reached 21 points.
     pub wins: u64,
@@ -67,16 +128,20 @@ pub fn observation_for(inputs: usize) -> Result<ObservationKind> {
         })
 }
 
-/// Plays `games` whole games with `policy` on `threads` emulators (one per thread). Game `i`
-/// is seeded from `seed` and `i` alone, so the result does not depend on the thread count.
+/// Plays `games` whole games with `policy` under `rules` on `threads` emulators (one per
+/// thread). Game `i` is seeded from `seed` and `i` alone, so the result does not depend on the
+/// thread count.
 pub fn evaluate(
     policy: &PolicySnapshot,
+    rules: GameRules,
     games: u64,
     seed: u64,
     choice: ActionChoice,
     threads: usize,
 ) -> Result<Evaluation> {
     let config = PongConfig {
+        frameskip: rules.frameskip,
+        sticky_action_probability: rules.sticky_action_probability,
         action_set: action_set_for(policy.num_actions())?,
         observation: observation_for(policy.input_size())?,
         ..PongConfig::default()
@@ -123,6 +188,7 @@ pub fn evaluate(
     let n = games.max(1) as f64;
     let (low, high) = wilson_interval(wins, games);
     Ok(Evaluation {
+        rules,
         games,
         wins,
         losses,

@@ -10,7 +10,7 @@ use pong_env::{Environment, Pong, PongConfig, SCREEN_HEIGHT, SCREEN_WIDTH};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::eval::{action_set_for, observation_for};
+use crate::eval::{action_set_for, observation_for, GameRules};
 use crate::rollout::{choose_action, ActionChoice};
 
 /// What a recording holds.
@@ -28,6 +28,8 @@ pub struct RecordOptions {
     pub games: u64,
     pub seed: u64,
     pub choice: ActionChoice,
+    /// The rules of the games (those the agent was trained under).
+    pub rules: GameRules,
     /// Pixels per screen pixel.
     pub scale: u16,
     /// Keep one step in `stride` (each step is 4 emulator frames).
@@ -40,6 +42,8 @@ pub struct RecordOptions {
 /// the part of each frame that changed is stored, which keeps a whole game to about a megabyte.
 pub fn record(policy: &PolicySnapshot, out: &Path, options: &RecordOptions) -> Result<Recording> {
     let config = PongConfig {
+        frameskip: options.rules.frameskip,
+        sticky_action_probability: options.rules.sticky_action_probability,
         action_set: action_set_for(policy.num_actions())?,
         observation: observation_for(policy.input_size())?,
         keep_frame: true,

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::backend::{self, Compute};
 use crate::config::TrainingConfig;
-use crate::eval::{evaluate, Evaluation};
+use crate::eval::{evaluate, Evaluation, GameRules};
 use crate::metrics::{read_metrics, read_rows, EpisodeRecord, EvaluationRecord};
 use crate::rollout::ActionChoice;
 use crate::run_dir::{CONFIG_FILE, EVALUATIONS_FILE, METRICS_FILE, MODEL_STEM};
@@ -398,6 +398,7 @@ fn win_rate(
     );
     let e: Evaluation = evaluate(
         policy,
+        GameRules::of_model(&run.dir)?.map_or_else(GameRules::default, |(rules, _)| rules),
         options.games,
         options.seed,
         ActionChoice::Sample,

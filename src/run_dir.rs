@@ -129,6 +129,7 @@ impl RunDir {
                 if let Some(counters) =
                     checkpoint::load_latest(&self.checkpoints(), &mut agent, device)?
                 {
+                    warn_if_extending_a_partial_batch(config, &counters);
                     // The number of episodes may have changed.
                     write_atomically(&self.config(), config.to_string().as_bytes())?;
                     return Ok((agent, counters));
@@ -208,6 +209,23 @@ impl RunDir {
         checkpoint::save(&self.checkpoints(), agent, counters)?;
         agent.inference_policy().save(&self.model())?;
         Ok(())
+    }
+}
+
+/// A run that ended on a partial batch (its episodes not a multiple of
+/// `trajectories_per_update`) made an update of fewer trajectories than an uninterrupted longer
+/// run would have; extended, it goes on from there, a run of its own.
+fn warn_if_extending_a_partial_batch(config: &TrainingConfig, counters: &Counters) {
+    let n = config.trajectories_per_update as u64;
+    if counters.episodes % n != 0 && counters.episodes < config.episodes {
+        eprintln!(
+            "warning: this run ended after {} episodes, a last update of {} trajectories instead of \
+             {n}; extended to {} episodes, it will not match a run of {} episodes from the start",
+            counters.episodes,
+            counters.episodes % n,
+            config.episodes,
+            config.episodes
+        );
     }
 }
 

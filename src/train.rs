@@ -14,7 +14,7 @@ use pong_env::{EnvError, Environment};
 use crate::agent::{Agent, NotFinite};
 use crate::checkpoint::Counters;
 use crate::config::TrainingConfig;
-use crate::eval::evaluate;
+use crate::eval::{evaluate, GameRules};
 use crate::metrics::{CsvLog, EpisodeRecord, EvaluationRecord};
 use crate::progress::AgentProgress;
 use crate::reinforce;
@@ -146,6 +146,7 @@ fn evaluate_during_training<B: AutodiffBackend>(
         let seed = config.seed ^ counters.episodes.rotate_left(32);
         let e = evaluate(
             agent.snapshot(),
+            GameRules::of(config),
             config.eval_games,
             seed,
             choice,

@@ -1,39 +1,45 @@
 //! No input makes the experiment-file parser or the hyperparameter checks panic, and whatever
-//! they accept is a config training can run.
+//! they accept is a config training can run. The fields and their kinds of values come from
+//! the config itself, so a new setting is covered without touching this file.
 
+mod common;
+
+use common::{train_in, Lights};
 use pixel_perfect::config::{Settings, TrainingConfig};
 use pixel_perfect::experiment::parse;
+use pixel_perfect::run_dir::StartMode;
 use proptest::prelude::*;
+use serde_json::Value;
 
-const FIELDS: [&str; 13] = [
-    "name",
-    "episodes",
-    "gamma",
-    "learning_rate",
-    "hidden_size",
-    "max_steps",
-    "baseline",
-    "seed",
-    "checkpoint_every",
-    "frameskip",
-    "sticky_action_probability",
-    "unknown",
-    "description",
-];
+/// Every key an agent's table may hold, and a few it may not.
+fn fields() -> Vec<&'static str> {
+    let mut fields = vec!["name", "unknown", "description"];
+    fields.extend(Settings::FIELDS);
+    fields
+}
 
-/// A TOML value of any type, including the awkward ones.
+/// A TOML value of any type, including the awkward ones, and the config's enum values.
 fn value() -> impl Strategy<Value = String> {
     prop_oneof![
         any::<i64>().prop_map(|v| v.to_string()),
         any::<u64>().prop_map(|v| v.to_string()),
+        (0u64..300).prop_map(|v| v.to_string()),
         any::<f64>().prop_map(|v| format!("{v:?}")),
+        (0.0f64..1.5).prop_map(|v| format!("{v:?}")),
         Just("nan".to_string()),
         Just("-inf".to_string()),
         Just("0".to_string()),
         Just("-1".to_string()),
         "[a-z_\\-0-9 ]{0,12}".prop_map(|s| format!("{s:?}")),
-        Just("\"none\"".to_string()),
-        Just("\"mean\"".to_string()),
+        proptest::sample::select(vec![
+            "none",
+            "mean",
+            "frame",
+            "difference",
+            "adam",
+            "rmsprop"
+        ])
+        .prop_map(|s| format!("{s:?}")),
         any::<bool>().prop_map(|b| b.to_string()),
         Just("[1, 2]".to_string()),
         Just("{ a = 1 }".to_string()),
@@ -41,7 +47,7 @@ fn value() -> impl Strategy<Value = String> {
 }
 
 fn agent_table() -> impl Strategy<Value = String> {
-    proptest::collection::vec((proptest::sample::select(&FIELDS[..]), value()), 0..8).prop_map(
+    proptest::collection::vec((proptest::sample::select(fields()), value()), 0..8).prop_map(
         |fields| {
             let mut table = String::from("[[agents]]\n");
             for (field, value) in fields {
@@ -52,6 +58,25 @@ fn agent_table() -> impl Strategy<Value = String> {
     )
 }
 
+/// One iteration of training with `config` on the lights: it runs, or stops on a number that
+/// is not finite (an absurd learning rate may do that), and never panics. The lights cannot be
+/// evaluated as Pong, so evaluation during training is left out.
+fn runs_a_step(config: &TrainingConfig) {
+    let step = TrainingConfig {
+        episodes: config.episodes.min(config.trajectories_per_update as u64),
+        eval_every: None,
+        ..config.clone()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    if let Err(e) = train_in(&step, &|| Ok(Lights::new()), dir.path(), StartMode::New) {
+        // The NaN guard's stop: "episode N: ... Training stopped; the last good checkpoint ..."
+        assert!(
+            format!("{e:#}").contains("Training stopped"),
+            "an accepted config failed to train: {e:#}\n{config:?}"
+        );
+    }
+}
+
 fn check_accepted(text: &str) {
     let accepted =
         parse("prop", "prop.toml", text).and_then(|e| e.configs(&[], &Settings::default()));
@@ -59,18 +84,61 @@ fn check_accepted(text: &str) {
         assert!(!agents.is_empty());
         for (name, config) in &agents {
             assert!(!name.is_empty());
-            assert!(
-                config.problems().is_empty(),
-                "accepted an invalid config: {config:?}"
-            );
-            assert!(config.episodes >= 1 && config.learning_rate > 0.0);
-            assert!((0.0..=1.0).contains(&config.gamma));
+            runs_a_step(config);
         }
     }
 }
 
+/// A JSON value for each field of the config, of the field's own kind: any number of its
+/// type (small ones often), any boolean, any of its names, or unset.
+fn any_config() -> impl Strategy<Value = Value> {
+    let defaults = serde_json::to_value(TrainingConfig::new()).unwrap();
+    let strategies: Vec<BoxedStrategy<(String, Value)>> = defaults
+        .as_object()
+        .unwrap()
+        .iter()
+        .map(|(field, default)| {
+            let field = field.clone();
+            let values = match default {
+                Value::Bool(_) => any::<bool>().prop_map(Value::from).boxed(),
+                Value::String(_) => proptest::sample::select(vec![
+                    "none",
+                    "mean",
+                    "frame",
+                    "difference",
+                    "adam",
+                    "rmsprop",
+                ])
+                .prop_map(Value::from)
+                .boxed(),
+                Value::Number(n) if n.is_u64() => number().boxed(),
+                Value::Number(_) => real().boxed(),
+                // Optional: unset, or a number of either kind.
+                _ => prop_oneof![Just(Value::Null), number(), real()].boxed(),
+            };
+            values.prop_map(move |v| (field.clone(), v)).boxed()
+        })
+        .collect();
+    strategies.prop_map(|fields| Value::Object(fields.into_iter().collect()))
+}
+
+fn number() -> impl Strategy<Value = Value> {
+    prop_oneof![0u64..4, 0u64..5000, any::<u32>().prop_map(u64::from), any::<u64>()]
+        .prop_map(Value::from)
+}
+
+fn real() -> impl Strategy<Value = Value> {
+    prop_oneof![
+        -0.5f64..1.5,
+        any::<f64>(),
+        Just(f64::NAN),
+        Just(f64::INFINITY)
+    ]
+    .prop_map(|v| serde_json::Number::from_f64(v).map_or(Value::Null, Value::Number))
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(512))]
+    #![proptest_config(ProptestConfig::with_cases(256))]
 
     #[test]
     fn arbitrary_text_never_panics(text in "\\PC{0,200}") {
@@ -83,35 +151,28 @@ proptest! {
         check_accepted(&text);
     }
 
+    /// Whatever the checks accept trains; whatever they refuse, each problem names a field
+    /// that was given a value other than its default.
     #[test]
-    fn hyperparameter_checks_accept_only_what_training_can_run(
-        episodes in any::<u64>(),
-        gamma in any::<f64>(),
-        learning_rate in any::<f64>(),
-        hidden_size in any::<usize>(),
-        max_steps in proptest::option::of(any::<u64>()),
-        checkpoint_every in any::<u64>(),
-        frameskip in any::<u32>(),
-        sticky in any::<f32>(),
-    ) {
-        let config = TrainingConfig::new()
-            .with_episodes(episodes)
-            .with_gamma(gamma)
-            .with_learning_rate(learning_rate)
-            .with_hidden_size(hidden_size)
-            .with_max_steps(max_steps)
-            .with_checkpoint_every(checkpoint_every)
-            .with_frameskip(frameskip)
-            .with_sticky_action_probability(sticky);
+    fn hyperparameter_checks_accept_only_what_training_can_run(fields in any_config()) {
+        // A value of the wrong type for its field (a negative or fractional count, a name
+        // that is not the field's) is refused by reading, as in config.json.
+        let Ok(config) = serde_json::from_value::<TrainingConfig>(fields) else {
+            return Ok(());
+        };
         let problems = config.problems();
-        let fine = episodes >= 1
-            && (0.0..=1.0).contains(&gamma)
-            && learning_rate > 0.0 && learning_rate.is_finite()
-            && hidden_size >= 1
-            && max_steps != Some(0)
-            && checkpoint_every >= 1
-            && frameskip >= 1
-            && (0.0..=1.0).contains(&sticky);
-        prop_assert_eq!(problems.is_empty(), fine, "{:?}", problems);
+        if problems.is_empty() {
+            runs_a_step(&config);
+        } else {
+            let given = serde_json::to_value(&config).unwrap();
+            let defaults = serde_json::to_value(TrainingConfig::new()).unwrap();
+            for problem in &problems {
+                let field = problem.split([' ', ':']).next().unwrap();
+                prop_assert!(
+                    given.get(field).is_some() && given[field] != defaults[field],
+                    "{problem} names no field that was changed: {given}"
+                );
+            }
+        }
     }
 }

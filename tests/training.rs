@@ -98,25 +98,30 @@ fn resumed_equals_uninterrupted(trajectories_per_update: usize) {
     assert_eq!(load(whole.path()), load(parts.path()));
 }
 
-/// Two short Pong runs from the same seed, one with `change` applied to its config.
-fn first_rows(
+/// Two short Pong runs from the same seed, one with `change` applied to its config: each run's
+/// directory and metrics.
+fn two_runs(
     change: impl Fn(TrainingConfig) -> TrainingConfig,
-) -> (Vec<EpisodeRecord>, Vec<EpisodeRecord>) {
+) -> [(tempfile::TempDir, Vec<EpisodeRecord>); 2] {
     let base = TrainingConfig::new()
         .with_episodes(2)
         .with_max_steps(Some(150))
         .with_seed(3);
-    let mut rows = Vec::new();
-    for config in [base.clone(), change(base)] {
+    [base.clone(), change(base)].map(|config| {
         let dir = tempfile::tempdir().unwrap();
         let pong = || Pong::new(config.pong());
         run(&config, &pong, dir.path(), StartMode::New);
-        rows.push(without_wall_clock(
-            read_metrics(&dir.path().join("metrics.csv")).unwrap(),
-        ));
-    }
-    let second = rows.pop().unwrap();
-    (rows.pop().unwrap(), second)
+        let rows = without_wall_clock(read_metrics(&dir.path().join("metrics.csv")).unwrap());
+        (dir, rows)
+    })
+}
+
+/// The metrics of [`two_runs`].
+fn first_rows(
+    change: impl Fn(TrainingConfig) -> TrainingConfig,
+) -> (Vec<EpisodeRecord>, Vec<EpisodeRecord>) {
+    let [(_, plain), (_, changed)] = two_runs(change);
+    (plain, changed)
 }
 
 /// The first episode is played by the same initial policy: everything but the loss agrees.
@@ -147,18 +152,39 @@ fn each_option_changes_what_it_claims_and_nothing_else() {
         assert_ne!(plain[0].loss, changed[0].loss);
     }
     // The optimizer, the learning rate and clipping act on the update: the first episode and
-    // its loss are the same, the second episode (played after the update) differs.
+    // its loss are the same, the second episode (played after the update) differs. A second
+    // trajectory per update is played before the update: the first episode is the same, the
+    // second is played by the initial policy instead of the updated one.
     for change in [
         (|c: TrainingConfig| c.with_optimizer(pixel_perfect::config::OptimizerKind::Rmsprop))
             as fn(TrainingConfig) -> TrainingConfig,
         |c| c.with_learning_rate(1e-2),
+        // Far below the gradient's norm, so that Adam's step shrinks (its epsilon is 1e-8).
+        |c| c.with_max_grad_norm(Some(1e-9)),
+        |c| c.with_trajectories_per_update(2),
     ] {
         let (plain, changed) = first_rows(change);
         assert_eq!(plain[0], changed[0]);
         assert_ne!(plain[1], changed[1]);
     }
-    // Difference observations: same emulator, same seeds; the policy sees other inputs.
-    let (plain, changed) =
-        first_rows(|c| c.with_observation(pixel_perfect::config::ObservationKind::Difference));
-    assert_eq!(plain[0].steps, changed[0].steps);
+    // Evaluation during training plays games of its own: training is unchanged, and every
+    // evaluation is in evaluations.csv (a sampled and a greedy row per evaluation).
+    let [(_, plain), (dir, changed)] =
+        two_runs(|c| c.with_eval_every(Some(1)).with_eval_games(1));
+    assert_eq!(plain, changed);
+    let evaluations = std::fs::read_to_string(dir.path().join("evaluations.csv")).unwrap();
+    assert_eq!(evaluations.lines().count(), 1 + 2 * 2, "{evaluations}");
+    // Difference observations: the policy sees 2 x 6,400 inputs, so it is another network and
+    // plays other episodes from the same seeds.
+    let [(plain_dir, plain), (changed_dir, changed)] =
+        two_runs(|c| c.with_observation(pixel_perfect::config::ObservationKind::Difference));
+    let inputs = |dir: &Path| {
+        model::Policy::<NdArray>::load(dir, &Default::default())
+            .unwrap()
+            .config()
+            .input_size
+    };
+    assert_eq!(inputs(plain_dir.path()), 6400);
+    assert_eq!(inputs(changed_dir.path()), 12800);
+    assert_ne!(plain, changed);
 }

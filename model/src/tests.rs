@@ -112,18 +112,22 @@ fn sparse_and_dense_give_the_same_gradients_under_autodiff() {
     let sparse_loss = (policy.log_probabilities_sparse(&batch) * weights).sum();
     let g_dense = dense_loss.backward();
     let g_sparse = sparse_loss.backward();
-    let w = &policy.hidden.weight;
-    assert_close(
-        &to_vec(w.grad(&g_dense).unwrap()),
-        &to_vec(w.grad(&g_sparse).unwrap()),
-        1e-5,
-    );
-    let b = policy.output.bias.as_ref().unwrap();
-    assert_close(
-        &to_vec(b.grad(&g_dense).unwrap()),
-        &to_vec(b.grad(&g_sparse).unwrap()),
-        1e-5,
-    );
+    // All four parameters: the first layer's weights and bias go through the sparse sum.
+    let all = |grads: &<AB as burn::tensor::backend::AutodiffBackend>::Gradients| {
+        let mut v = to_vec(policy.hidden.weight.grad(grads).unwrap());
+        v.extend(to_vec(
+            policy.hidden.bias.as_ref().unwrap().grad(grads).unwrap(),
+        ));
+        v.extend(to_vec(policy.output.weight.grad(grads).unwrap()));
+        v.extend(to_vec(
+            policy.output.bias.as_ref().unwrap().grad(grads).unwrap(),
+        ));
+        v
+    };
+    let (dense, sparse) = (all(&g_dense), all(&g_sparse));
+    assert_eq!(dense.len(), 50 * 8 + 8 + 8 * 2 + 2);
+    assert!(dense.iter().any(|g| g.abs() > 1e-2));
+    assert_close(&dense, &sparse, 1e-5);
 }
 
 #[test]
@@ -190,7 +194,13 @@ fn snapshot_gives_the_burn_probabilities() {
         let mut out = [0.0; 2];
         snapshot.probabilities_into(active, &mut scratch, &mut out);
         assert_close(&out, &policy.action_probabilities(active), 1e-5);
-        assert_close(&snapshot.probabilities(active), &out, 0.0);
+        // And Burn's dense forward, a path that shares nothing with the sparse ones.
+        let dense = to_vec(policy.probabilities(dense::<B>(
+            std::slice::from_ref(active),
+            6400,
+            &device,
+        )));
+        assert_close(&snapshot.probabilities(active), &dense, 1e-5);
     }
 }
 

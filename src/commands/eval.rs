@@ -7,7 +7,7 @@ use model::Policy;
 use pixel_perfect::backend::{self, Compute};
 use pixel_perfect::eval::evaluate;
 
-use super::{action_choice, cores};
+use super::{action_choice, cores, RulesFlags};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -29,6 +29,8 @@ pub struct Args {
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
+    #[command(flatten)]
+    rules: RulesFlags,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -36,9 +38,11 @@ pub fn run(args: Args) -> Result<()> {
         bail!("--games must be at least 1");
     }
     let policy = Policy::<Compute>::load(&args.model, &backend::device())?;
+    let (rules, rules_source) = args.rules.rules(&args.model)?;
     let threads = args.threads.unwrap_or_else(cores);
     let result = evaluate(
         &policy.snapshot(),
+        rules,
         args.games,
         args.seed,
         action_choice(args.greedy),
@@ -49,6 +53,10 @@ pub fn run(args: Args) -> Result<()> {
         return Ok(());
     }
     println!("model          {}", args.model.display());
+    println!(
+        "rules          frameskip {}, sticky actions {} ({rules_source})",
+        rules.frameskip, rules.sticky_action_probability
+    );
     println!("games          {}", result.games);
     println!("wins           {}", result.wins);
     println!("losses         {}", result.losses);

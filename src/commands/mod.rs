@@ -12,6 +12,8 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{bail, Context, Result};
+use pixel_perfect::config::MAX_FRAMESKIP;
+use pixel_perfect::eval::GameRules;
 use pixel_perfect::rollout::ActionChoice;
 use pixel_perfect::run_dir::StartMode;
 
@@ -89,6 +91,42 @@ fn install_stop_handler() -> Result<()> {
         eprintln!("\nstopping after the current update (Ctrl-C again to quit at once)");
     })
     .context("could not install the Ctrl-C handler")
+}
+
+/// The rules of the games `eval` and `record` play: the flags', else those the model at
+/// `model` was trained under, else Pong-v5's; with where they came from.
+#[derive(clap::Args)]
+pub struct RulesFlags {
+    /// Emulator frames per step [default: the run's, from its config.json, else 4].
+    #[arg(long, value_name = "N")]
+    frameskip: Option<u32>,
+    /// Probability that the emulator repeats the previous action on a frame [default: the
+    /// run's, else 0.25].
+    #[arg(long, value_name = "P")]
+    sticky_action_probability: Option<f32>,
+}
+
+impl RulesFlags {
+    fn rules(&self, model: &Path) -> Result<(GameRules, String)> {
+        let (mut rules, mut source) = match GameRules::of_model(model)? {
+            Some((rules, config)) => (rules, format!("the run's, {}", config.display())),
+            None => (GameRules::default(), "Pong-v5's".to_string()),
+        };
+        if self.frameskip.is_some() || self.sticky_action_probability.is_some() {
+            source = format!("flags, then {source}");
+        }
+        rules.frameskip = self.frameskip.unwrap_or(rules.frameskip);
+        rules.sticky_action_probability = self
+            .sticky_action_probability
+            .unwrap_or(rules.sticky_action_probability);
+        if !(1..=MAX_FRAMESKIP).contains(&rules.frameskip) {
+            bail!("--frameskip must be within 1..={MAX_FRAMESKIP}");
+        }
+        if !(0.0..=1.0).contains(&rules.sticky_action_probability) {
+            bail!("--sticky-action-probability must be within [0, 1]");
+        }
+        Ok((rules, source))
+    }
 }
 
 /// `--greedy` or not.

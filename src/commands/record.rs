@@ -7,7 +7,7 @@ use model::Policy;
 use pixel_perfect::backend::{self, Compute};
 use pixel_perfect::record::{record, RecordOptions};
 
-use super::action_choice;
+use super::{action_choice, RulesFlags};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -34,6 +34,8 @@ pub struct Args {
     /// Stop after this many steps in all.
     #[arg(long, default_value_t = 6000)]
     max_steps: u64,
+    #[command(flatten)]
+    rules: RulesFlags,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -47,7 +49,9 @@ pub fn run(args: Args) -> Result<()> {
         bail!("--out must name a .gif file (got {})", args.out.display());
     }
     let policy = Policy::<Compute>::load(&args.model, &backend::device())?;
+    let (rules, _) = args.rules.rules(&args.model)?;
     let options = RecordOptions {
+        rules,
         games: args.games,
         seed: args.seed,
         choice: action_choice(args.greedy),

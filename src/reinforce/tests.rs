@@ -278,6 +278,38 @@ fn a_batch_update_is_the_update_of_the_summed_losses() {
     assert_eq!(batched.snapshot(), by_hand.snapshot());
 }
 
+/// The first-layer weights of `snapshot`, in the layout of the gradient's first values
+/// (`[input, hidden]`, a row per input).
+fn first_layer(snapshot: &PolicySnapshot) -> Vec<f32> {
+    let h = snapshot.hidden_size();
+    let units: Vec<Vec<f32>> = (0..h).map(|j| snapshot.input_weights(j)).collect();
+    (0..snapshot.input_size())
+        .flat_map(|i| units.iter().map(move |u| u[i]))
+        .collect()
+}
+
+/// The first step of an agent with optimizer `kind` on `t` weighted by `w`, on the first
+/// layer, with the first layer's gradient.
+fn first_layer_step(
+    kind: OptimizerKind,
+    t: &Trajectory,
+    w: &[f32],
+    learning_rate: f64,
+) -> (Vec<f32>, Vec<f32>) {
+    let before = small_policy().snapshot();
+    let (_, gradient) = loss_gradient(&before, t, w);
+    let n = before.input_size() * before.hidden_size();
+    let gradient: Vec<f32> = gradient.values().take(n).collect();
+    let mut agent = Agent::with_optimizer(small_policy(), learning_rate, kind, None);
+    update(&mut agent, &[(t, w)]).unwrap();
+    let step = first_layer(agent.snapshot())
+        .iter()
+        .zip(first_layer(&before))
+        .map(|(a, b)| a - b)
+        .collect();
+    (step, gradient)
+}
+
 #[test]
 fn rmsprop_takes_its_own_step() {
     // From zero state, Adam's first step is lr * sign(g); RMSProp's (decay 0.99, no
@@ -285,24 +317,44 @@ fn rmsprop_takes_its_own_step() {
     let snapshot = small_policy().snapshot();
     let t = recorded(&snapshot, vec![vec![0, 1], vec![2]], vec![0, 1]);
     let w = [1.0f32, -1.0];
-    let step = |kind| {
-        let mut agent = Agent::with_optimizer(small_policy(), 1e-3, kind, None);
-        update(&mut agent, &[(&t, &w)]).unwrap();
-        let before = small_policy().snapshot().input_weights(0);
-        let after = agent.snapshot().input_weights(0);
-        after
-            .iter()
-            .zip(before)
-            .map(|(a, b)| a - b)
-            .collect::<Vec<f32>>()
-    };
-    let (adam, rms) = (step(OptimizerKind::Adam), step(OptimizerKind::Rmsprop));
-    for (a, r) in adam.iter().zip(&rms) {
-        if a.abs() > 5e-4 {
+    let (adam, gradient) = first_layer_step(OptimizerKind::Adam, &t, &w, 1e-3);
+    let (rms, _) = first_layer_step(OptimizerKind::Rmsprop, &t, &w, 1e-3);
+    let mut compared = 0;
+    for ((a, r), g) in adam.iter().zip(&rms).zip(&gradient) {
+        if *g != 0.0 {
             assert!((a.abs() - 1e-3).abs() < 1e-5, "adam {a}");
             assert!((r - 10.0 * a).abs() < 1e-4, "rmsprop {r} vs adam {a}");
+            compared += 1;
+        } else {
+            assert_eq!((*a, *r), (0.0, 0.0), "a weight without gradient moved");
         }
     }
+    // Inputs 0, 1 and 2 were active, each on some hidden units; input 3 never was.
+    let expected = gradient.iter().filter(|g| **g != 0.0).count();
+    assert!(expected >= 3, "too few weights have a gradient: {gradient:?}");
+    assert_eq!(compared, expected);
+}
+
+#[test]
+fn rmsprop_adds_pg_pongs_epsilon_outside_the_square_root() {
+    // With gradients near epsilon its value shows: step = -lr g / (sqrt(0.01 g^2) + eps).
+    let snapshot = small_policy().snapshot();
+    let t = recorded(&snapshot, vec![vec![0, 1], vec![2]], vec![0, 1]);
+    let w = [2e-5f32, -2e-5];
+    let lr = 1e-3;
+    let (rms, gradient) = first_layer_step(OptimizerKind::Rmsprop, &t, &w, lr);
+    let mut compared = 0;
+    for (r, g) in rms.iter().zip(&gradient) {
+        if *g != 0.0 {
+            let expected = -(lr as f32) * g / (0.1 * g.abs() + crate::config::RMSPROP_EPSILON);
+            assert!(
+                (r - expected).abs() < 1e-2 * expected.abs(),
+                "step {r}, expected {expected} for gradient {g}"
+            );
+            compared += 1;
+        }
+    }
+    assert!(compared >= 3);
 }
 
 #[test]

@@ -1,0 +1,152 @@
+//! Evaluation plays the games a seed names, whatever the threads, under the rules the agent was
+//! trained with; and what extending a batched run does.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use burn::backend::NdArray;
+use model::PolicyConfig;
+use pixel_perfect::eval::{evaluate, GameRules};
+use pixel_perfect::rollout::ActionChoice;
+
+const BIN: &str = env!("CARGO_BIN_EXE_pixel-perfect");
+
+fn pixel_perfect(dir: &Path, args: &[&str]) -> Output {
+    let output = Command::new(BIN)
+        .args(args)
+        .current_dir(dir)
+        .env_remove("RUST_BACKTRACE")
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    output
+}
+
+fn json(output: &Output) -> serde_json::Value {
+    serde_json::from_slice(&output.stdout).unwrap()
+}
+
+#[test]
+fn the_same_seed_gives_the_same_games_on_any_number_of_threads() {
+    let policy = PolicyConfig::new()
+        .init::<NdArray>(4, &Default::default())
+        .snapshot();
+    let games = |threads| {
+        evaluate(
+            &policy,
+            GameRules::default(),
+            3,
+            11,
+            ActionChoice::Sample,
+            threads,
+        )
+        .unwrap()
+    };
+    let one = games(1);
+    assert_eq!(one.games, 3);
+    assert!(one.frames > 3 * 1000, "whole games were played: {one:?}");
+    assert_eq!(games(2), one);
+    assert_eq!(games(3), one);
+    // Another seed plays other games (so the equality above says something).
+    let other = evaluate(
+        &policy,
+        GameRules::default(),
+        3,
+        12,
+        ActionChoice::Sample,
+        2,
+    )
+    .unwrap();
+    assert_ne!(other.frames, one.frames);
+}
+
+#[test]
+fn an_agent_is_evaluated_under_the_rules_it_was_trained_with() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    pixel_perfect(
+        d,
+        &[
+            "train",
+            "--episodes",
+            "1",
+            "--max-steps",
+            "20",
+            "--frameskip",
+            "2",
+            "--sticky-action-probability",
+            "0.5",
+            "--hidden-size",
+            "8",
+            "--out",
+            "run",
+        ],
+    );
+    let eval = |model: &str, extra: &[&str]| {
+        let mut args = vec!["eval", "--model", model, "--games", "2", "--json"];
+        args.extend(extra);
+        json(&pixel_perfect(d, &args))
+    };
+    let trained = eval("run", &[]);
+    assert_eq!(trained["frameskip"], 2);
+    assert_eq!(trained["sticky_action_probability"], 0.5);
+    // The same record elsewhere, without its run's config: Pong-v5's rules, other games.
+    std::fs::create_dir(d.join("copy")).unwrap();
+    for file in ["model.mpk", "model.json"] {
+        std::fs::copy(d.join("run").join(file), d.join("copy").join(file)).unwrap();
+    }
+    let alone = eval("copy/model.mpk", &[]);
+    assert_eq!(alone["frameskip"], 4);
+    assert_eq!(alone["sticky_action_probability"], 0.25);
+    assert_ne!(alone["frames"], trained["frames"]);
+    // Flags set the rules: the copy under the run's rules plays the run's games.
+    let flagged = eval(
+        "copy/model.mpk",
+        &["--frameskip", "2", "--sticky-action-probability", "0.5"],
+    );
+    assert_eq!(flagged, trained);
+    // A checkpoint's record finds its run's config two folders up.
+    let checkpoint = "run/checkpoints/episode-00000001/model.mpk";
+    assert_eq!(eval(checkpoint, &[])["frameskip"], 2);
+}
+
+/// `train` of a small agent, two trajectories per update, into `dir/run`; its stderr.
+fn train_batched(dir: &Path, episodes: &str, resume: bool) -> String {
+    let mut args = vec![
+        "train",
+        "--episodes",
+        episodes,
+        "--max-steps",
+        "10",
+        "--hidden-size",
+        "8",
+        "--trajectories-per-update",
+        "2",
+        "--out",
+        "run",
+    ];
+    if resume {
+        args.push("--resume");
+    }
+    String::from_utf8_lossy(&pixel_perfect(dir, &args).stderr).into_owned()
+}
+
+#[test]
+fn extending_a_run_that_ended_on_a_partial_batch_says_it_is_a_run_of_its_own() {
+    let partial = tempfile::tempdir().unwrap();
+    train_batched(partial.path(), "3", false);
+    let extended = train_batched(partial.path(), "6", true);
+    assert!(
+        extended.contains("last update of 1 trajectories instead of 2")
+            && extended.contains("will not match"),
+        "{extended}"
+    );
+    // A run that ended on a whole batch extends without a word.
+    let whole = tempfile::tempdir().unwrap();
+    train_batched(whole.path(), "4", false);
+    assert!(!train_batched(whole.path(), "6", true).contains("warning"));
+}
