@@ -1,0 +1,230 @@
+//! The first-layer weights as images (the paper's Figure 3): per run, the units whose learned
+//! change has the most spatial structure, their weights and that change, and a grid of all units.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use model::{PolicyConfig, PolicySnapshot};
+
+use super::runs::AgentRun;
+use crate::backend::{self, Compute};
+use crate::config::TrainingConfig;
+use crate::train::CONFIG_FILE;
+
+/// Side of the weight images, and how much they are scaled up.
+const SIDE: usize = 80;
+const SCALE: u32 = 4;
+/// Units drawn one by one per run, and units per row of the grid of all of them.
+const UNITS_SHOWN: usize = 2;
+const GRID_COLUMNS: usize = 20;
+
+/// How much spatial structure a weight image has: the correlation of each weight with its
+/// right and lower neighbours (0 for noise such as the initial weights, towards 1 for smooth
+/// shapes).
+pub fn structure(image: &[f32], side: usize) -> f64 {
+    let mean = image.iter().map(|&w| w as f64).sum::<f64>() / image.len() as f64;
+    let at = |r: usize, c: usize| image[r * side + c] as f64 - mean;
+    let variance: f64 = image.iter().map(|&w| (w as f64 - mean).powi(2)).sum();
+    if variance == 0.0 {
+        return 0.0;
+    }
+    let mut products = 0.0;
+    let mut pairs = 0usize;
+    for r in 0..side {
+        for c in 0..side {
+            if c + 1 < side {
+                products += at(r, c) * at(r, c + 1);
+                pairs += 1;
+            }
+            if r + 1 < side {
+                products += at(r, c) * at(r + 1, c);
+                pairs += 1;
+            }
+        }
+    }
+    (products / pairs as f64) / (variance / image.len() as f64)
+}
+
+/// The section's heading and what its images show.
+pub(super) fn write_intro(md: &mut String) -> Result<()> {
+    writeln!(md, "## First-layer weights (Figure 3)\n")?;
+    writeln!(
+        md,
+        "Each image is one hidden unit's 6,400 input weights as 80 x 80 pixels, scaled up {SCALE} \
+         times: white positive, black negative, mid-gray zero, scaled by the 99th percentile of \
+         the unit's absolute weights (the 1% beyond saturate). Shown per agent are the two units whose learned change has the most \
+         spatial structure (correlation of neighbouring weights; noise scores 0): each unit's \
+         weights, then the change training made to them (the weights minus their initial \
+         values, drawn the same way); then a grid of all units' weights.\n"
+    )?;
+    Ok(())
+}
+
+/// Removes the weight images of an earlier report from `out`: they may be of other units.
+pub(super) fn remove_old_images(out: &Path) -> Result<()> {
+    let entries =
+        std::fs::read_dir(out).with_context(|| format!("could not read {}", out.display()))?;
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if (name.starts_with("weights_") || name.starts_with("change_")) && name.ends_with(".png") {
+            let path = entry.path();
+            std::fs::remove_file(&path)
+                .with_context(|| format!("could not remove {}", path.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// Draws `run`'s units into `out` and writes their paragraph; a policy whose inputs are not
+/// an 80 x 80 image gets none.
+pub(super) fn write_run_weights(
+    md: &mut String,
+    run: &AgentRun,
+    policy: &PolicySnapshot,
+    out: &Path,
+) -> Result<()> {
+    if policy.input_size() != SIDE * SIDE {
+        return Ok(());
+    }
+    let initial = initial_policy(run, policy);
+    let change = |j: usize| change(policy, initial.as_ref(), j);
+    let mut line = format!("**{}**:", run.name);
+    for (j, score) in ranked_units(policy, &change).into_iter().take(UNITS_SHOWN) {
+        let file = format!("weights_{}_neuron{j}.png", run.name);
+        save(&weight_image(&policy.input_weights(j), SCALE), out, &file)?;
+        write!(line, " ![unit {j}]({file})")?;
+        if let Some(delta) = change(j) {
+            let file = format!("change_{}_neuron{j}.png", run.name);
+            save(&weight_image(&delta, SCALE), out, &file)?;
+            write!(line, " ![change of unit {j}]({file})")?;
+        }
+        write!(line, " (unit {j}, structure {score:.2})")?;
+    }
+    let grid = format!("weights_{}_all.png", run.name);
+    save(&weight_grid(policy, GRID_COLUMNS), out, &grid)?;
+    writeln!(
+        md,
+        "{line}\n\nAll {} units: [{grid}]({grid})\n",
+        policy.hidden_size()
+    )?;
+    Ok(())
+}
+
+/// The policy the run started from, which its seed gives back (`None` without its config).
+/// Early in training the raw weights are mostly that initial noise.
+fn initial_policy(run: &AgentRun, policy: &PolicySnapshot) -> Option<PolicySnapshot> {
+    let config = TrainingConfig::read(&run.dir.join(CONFIG_FILE)).ok()?;
+    let initial = PolicyConfig::new()
+        .with_hidden_size(policy.hidden_size())
+        .with_num_actions(policy.num_actions())
+        .init::<Compute>(config.seed, &backend::device());
+    Some(initial.snapshot())
+}
+
+/// What training changed of unit `j`'s weights: the weights minus their initial values.
+fn change(policy: &PolicySnapshot, initial: Option<&PolicySnapshot>, j: usize) -> Option<Vec<f32>> {
+    let initial = initial?.input_weights(j);
+    Some(
+        policy
+            .input_weights(j)
+            .iter()
+            .zip(initial)
+            .map(|(w, w0)| w - w0)
+            .collect(),
+    )
+}
+
+/// Every unit with the structure of its change (of its weights when the change is not known),
+/// most structured first.
+fn ranked_units(
+    policy: &PolicySnapshot,
+    change: &dyn Fn(usize) -> Option<Vec<f32>>,
+) -> Vec<(usize, f64)> {
+    let mut ranked: Vec<(usize, f64)> = (0..policy.hidden_size())
+        .map(|j| {
+            let weights = change(j).unwrap_or_else(|| policy.input_weights(j));
+            (j, structure(&weights, SIDE))
+        })
+        .collect();
+    ranked.sort_by(|a, b| b.1.total_cmp(&a.1));
+    ranked
+}
+
+fn save(image: &image::GrayImage, out: &Path, file: &str) -> Result<()> {
+    let path = out.join(file);
+    image
+        .save(&path)
+        .with_context(|| format!("could not write {}", path.display()))
+}
+
+/// A weight image in gray: zero is mid-gray, the largest positive weight white, the most
+/// negative black (one scale for both signs, so that the sign reads at a glance).
+fn weight_image(weights: &[f32], scale: u32) -> image::GrayImage {
+    let max = weights
+        .iter()
+        .fold(0f32, |m, w| m.max(w.abs()))
+        .max(f32::MIN_POSITIVE);
+    let side = SIDE as u32;
+    image::GrayImage::from_fn(side * scale, side * scale, |x, y| {
+        let w = weights[((y / scale) * side + x / scale) as usize];
+        image::Luma([(127.5 + 127.5 * w / max).round().clamp(0.0, 255.0) as u8])
+    })
+}
+
+/// Every hidden unit's weights in a grid, `columns` wide, 2-pixel gaps.
+fn weight_grid(snapshot: &PolicySnapshot, columns: usize) -> image::GrayImage {
+    let n = snapshot.hidden_size();
+    let rows = n.div_ceil(columns);
+    let cell = SIDE as u32 + 2;
+    let mut grid = image::GrayImage::from_pixel(
+        columns as u32 * cell,
+        rows as u32 * cell,
+        image::Luma([255]),
+    );
+    for j in 0..n {
+        let tile = weight_image(&snapshot.input_weights(j), 1);
+        let (x, y) = (
+            (j % columns) as u32 * cell + 1,
+            (j / columns) as u32 * cell + 1,
+        );
+        image::imageops::replace(&mut grid, &tile, x as i64, y as i64);
+    }
+    grid
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn structure_tells_shapes_from_noise() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let noise: Vec<f32> = (0..6400).map(|_| rng.random_range(-1.0..1.0)).collect();
+        // A bright vertical band, like a paddle's column.
+        let band: Vec<f32> = (0..6400)
+            .map(|i| {
+                if (30..40).contains(&(i % 80)) {
+                    1.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        assert!(structure(&noise, 80).abs() < 0.05);
+        assert!(structure(&band, 80) > 0.8);
+    }
+
+    #[test]
+    fn weight_images_are_white_positive_black_negative() {
+        let mut w = vec![0.0f32; 6400];
+        w[0] = 2.0;
+        w[1] = -2.0;
+        let img = weight_image(&w, 4);
+        assert_eq!(img.dimensions(), (320, 320));
+        assert_eq!(img.get_pixel(0, 0).0, [255]);
+        assert_eq!(img.get_pixel(4, 0).0, [0]);
+        assert_eq!(img.get_pixel(319, 319).0, [128]);
+    }
+}

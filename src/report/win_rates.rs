@@ -1,0 +1,142 @@
+//! The win rates: each run's model evaluated over whole games (saved beside the run as
+//! `eval.json`, and evaluated again only when the model or the options change), and the table
+//! of win rate, training time, episodes and frames beside the paper's agents.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use model::PolicySnapshot;
+use serde::{Deserialize, Serialize};
+
+use super::markdown::hours;
+use super::runs::AgentRun;
+use super::ReportOptions;
+use crate::eval::{evaluate, Evaluation};
+use crate::reinforce::ActionChoice;
+use crate::train::MODEL_STEM;
+
+/// The file beside a run that holds its saved evaluation.
+const EVAL_FILE: &str = "eval.json";
+
+/// The paper's agents table: (agent, train time, win rate, emulator frames).
+const PAPER_AGENTS: [(&str, &str, &str, u64); 4] = [
+    ("agent1", "12 h 29 min", "~28%", 79_861_221),
+    ("agent2", "38 h", "~95%", 335_928_545),
+    ("agent3", "35 h", "~95%", 367_556_707),
+    ("agent4", "109 h", "~62%", 506_007_959),
+];
+
+/// The evaluation saved beside a run, if it is of the run's current model.
+#[derive(Serialize, Deserialize)]
+pub(super) struct SavedEvaluation {
+    pub model_modified_s: u64,
+    pub games: u64,
+    pub seed: u64,
+    pub wins: u64,
+    pub losses: u64,
+    pub win_rate: f64,
+    pub win_rate_low: f64,
+    pub win_rate_high: f64,
+    pub mean_points_for: f64,
+    pub mean_points_against: f64,
+}
+
+/// When the model in `dir` was last written, in seconds since the epoch (0 if unknown).
+pub(super) fn model_modified_s(dir: &Path) -> u64 {
+    std::fs::metadata(dir.join(format!("{MODEL_STEM}.mpk")))
+        .and_then(|m| m.modified())
+        .ok()
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map_or(0, |d| d.as_secs())
+}
+
+/// The win rate of `run`'s model `policy`: the saved one if it is of this model and these
+/// options (and `fresh_eval` is not asked for), else a new evaluation, which is saved.
+pub(super) fn win_rate(
+    run: &AgentRun,
+    policy: &PolicySnapshot,
+    options: &ReportOptions,
+) -> Result<SavedEvaluation> {
+    let path = run.dir.join(EVAL_FILE);
+    let modified = model_modified_s(&run.dir);
+    if !options.fresh_eval {
+        if let Some(saved) = std::fs::read_to_string(&path)
+            .ok()
+            .and_then(|s| serde_json::from_str::<SavedEvaluation>(&s).ok())
+        {
+            if saved.model_modified_s == modified
+                && saved.games == options.games
+                && saved.seed == options.seed
+            {
+                return Ok(saved);
+            }
+        }
+    }
+    eprintln!(
+        "report: evaluating {} over {} games",
+        run.name, options.games
+    );
+    let e: Evaluation = evaluate(
+        policy,
+        options.games,
+        options.seed,
+        ActionChoice::Sample,
+        options.threads,
+    )?;
+    let saved = SavedEvaluation {
+        model_modified_s: modified,
+        games: e.games,
+        seed: options.seed,
+        wins: e.wins,
+        losses: e.losses,
+        win_rate: e.win_rate,
+        win_rate_low: e.win_rate_low,
+        win_rate_high: e.win_rate_high,
+        mean_points_for: e.mean_points_for,
+        mean_points_against: e.mean_points_against,
+    };
+    std::fs::write(&path, serde_json::to_string_pretty(&saved)?)
+        .with_context(|| format!("could not write {}", path.display()))?;
+    Ok(saved)
+}
+
+/// The table of each evaluated run's win rate, training time, episodes and frames, beside the
+/// paper's agent of the same name.
+pub(super) fn write_win_rate_table(
+    md: &mut String,
+    rows: &[(&AgentRun, SavedEvaluation)],
+) -> Result<()> {
+    writeln!(md, "## Win rate, training time, episodes, frames\n")?;
+    writeln!(
+        md,
+        "Win rate over whole games with actions sampled from the policy, as the paper evaluated, \
+         with its 95% Wilson interval.\n"
+    )?;
+    writeln!(md, "| agent | games | win rate (95% CI) | points for / against | training time | episodes | emulator frames | paper: time | win rate | frames |")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|")?;
+    for (run, e) in rows {
+        let last = run.metrics.last().expect("a run has an episode");
+        let paper = PAPER_AGENTS
+            .iter()
+            .find(|(a, ..)| *a == run.name)
+            .map_or("| - | - | -".to_string(), |(_, t, w, f)| {
+                format!("| {t} | {w} | {f}")
+            });
+        writeln!(
+            md,
+            "| {} | {} | {:.1}% ({:.1}-{:.1}%) | {:.2} / {:.2} | {} | {} | {} {paper} |",
+            run.name,
+            e.games,
+            100.0 * e.win_rate,
+            100.0 * e.win_rate_low,
+            100.0 * e.win_rate_high,
+            e.mean_points_for,
+            e.mean_points_against,
+            hours(last.wall_clock_s),
+            last.episode,
+            last.total_frames,
+        )?;
+    }
+    Ok(())
+}
