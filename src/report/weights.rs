@@ -52,10 +52,11 @@ pub(super) fn write_intro(md: &mut String) -> Result<()> {
     writeln!(
         md,
         "Each image is one hidden unit's 6,400 input weights as 80 x 80 pixels, scaled up {SCALE} \
-         times: white positive, black negative, mid-gray zero, scaled by the 99th percentile of \
-         the unit's absolute weights (the 1% beyond saturate). Shown per agent are the two units whose learned change has the most \
-         spatial structure (correlation of neighbouring weights; noise scores 0): each unit's \
-         weights, then the change training made to them (the weights minus their initial \
+         times: white positive, black negative, mid-gray zero, on one scale for both signs set \
+         by the image's largest absolute weight, which is drawn pure white or black (each tile \
+         of the grids likewise). Shown per agent are the two units whose learned change has the \
+         most spatial structure (correlation of neighbouring weights; noise scores 0): each \
+         unit's weights, then the change training made to them (the weights minus their initial \
          values, drawn the same way); then a grid of all units' weights.\n"
     )?;
     Ok(())
