@@ -66,3 +66,124 @@ pub fn write_report(target: &str, options: &ReportOptions) -> Result<PathBuf> {
     markdown::save(&md, &out)?;
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use burn::config::Config as _;
+    use model::PolicyConfig;
+
+    use super::*;
+    use crate::config::{ObservationKind, TrainingConfig};
+    use crate::train::{CONFIG_FILE, METRICS_FILE, MODEL_STEM};
+    use win_rates::{model_modified_s, SavedEvaluation};
+
+    const METRICS: &str = "episode,steps,episode_frames,total_frames,total_reward,mean_reward_per_step,loss,agent_points,computer_points,wall_clock_s
+1,100,400,400,-21.0,-0.21,-10.0,0,21,1.5
+2,100,400,800,-19.0,-0.19,-20.0,2,21,3.0
+";
+
+    /// A run made by hand: two episodes, its config, a model of `observation`'s inputs (drawn
+    /// from another seed than the config's, so that training seems to have changed it), and an
+    /// evaluation saved for it, so that the report plays no game.
+    fn make_run(dir: &Path, observation: ObservationKind) {
+        std::fs::create_dir_all(dir).unwrap();
+        std::fs::write(dir.join(METRICS_FILE), METRICS).unwrap();
+        let config = TrainingConfig::new()
+            .with_seed(1)
+            .with_observation(observation);
+        config.save(dir.join(CONFIG_FILE)).unwrap();
+        let inputs = match observation {
+            ObservationKind::Frame => 6400,
+            ObservationKind::Difference => 12_800,
+        };
+        PolicyConfig::new()
+            .with_input_size(inputs)
+            .init::<Compute>(7, &backend::device())
+            .save(&dir.join(MODEL_STEM))
+            .unwrap();
+        let saved = SavedEvaluation {
+            model_modified_s: model_modified_s(dir),
+            games: 1,
+            seed: 0,
+            wins: 0,
+            losses: 1,
+            win_rate: 0.0,
+            win_rate_low: 0.0,
+            win_rate_high: 0.79,
+            mean_points_for: 0.0,
+            mean_points_against: 21.0,
+        };
+        std::fs::write(
+            dir.join("eval.json"),
+            serde_json::to_string_pretty(&saved).unwrap(),
+        )
+        .unwrap();
+    }
+
+    #[test]
+    fn a_difference_run_gets_images_of_both_channels() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("diff");
+        make_run(&run, ObservationKind::Difference);
+        let options = ReportOptions {
+            games: 1,
+            seed: 0,
+            threads: 1,
+            fresh_eval: false,
+        };
+        let out = write_report(run.to_str().unwrap(), &options).unwrap();
+        let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+        let open = |name: &str| {
+            image::open(out.join(name))
+                .unwrap_or_else(|e| panic!("{name}: {e}\n{md}"))
+                .to_luma8()
+        };
+        let mut images = Vec::new();
+        for entry in std::fs::read_dir(&out).unwrap().flatten() {
+            let name = entry.file_name().into_string().unwrap();
+            if name.starts_with("weights_") || name.starts_with("change_") {
+                assert!(md.contains(&format!("({name})")), "{name} is not linked");
+                images.push(name);
+            }
+        }
+        for channel in ["on", "off"] {
+            let grid = open(&format!("weights_diff_all_{channel}.png"));
+            assert_eq!(grid.dimensions(), (20 * 82, 10 * 82));
+            let units: Vec<_> = images
+                .iter()
+                .filter(|n| n.contains("_neuron") && n.ends_with(&format!("_{channel}.png")))
+                .collect();
+            assert_eq!(units.len(), 2 * 2, "two units, raw and change: {images:?}");
+            for name in units {
+                assert_eq!(open(name).dimensions(), (320, 320));
+            }
+        }
+        assert_eq!(images.len(), 2 * 2 * 2 + 2, "{images:?}");
+        assert!(
+            md.contains("turned on") && md.contains("turned off"),
+            "{md}"
+        );
+
+        // The first 6,400 inputs are the pixels turned on, the next 6,400 those turned off.
+        let policy = Policy::<Compute>::load(&run, &backend::device())
+            .unwrap()
+            .snapshot();
+        let name = images
+            .iter()
+            .find(|n| n.starts_with("weights_diff_neuron") && n.ends_with("_on.png"))
+            .unwrap();
+        let j: usize = name["weights_diff_neuron".len()..name.len() - "_on.png".len()]
+            .parse()
+            .unwrap();
+        let weights = policy.input_weights(j);
+        for (channel, part) in ["on", "off"].into_iter().zip(weights.chunks(6400)) {
+            let drawn = open(&format!("weights_diff_neuron{j}_{channel}.png"));
+            assert!(
+                drawn == weights::weight_image(part, 4),
+                "{channel} of unit {j}"
+            );
+        }
+    }
+}

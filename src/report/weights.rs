@@ -6,14 +6,16 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use model::{PolicyConfig, PolicySnapshot};
+use pong_env::ObservationKind;
 
 use super::runs::AgentRun;
 use crate::backend::{self, Compute};
 use crate::config::TrainingConfig;
+use crate::eval::observation_for;
 use crate::train::CONFIG_FILE;
 
 /// Side of the weight images, and how much they are scaled up.
-const SIDE: usize = 80;
+const SIDE: usize = pong_env::PREPROCESSED_SIDE;
 const SCALE: u32 = 4;
 /// Units drawn one by one per run, and units per row of the grid of all of them.
 const UNITS_SHOWN: usize = 2;
@@ -77,38 +79,129 @@ pub(super) fn remove_old_images(out: &Path) -> Result<()> {
     Ok(())
 }
 
+/// An 80 x 80 part of a policy's inputs, drawn as one image.
+struct Channel {
+    /// The end of its images' file names, before `.png`.
+    suffix: &'static str,
+    /// What it is, for the markdown (empty for a frame's only channel).
+    name: &'static str,
+}
+
+/// The channels of a policy's inputs, in the order of its inputs: a frame's one, or a frame
+/// difference's two (input `i` is on where pixel `i` turned on since the previous frame, input
+/// 6,400 + `i` where it turned off, as `pong_env::frame_difference` lays them out). `None` for
+/// inputs that are no such images.
+fn channels(input_size: usize) -> Option<&'static [Channel]> {
+    const FRAME: &[Channel] = &[Channel {
+        suffix: "",
+        name: "",
+    }];
+    const DIFFERENCE: &[Channel] = &[
+        Channel {
+            suffix: "_on",
+            name: "pixels turned on",
+        },
+        Channel {
+            suffix: "_off",
+            name: "pixels turned off",
+        },
+    ];
+    match observation_for(input_size).ok()? {
+        ObservationKind::Frame => Some(FRAME),
+        ObservationKind::Difference => Some(DIFFERENCE),
+    }
+}
+
+/// What a frame-difference run's images show, before its units.
+fn write_difference_note(md: &mut String, run: &str) -> Result<()> {
+    writeln!(
+        md,
+        "{run} sees the difference of consecutive frames, 12,800 inputs: each of its units is \
+         drawn as two 80 x 80 images, first the weights of the pixels turned on since the \
+         previous frame (files ending `_on`), then those of the pixels turned off (`_off`).\n"
+    )?;
+    Ok(())
+}
+
 /// Draws `run`'s units into `out` and writes their paragraph; a policy whose inputs are not
-/// an 80 x 80 image gets none.
+/// 80 x 80 images gets none.
 pub(super) fn write_run_weights(
     md: &mut String,
     run: &AgentRun,
     policy: &PolicySnapshot,
     out: &Path,
 ) -> Result<()> {
-    if policy.input_size() != SIDE * SIDE {
+    let Some(channels) = channels(policy.input_size()) else {
         return Ok(());
+    };
+    if channels.len() > 1 {
+        write_difference_note(md, &run.name)?;
     }
     let initial = initial_policy(run, policy);
     let change = |j: usize| change(policy, initial.as_ref(), j);
     let mut line = format!("**{}**:", run.name);
     for (j, score) in ranked_units(policy, &change).into_iter().take(UNITS_SHOWN) {
-        let file = format!("weights_{}_neuron{j}.png", run.name);
-        save(&weight_image(&policy.input_weights(j), SCALE), out, &file)?;
-        write!(line, " ![unit {j}]({file})")?;
+        let weights = policy.input_weights(j);
+        let stem = format!("weights_{}_neuron{j}", run.name);
+        draw_unit(
+            &mut line,
+            (&weights, channels),
+            &stem,
+            &format!("unit {j}"),
+            out,
+        )?;
         if let Some(delta) = change(j) {
-            let file = format!("change_{}_neuron{j}.png", run.name);
-            save(&weight_image(&delta, SCALE), out, &file)?;
-            write!(line, " ![change of unit {j}]({file})")?;
+            let stem = format!("change_{}_neuron{j}", run.name);
+            let what = format!("change of unit {j}");
+            draw_unit(&mut line, (&delta, channels), &stem, &what, out)?;
         }
         write!(line, " (unit {j}, structure {score:.2})")?;
     }
-    let grid = format!("weights_{}_all.png", run.name);
-    save(&weight_grid(policy, GRID_COLUMNS), out, &grid)?;
+    let mut grids = Vec::new();
+    for (c, channel) in channels.iter().enumerate() {
+        let grid = format!("weights_{}_all{}.png", run.name, channel.suffix);
+        save(&weight_grid(policy, GRID_COLUMNS, c), out, &grid)?;
+        grids.push(format!(
+            "{}[{grid}]({grid})",
+            labelled("", channel.name, " ")
+        ));
+    }
     writeln!(
         md,
-        "{line}\n\nAll {} units: [{grid}]({grid})\n",
-        policy.hidden_size()
+        "{line}\n\nAll {} units: {}\n",
+        policy.hidden_size(),
+        grids.join(", ")
     )?;
+    Ok(())
+}
+
+/// `name` between `before` and `after`, or nothing if `name` is empty.
+fn labelled(before: &str, name: &str, after: &str) -> String {
+    if name.is_empty() {
+        String::new()
+    } else {
+        format!("{before}{name}{after}")
+    }
+}
+
+/// Saves an image of each channel of `weights` as `{stem}{suffix}.png` in `out`, and links
+/// them in `line` as `what` (and the channel's name).
+fn draw_unit(
+    line: &mut String,
+    (weights, channels): (&[f32], &[Channel]),
+    stem: &str,
+    what: &str,
+    out: &Path,
+) -> Result<()> {
+    for (channel, weights) in channels.iter().zip(weights.chunks(SIDE * SIDE)) {
+        let file = format!("{stem}{}.png", channel.suffix);
+        save(&weight_image(weights, SCALE), out, &file)?;
+        write!(
+            line,
+            " ![{what}{}]({file})",
+            labelled(", ", channel.name, "")
+        )?;
+    }
     Ok(())
 }
 
@@ -117,6 +210,7 @@ pub(super) fn write_run_weights(
 fn initial_policy(run: &AgentRun, policy: &PolicySnapshot) -> Option<PolicySnapshot> {
     let config = TrainingConfig::read(&run.dir.join(CONFIG_FILE)).ok()?;
     let initial = PolicyConfig::new()
+        .with_input_size(policy.input_size())
         .with_hidden_size(policy.hidden_size())
         .with_num_actions(policy.num_actions())
         .init::<Compute>(config.seed, &backend::device());
@@ -137,7 +231,7 @@ fn change(policy: &PolicySnapshot, initial: Option<&PolicySnapshot>, j: usize) -
 }
 
 /// Every unit with the structure of its change (of its weights when the change is not known),
-/// most structured first.
+/// averaged over its channels; most structured first.
 fn ranked_units(
     policy: &PolicySnapshot,
     change: &dyn Fn(usize) -> Option<Vec<f32>>,
@@ -145,7 +239,10 @@ fn ranked_units(
     let mut ranked: Vec<(usize, f64)> = (0..policy.hidden_size())
         .map(|j| {
             let weights = change(j).unwrap_or_else(|| policy.input_weights(j));
-            (j, structure(&weights, SIDE))
+            let channels = weights.chunks(SIDE * SIDE);
+            let n = channels.len();
+            let total: f64 = channels.map(|c| structure(c, SIDE)).sum();
+            (j, total / n as f64)
         })
         .collect();
     ranked.sort_by(|a, b| b.1.total_cmp(&a.1));
@@ -161,7 +258,7 @@ fn save(image: &image::GrayImage, out: &Path, file: &str) -> Result<()> {
 
 /// A weight image in gray: zero is mid-gray, the largest positive weight white, the most
 /// negative black (one scale for both signs, so that the sign reads at a glance).
-fn weight_image(weights: &[f32], scale: u32) -> image::GrayImage {
+pub(super) fn weight_image(weights: &[f32], scale: u32) -> image::GrayImage {
     let max = weights
         .iter()
         .fold(0f32, |m, w| m.max(w.abs()))
@@ -173,8 +270,9 @@ fn weight_image(weights: &[f32], scale: u32) -> image::GrayImage {
     })
 }
 
-/// Every hidden unit's weights in a grid, `columns` wide, 2-pixel gaps.
-fn weight_grid(snapshot: &PolicySnapshot, columns: usize) -> image::GrayImage {
+/// Every hidden unit's weights of input channel `channel` in a grid, `columns` wide, 2-pixel
+/// gaps.
+fn weight_grid(snapshot: &PolicySnapshot, columns: usize, channel: usize) -> image::GrayImage {
     let n = snapshot.hidden_size();
     let rows = n.div_ceil(columns);
     let cell = SIDE as u32 + 2;
@@ -184,7 +282,8 @@ fn weight_grid(snapshot: &PolicySnapshot, columns: usize) -> image::GrayImage {
         image::Luma([255]),
     );
     for j in 0..n {
-        let tile = weight_image(&snapshot.input_weights(j), 1);
+        let weights = snapshot.input_weights(j);
+        let tile = weight_image(&weights[channel * SIDE * SIDE..][..SIDE * SIDE], 1);
         let (x, y) = (
             (j % columns) as u32 * cell + 1,
             (j / columns) as u32 * cell + 1,
@@ -215,6 +314,17 @@ mod tests {
             .collect();
         assert!(structure(&noise, 80).abs() < 0.05);
         assert!(structure(&band, 80) > 0.8);
+    }
+
+    #[test]
+    fn a_frame_is_one_channel_and_a_difference_two() {
+        let names = |inputs| channels(inputs).map(|c| c.iter().map(|c| c.name).collect::<Vec<_>>());
+        assert_eq!(names(6400), Some(vec![""]));
+        assert_eq!(
+            names(12_800),
+            Some(vec!["pixels turned on", "pixels turned off"])
+        );
+        assert_eq!(names(100), None);
     }
 
     #[test]
