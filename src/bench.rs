@@ -351,15 +351,14 @@ pub fn run<B: AutodiffBackend>(
             || raw_on_every_core(cores, reference),
             || {
                 let start = Instant::now();
-                let result =
-                    evaluate(
-                        agent.snapshot(),
-                        GameRules::default(),
-                        eval_games,
-                        0,
-                        ActionChoice::Sample,
-                        cores,
-                    )?;
+                let result = evaluate(
+                    agent.snapshot(),
+                    GameRules::default(),
+                    eval_games,
+                    0,
+                    ActionChoice::Sample,
+                    cores,
+                )?;
                 Ok(result.frames as f64 / start.elapsed().as_secs_f64())
             },
         )

@@ -9,18 +9,41 @@ use anyhow::{bail, Context, Result};
 
 /// Writes `bytes` to `path` through a temporary file in the same folder, synced and renamed.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    let name = path
-        .file_name()
-        .map_or("file".into(), |n| n.to_string_lossy().into_owned());
-    let tmp = path.with_file_name(format!(".{name}.partial"));
-    let written = File::create(&tmp)
-        .and_then(|mut f| f.write_all(bytes).and_then(|()| f.sync_all()))
-        .and_then(|()| std::fs::rename(&tmp, path));
-    if let Err(e) = written {
+    write_through(path, |tmp| {
+        File::create(tmp)
+            .and_then(|mut f| f.write_all(bytes))
+            .with_context(|| format!("could not write {}", path.display()))
+    })
+}
+
+/// Writes the file at `path` with `write`, which is given a temporary path in the same folder
+/// with the same extension (encoders pick their format from it); the file is synced and
+/// renamed to `path` once `write` succeeds. Until then `path` keeps what it held, and a
+/// failed or interrupted write leaves no file under that name.
+pub fn write_through(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let tmp = partial_path(path);
+    let written = write(&tmp).and_then(|()| {
+        File::open(&tmp)
+            .and_then(|f| f.sync_all())
+            .and_then(|()| std::fs::rename(&tmp, path))
+            .with_context(|| format!("could not write {}", path.display()))
+    });
+    if written.is_err() {
         let _ = std::fs::remove_file(&tmp);
-        return Err(e).with_context(|| format!("could not write {}", path.display()));
     }
-    Ok(())
+    written
+}
+
+/// `.NAME.partial.EXT` beside `path`, for `path` = `NAME.EXT`.
+fn partial_path(path: &Path) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map_or("file".into(), |n| n.to_string_lossy().into_owned());
+    let name = match path.extension() {
+        Some(ext) => format!(".{stem}.partial.{}", ext.to_string_lossy()),
+        None => format!(".{stem}.partial"),
+    };
+    path.with_file_name(name)
 }
 
 /// CRC-32 of a file's contents, to tell a damaged checkpoint file from a good one.
@@ -75,5 +98,45 @@ impl RunLock {
 
     pub fn path(&self) -> &Path {
         &self.path
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_interrupted_write_leaves_the_old_file_and_no_partial_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("report.md");
+        let listing = || {
+            let mut names: Vec<String> = std::fs::read_dir(dir.path())
+                .unwrap()
+                .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                .collect();
+            names.sort();
+            names
+        };
+        // Nothing there yet: a write that fails half way leaves nothing.
+        let failed = write_through(&path, |tmp| {
+            std::fs::write(tmp, b"half a rep")?;
+            anyhow::bail!("interrupted")
+        });
+        assert!(failed.is_err());
+        assert!(listing().is_empty(), "{:?}", listing());
+        // A whole write, then a failed one: the whole one stays.
+        write_atomically(&path, b"the report").unwrap();
+        let failed = write_through(&path, |tmp| {
+            assert_eq!(
+                tmp.extension().unwrap(),
+                "md",
+                "encoders need the extension"
+            );
+            std::fs::write(tmp, b"the rep")?;
+            anyhow::bail!("interrupted")
+        });
+        assert!(failed.is_err());
+        assert_eq!(std::fs::read(&path).unwrap(), b"the report");
+        assert_eq!(listing(), vec!["report.md"]);
     }
 }

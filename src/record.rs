@@ -11,6 +11,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::eval::{action_set_for, observation_for, GameRules};
+use crate::files::write_through;
 use crate::rollout::{choose_action, ActionChoice};
 
 /// What a recording holds.
@@ -54,52 +55,57 @@ pub fn record(policy: &PolicySnapshot, out: &Path, options: &RecordOptions) -> R
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
     let scale = options.scale.max(1) as usize;
     let (width, height) = (SCREEN_WIDTH * scale, SCREEN_HEIGHT * scale);
-    let file = File::create(out).with_context(|| format!("could not create {}", out.display()))?;
-    let mut palette: Vec<[u8; 3]> = Vec::new();
-    let mut encoder = None;
-    let mut previous: Option<Vec<u8>> = None;
     let mut frames = 0;
-    let mut steps = 0u64;
-    let mut probabilities = vec![0.0; policy.num_actions()];
-    let mut scratch = model::Scratch::default();
-    // Atari frames come at 60 Hz; a GIF delay is in hundredths of a second.
-    let delay = ((4 * options.stride.max(1)) as f64 * 100.0 / 60.0).round() as u16;
-    'games: for game in 0..options.games {
-        let (mut observation, _) = env.reset(Some(options.seed.wrapping_add(game)))?;
-        loop {
-            if steps.is_multiple_of(options.stride.max(1) as u64) {
-                let rgb = observation.frame().expect("frames are kept");
-                let indexed = index_colours(rgb, &mut palette)?;
-                let scaled = scale_up(&indexed, scale);
-                let encoder = match &mut encoder {
-                    Some(e) => e,
-                    None => encoder.insert(new_encoder(&file, width as u16, height as u16)?),
-                };
-                write_changed(
-                    encoder,
-                    &scaled,
-                    previous.as_deref(),
-                    width,
-                    height,
-                    &palette,
-                    delay,
-                )?;
-                previous = Some(scaled);
-                frames += 1;
-            }
-            policy.probabilities_into(observation.active(), &mut scratch, &mut probabilities);
-            let step = env.step(choose_action(&probabilities, options.choice, &mut rng))?;
-            steps += 1;
-            if step.done() || steps >= options.max_steps {
-                if steps >= options.max_steps {
-                    break 'games;
+    // Written under a temporary name and renamed when whole, like every file we write.
+    write_through(out, |tmp| {
+        let file =
+            File::create(tmp).with_context(|| format!("could not create {}", out.display()))?;
+        let mut palette: Vec<[u8; 3]> = Vec::new();
+        let mut encoder = None;
+        let mut previous: Option<Vec<u8>> = None;
+        let mut steps = 0u64;
+        let mut probabilities = vec![0.0; policy.num_actions()];
+        let mut scratch = model::Scratch::default();
+        // Atari frames come at 60 Hz; a GIF delay is in hundredths of a second.
+        let delay = ((4 * options.stride.max(1)) as f64 * 100.0 / 60.0).round() as u16;
+        'games: for game in 0..options.games {
+            let (mut observation, _) = env.reset(Some(options.seed.wrapping_add(game)))?;
+            loop {
+                if steps.is_multiple_of(options.stride.max(1) as u64) {
+                    let rgb = observation.frame().expect("frames are kept");
+                    let indexed = index_colours(rgb, &mut palette)?;
+                    let scaled = scale_up(&indexed, scale);
+                    let encoder = match &mut encoder {
+                        Some(e) => e,
+                        None => encoder.insert(new_encoder(&file, width as u16, height as u16)?),
+                    };
+                    write_changed(
+                        encoder,
+                        &scaled,
+                        previous.as_deref(),
+                        width,
+                        height,
+                        &palette,
+                        delay,
+                    )?;
+                    previous = Some(scaled);
+                    frames += 1;
                 }
-                continue 'games;
+                policy.probabilities_into(observation.active(), &mut scratch, &mut probabilities);
+                let step = env.step(choose_action(&probabilities, options.choice, &mut rng))?;
+                steps += 1;
+                if step.done() || steps >= options.max_steps {
+                    if steps >= options.max_steps {
+                        break 'games;
+                    }
+                    continue 'games;
+                }
+                observation = step.observation;
             }
-            observation = step.observation;
         }
-    }
-    drop(encoder);
+        drop(encoder);
+        Ok(())
+    })?;
     let bytes = std::fs::metadata(out)?.len();
     Ok(Recording {
         games: options.games,

@@ -217,7 +217,7 @@ impl RunDir {
 /// run would have; extended, it goes on from there, a run of its own.
 fn warn_if_extending_a_partial_batch(config: &TrainingConfig, counters: &Counters) {
     let n = config.trajectories_per_update as u64;
-    if counters.episodes % n != 0 && counters.episodes < config.episodes {
+    if !counters.episodes.is_multiple_of(n) && counters.episodes < config.episodes {
         eprintln!(
             "warning: this run ended after {} episodes, a last update of {} trajectories instead of \
              {n}; extended to {} episodes, it will not match a run of {} episodes from the start",

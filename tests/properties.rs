@@ -123,8 +123,13 @@ fn any_config() -> impl Strategy<Value = Value> {
 }
 
 fn number() -> impl Strategy<Value = Value> {
-    prop_oneof![0u64..4, 0u64..5000, any::<u32>().prop_map(u64::from), any::<u64>()]
-        .prop_map(Value::from)
+    prop_oneof![
+        0u64..4,
+        0u64..5000,
+        any::<u32>().prop_map(u64::from),
+        any::<u64>()
+    ]
+    .prop_map(Value::from)
 }
 
 fn real() -> impl Strategy<Value = Value> {

@@ -169,8 +169,7 @@ fn each_option_changes_what_it_claims_and_nothing_else() {
     }
     // Evaluation during training plays games of its own: training is unchanged, and every
     // evaluation is in evaluations.csv (a sampled and a greedy row per evaluation).
-    let [(_, plain), (dir, changed)] =
-        two_runs(|c| c.with_eval_every(Some(1)).with_eval_games(1));
+    let [(_, plain), (dir, changed)] = two_runs(|c| c.with_eval_every(Some(1)).with_eval_games(1));
     assert_eq!(plain, changed);
     let evaluations = std::fs::read_to_string(dir.path().join("evaluations.csv")).unwrap();
     assert_eq!(evaluations.lines().count(), 1 + 2 * 2, "{evaluations}");

@@ -195,11 +195,8 @@ fn snapshot_gives_the_burn_probabilities() {
         snapshot.probabilities_into(active, &mut scratch, &mut out);
         assert_close(&out, &policy.action_probabilities(active), 1e-5);
         // And Burn's dense forward, a path that shares nothing with the sparse ones.
-        let dense = to_vec(policy.probabilities(dense::<B>(
-            std::slice::from_ref(active),
-            6400,
-            &device,
-        )));
+        let dense =
+            to_vec(policy.probabilities(dense::<B>(std::slice::from_ref(active), 6400, &device)));
         assert_close(&snapshot.probabilities(active), &dense, 1e-5);
     }
 }

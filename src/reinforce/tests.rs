@@ -331,7 +331,10 @@ fn rmsprop_takes_its_own_step() {
     }
     // Inputs 0, 1 and 2 were active, each on some hidden units; input 3 never was.
     let expected = gradient.iter().filter(|g| **g != 0.0).count();
-    assert!(expected >= 3, "too few weights have a gradient: {gradient:?}");
+    assert!(
+        expected >= 3,
+        "too few weights have a gradient: {gradient:?}"
+    );
     assert_eq!(compared, expected);
 }
 
