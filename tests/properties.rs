@@ -4,6 +4,7 @@
 
 mod common;
 
+use clap::Args;
 use common::{train_in, Lights};
 use pixel_perfect::config::{Settings, TrainingConfig};
 use pixel_perfect::experiment::parse;
@@ -90,9 +91,10 @@ fn check_accepted(text: &str) {
 }
 
 /// A JSON value for each field of the config, of the field's own kind: any number of its
-/// type (small ones often), any boolean, any of its names, or unset.
+/// type (small ones often), any boolean, any of the names its flag accepts, or unset.
 fn any_config() -> impl Strategy<Value = Value> {
     let defaults = serde_json::to_value(TrainingConfig::new()).unwrap();
+    let flags = Settings::augment_args(clap::Command::new("train"));
     let strategies: Vec<BoxedStrategy<(String, Value)>> = defaults
         .as_object()
         .unwrap()
@@ -101,16 +103,18 @@ fn any_config() -> impl Strategy<Value = Value> {
             let field = field.clone();
             let values = match default {
                 Value::Bool(_) => any::<bool>().prop_map(Value::from).boxed(),
-                Value::String(_) => proptest::sample::select(vec![
-                    "none",
-                    "mean",
-                    "frame",
-                    "difference",
-                    "adam",
-                    "rmsprop",
-                ])
-                .prop_map(Value::from)
-                .boxed(),
+                Value::String(_) => {
+                    let arg = flags.get_arguments().find(|a| a.get_id() == &field);
+                    let names: Vec<String> = arg
+                        .unwrap_or_else(|| panic!("no flag for {field}"))
+                        .get_possible_values()
+                        .iter()
+                        .map(|v| v.get_name().to_string())
+                        .collect();
+                    proptest::sample::select(names)
+                        .prop_map(Value::from)
+                        .boxed()
+                }
                 Value::Number(n) if n.is_u64() => number().boxed(),
                 Value::Number(_) => real().boxed(),
                 // Optional: unset, or a number of either kind.
@@ -122,24 +126,16 @@ fn any_config() -> impl Strategy<Value = Value> {
     strategies.prop_map(|fields| Value::Object(fields.into_iter().collect()))
 }
 
+/// A count: mostly small ones (which every field accepts), sometimes 0 or any at all.
 fn number() -> impl Strategy<Value = Value> {
-    prop_oneof![
-        0u64..4,
-        0u64..5000,
-        any::<u32>().prop_map(u64::from),
-        any::<u64>()
-    ]
-    .prop_map(Value::from)
+    prop_oneof![8 => 1u64..5, 1 => Just(0u64), 1 => any::<u64>()].prop_map(Value::from)
 }
 
+/// A finite number, mostly within (0, 1) (which every field accepts), sometimes 0 or any at
+/// all. JSON, like config.json, has no NaN or infinity: the file tests above give those.
 fn real() -> impl Strategy<Value = Value> {
-    prop_oneof![
-        -0.5f64..1.5,
-        any::<f64>(),
-        Just(f64::NAN),
-        Just(f64::INFINITY)
-    ]
-    .prop_map(|v| serde_json::Number::from_f64(v).map_or(Value::Null, Value::Number))
+    prop_oneof![8 => 0.001f64..1.0, 1 => Just(0.0), 1 => -1e30f64..1e30]
+        .prop_map(|v| Value::Number(serde_json::Number::from_f64(v).expect("finite")))
 }
 
 proptest! {
@@ -155,29 +151,46 @@ proptest! {
         let text = format!("description = {description}\n{}", tables.join("\n"));
         check_accepted(&text);
     }
+}
 
-    /// Whatever the checks accept trains; whatever they refuse, each problem names a field
-    /// that was given a value other than its default.
-    #[test]
-    fn hyperparameter_checks_accept_only_what_training_can_run(fields in any_config()) {
-        // A value of the wrong type for its field (a negative or fractional count, a name
-        // that is not the field's) is refused by reading, as in config.json.
-        let Ok(config) = serde_json::from_value::<TrainingConfig>(fields) else {
-            return Ok(());
-        };
-        let problems = config.problems();
-        if problems.is_empty() {
-            runs_a_step(&config);
-        } else {
-            let given = serde_json::to_value(&config).unwrap();
-            let defaults = serde_json::to_value(TrainingConfig::new()).unwrap();
-            for problem in &problems {
-                let field = problem.split([' ', ':']).next().unwrap();
-                prop_assert!(
-                    given.get(field).is_some() && given[field] != defaults[field],
-                    "{problem} names no field that was changed: {given}"
-                );
+/// Whatever the checks accept trains; whatever they refuse, each problem names a field that
+/// was given a value other than its default. Written out rather than with `proptest!` so that it
+/// can count the configs that trained: a generator that made only refused ones would test
+/// nothing.
+#[test]
+fn hyperparameter_checks_accept_only_what_training_can_run() {
+    let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig::with_cases(256));
+    let (accepted, refused) = (std::cell::Cell::new(0), std::cell::Cell::new(0));
+    runner
+        .run(&any_config(), |fields| {
+            // A value of the wrong type for its field (a negative or fractional count, a name
+            // that is not the field's) is refused by reading, as in config.json.
+            let Ok(config) = serde_json::from_value::<TrainingConfig>(fields) else {
+                return Ok(());
+            };
+            let problems = config.problems();
+            if problems.is_empty() {
+                accepted.set(accepted.get() + 1);
+                runs_a_step(&config);
+            } else {
+                refused.set(refused.get() + 1);
+                let given = serde_json::to_value(&config).unwrap();
+                let defaults = serde_json::to_value(TrainingConfig::new()).unwrap();
+                for problem in &problems {
+                    let field = problem.split([' ', ':']).next().unwrap();
+                    prop_assert!(
+                        given.get(field).is_some() && given[field] != defaults[field],
+                        "{problem} names no field that was changed: {given}"
+                    );
+                }
             }
-        }
-    }
+            Ok(())
+        })
+        .unwrap();
+    assert!(
+        accepted.get() >= 10 && refused.get() >= 10,
+        "{} configs trained and {} were refused out of 256",
+        accepted.get(),
+        refused.get()
+    );
 }
