@@ -201,6 +201,50 @@ impl Pong {
         self.info
     }
 
+    /// The raw ALE action id the emulator played on the last frame, which is what a sticky
+    /// frame repeats: the agent's choice unless the sticky rule kept the previous one; a no-op
+    /// (0) after a reset, before the episode's first frame.
+    pub fn last_frame_action(&self) -> i32 {
+        self.previous_action
+    }
+
+    /// Starts an episode as [`Environment::reset`] does, but through ALE's own reset of the
+    /// emulator as it stands instead of a return to the saved start; the saved start is kept.
+    /// The reference `reset` is tested against; not for use otherwise (several ms a call).
+    #[doc(hidden)]
+    pub fn reset_through_ale(
+        &mut self,
+        seed: Option<u64>,
+    ) -> Result<(Observation, Info), EnvError> {
+        self.begin_episode(seed);
+        self.emulator.reset_game();
+        self.previous_frame = None;
+        let observation = self.observe();
+        Ok((observation, self.episode_started()))
+    }
+
+    /// What every reset does before the emulator's.
+    fn begin_episode(&mut self, seed: Option<u64>) {
+        if let Some(seed) = seed {
+            self.rng = ChaCha8Rng::seed_from_u64(seed);
+        }
+        self.frames_before_episode = self.info.total_frames;
+        // As ALE's reset does: the next sticky frame repeats nothing but a no-op.
+        self.previous_action = NOOP;
+        self.over = false;
+    }
+
+    /// The info at the start of an episode, once the emulator is reset.
+    fn episode_started(&mut self) -> Info {
+        let episode_frames = self.emulator.episode_frame_number();
+        self.info = Info {
+            total_frames: self.frames_before_episode + episode_frames,
+            episode_frames,
+            ..Info::default()
+        };
+        self.info
+    }
+
     fn observe(&mut self) -> Observation {
         let mut active = Vec::with_capacity(64);
         let indexed = !self.config.keep_frame && {
@@ -263,13 +307,7 @@ pub fn raw_emulator_frames_per_second(
 
 impl Environment for Pong {
     fn reset(&mut self, seed: Option<u64>) -> Result<(Observation, Info), EnvError> {
-        if let Some(seed) = seed {
-            self.rng = ChaCha8Rng::seed_from_u64(seed);
-        }
-        self.frames_before_episode = self.info.total_frames;
-        // As ALE's reset does: the next sticky frame repeats nothing but a no-op.
-        self.previous_action = NOOP;
-        self.over = false;
+        self.begin_episode(seed);
         let observation = match &self.start {
             Some(start) => {
                 self.emulator.restore_state(&start.state);
@@ -288,13 +326,7 @@ impl Environment for Pong {
                 observation
             }
         };
-        let episode_frames = self.emulator.episode_frame_number();
-        self.info = Info {
-            total_frames: self.frames_before_episode + episode_frames,
-            episode_frames,
-            ..Info::default()
-        };
-        Ok((observation, self.info))
+        Ok((observation, self.episode_started()))
     }
 
     fn step(&mut self, action: usize) -> Result<Step, EnvError> {

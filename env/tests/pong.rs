@@ -256,8 +256,11 @@ fn a_seeded_reset_replays_an_episode_whatever_came_before() {
 #[test]
 fn later_resets_start_the_game_that_ales_reset_starts() {
     // The first reset of an instance is ALE's own; later ones return to the state it left.
-    // Whole games with sticky actions, and a cut-off episode before (which leaves another
-    // screen behind): every observation, the reset's included, reward and counter must agree.
+    // The reference is an emulator that has played the same and is then reset by ALE
+    // (`reset_through_ale`): not the saved state, but what a reset of a played machine gives.
+    // Played before: a whole game, then a cut-off episode with points in it (which leaves
+    // another screen and other counters behind). Then a whole game with sticky actions: every
+    // observation, the reset's included, reward and info must agree.
     for observation in [ObservationKind::Frame, ObservationKind::Difference] {
         for keep_frame in [false, true] {
             let config = PongConfig {
@@ -265,26 +268,43 @@ fn later_resets_start_the_game_that_ales_reset_starts() {
                 keep_frame,
                 ..PongConfig::default()
             };
-            let mut fresh = Pong::new(config.clone()).unwrap();
-            let (expected_start, expected) = play_from_reset(&mut fresh, Some(8), scrambled);
-            // Another instance plays 300 steps of another game, then starts over.
-            let mut used = Pong::new(config.clone()).unwrap();
-            used.reset(Some(2)).unwrap();
-            for t in 0..300 {
-                used.step(t % 2).unwrap();
+            let case = format!("{observation:?}, keep_frame {keep_frame}");
+            let mut restored = Pong::new(config.clone()).unwrap();
+            let mut reference = Pong::new(config).unwrap();
+            for pong in [&mut restored, &mut reference] {
+                let game = play(pong, Some(2), |t| t % 2);
+                assert!(game.last().unwrap().terminated, "{case}");
+                pong.reset(Some(3)).unwrap();
+                for t in 0..600 {
+                    assert!(!pong.step(scrambled(t)).unwrap().done(), "{case}");
+                }
+                let info = pong.info();
+                assert!(info.agent_points + info.computer_points > 0, "{case}");
             }
-            let (start, again) = play_from_reset(&mut used, Some(8), scrambled);
-            assert_eq!(
-                start.0, expected_start.0,
-                "{observation:?}, keep_frame {keep_frame}"
-            );
-            assert_eq!(start.1.episode_frames, expected_start.1.episode_frames);
-            assert_eq!(observations(&expected), observations(&again));
-            assert_eq!(rewards(&expected), rewards(&again));
-            let frames = |steps: &[Step]| -> Vec<u64> {
-                steps.iter().map(|s| s.info.episode_frames).collect()
-            };
-            assert_eq!(frames(&expected), frames(&again));
+            assert_eq!(restored.info(), reference.info(), "{case}");
+
+            let restored_start = restored.reset(Some(8)).unwrap();
+            let reference_start = reference.reset_through_ale(Some(8)).unwrap();
+            assert_eq!(restored_start, reference_start, "{case}");
+            let mut steps = 0;
+            loop {
+                let action = scrambled(steps);
+                let (a, b) = (
+                    restored.step(action).unwrap(),
+                    reference.step(action).unwrap(),
+                );
+                steps += 1;
+                assert_eq!(a.observation, b.observation, "{case}, step {steps}");
+                assert_eq!(
+                    (a.reward, a.terminated, a.truncated, a.info),
+                    (b.reward, b.terminated, b.truncated, b.info),
+                    "{case}, step {steps}"
+                );
+                if a.done() {
+                    assert!(a.terminated, "{case}: a whole game");
+                    break;
+                }
+            }
         }
     }
 }
@@ -402,4 +422,133 @@ fn emulators_made_and_dropped_on_many_threads_at_once_play_correctly() {
             assert_eq!(rewards(&steps), rewards(&expected));
         }
     });
+}
+
+/// From a reset with the configured seed: steps, one frame each, alternating the two actions, resetting when an episode ends; calls
+/// `frame(previous, requested, played)` with the raw ALE actions of the step's last frame.
+fn play_frames(pong: &mut Pong, steps: usize, mut frame: impl FnMut(i32, i32, i32)) {
+    let actions = pong.config().action_set.ale_actions();
+    pong.reset(None).unwrap();
+    assert_eq!(pong.last_frame_action(), NOOP, "a reset's first action");
+    for t in 0..steps {
+        let previous = pong.last_frame_action();
+        let step = pong.step(t % 2).unwrap();
+        frame(previous, actions[t % 2], pong.last_frame_action());
+        if step.done() {
+            pong.reset(None).unwrap();
+            assert_eq!(pong.last_frame_action(), NOOP, "a reset's first action");
+        }
+    }
+}
+
+/// ALE's no-op, the action of an episode before its first frame.
+const NOOP: i32 = 0;
+
+#[test]
+fn with_sticky_probability_1_the_emulator_plays_the_episodes_first_action_forever() {
+    // An episode starts as if a no-op had been played (as in ALE's reset); with p = 1 every
+    // frame repeats it, whatever the agent asks for: the paddle never moves.
+    let mut sticky = Pong::new(PongConfig {
+        sticky_action_probability: 1.0,
+        ..PongConfig::default()
+    })
+    .unwrap();
+    let mut noop = Pong::new(PongConfig {
+        sticky_action_probability: 0.0,
+        action_set: ActionSet::Minimal,
+        ..PongConfig::default()
+    })
+    .unwrap();
+    let mut moving = Pong::new(PongConfig {
+        sticky_action_probability: 0.0,
+        ..PongConfig::default()
+    })
+    .unwrap();
+    for (episode, seed) in [Some(1), None].into_iter().enumerate() {
+        let start = sticky.reset(seed).unwrap();
+        assert_eq!(sticky.last_frame_action(), NOOP);
+        let mut steps = Vec::new();
+        loop {
+            // Both of the paper's actions, neither a no-op.
+            let step = sticky.step(scrambled(steps.len())).unwrap();
+            assert_eq!(sticky.last_frame_action(), NOOP, "step {}", steps.len());
+            let done = step.done();
+            steps.push(step);
+            if done {
+                break;
+            }
+        }
+        assert!(steps.last().unwrap().terminated, "a whole game");
+        // The same as choosing the no-op every step with no sticky actions.
+        let (noop_start, noop_steps) = play_from_reset(&mut noop, seed, |_| 0);
+        assert_eq!(start, noop_start);
+        assert_eq!(observations(&steps), observations(&noop_steps));
+        assert_eq!(rewards(&steps), rewards(&noop_steps));
+        // And not what the actions asked for would have given.
+        if episode == 0 {
+            let asked = play(&mut moving, seed, scrambled);
+            let n = asked.len().min(steps.len()).min(100);
+            assert_ne!(observations(&steps[..n]), observations(&asked[..n]));
+        }
+    }
+}
+
+#[test]
+fn with_sticky_probability_a_quarter_a_quarter_of_changed_actions_are_not_played() {
+    // One frame a step, so the last frame's action is every frame's. On a frame that asks
+    // for another action than the previous frame played, the previous one is played again
+    // with probability p; otherwise the one asked for is played.
+    let p = 0.25;
+    let mut pong = Pong::new(PongConfig {
+        frameskip: 1,
+        sticky_action_probability: p as f32,
+        seed: 5,
+        ..PongConfig::default()
+    })
+    .unwrap();
+    let (mut changes, mut repeated) = (0u64, 0u64);
+    play_frames(&mut pong, 100_000, |previous, requested, played| {
+        if requested == previous {
+            assert_eq!(played, requested);
+        } else {
+            changes += 1;
+            repeated += u64::from(played == previous);
+            assert!(played == previous || played == requested);
+        }
+    });
+    let share = repeated as f64 / changes as f64;
+    let standard_error = (p * (1.0 - p) / changes as f64).sqrt();
+    assert!(changes > 70_000, "{changes} frames changed the action");
+    assert!(
+        (share - p).abs() < 5.0 * standard_error,
+        "{share} of {changes} changes were not played, expected {p} +- {standard_error}"
+    );
+}
+
+#[test]
+fn sticky_actions_are_decided_frame_by_frame() {
+    // Four frames a step, each sticky with probability p: the step's last frame still plays
+    // the previous step's action only if all four were sticky, with probability p^4.
+    let p: f64 = 0.25;
+    let mut pong = Pong::new(PongConfig {
+        sticky_action_probability: p as f32,
+        seed: 6,
+        ..PongConfig::default()
+    })
+    .unwrap();
+    let (mut changes, mut repeated) = (0u64, 0u64);
+    play_frames(&mut pong, 40_000, |previous, requested, played| {
+        if requested != previous {
+            changes += 1;
+            repeated += u64::from(played == previous);
+        }
+    });
+    let expected = p.powi(4);
+    let share = repeated as f64 / changes as f64;
+    let standard_error = (expected * (1.0 - expected) / changes as f64).sqrt();
+    assert!(changes > 35_000, "{changes} steps changed the action");
+    assert!(
+        (share - expected).abs() < 5.0 * standard_error,
+        "{share} of {changes} changes were not played by the last frame, expected {expected} +- {standard_error}"
+    );
 }
