@@ -113,7 +113,9 @@ impl PolicySnapshot {
     }
 
     /// The forward pass of one observation: the hidden activations (after the ReLU) into
-    /// `hidden` (`hidden_size` long) and the action probabilities into `probabilities`.
+    /// `hidden` (`hidden_size` long) and the action probabilities into `probabilities`. A NaN
+    /// among the weights it uses (the active inputs' rows, the biases, the output weights of
+    /// active hidden units) makes every probability NaN.
     pub fn forward_into(&self, active: &[u32], hidden: &mut [f32], probabilities: &mut [f32]) {
         let h = self.hidden_size;
         hidden.copy_from_slice(&self.hidden_bias);
@@ -125,12 +127,15 @@ impl PolicySnapshot {
         }
         probabilities.copy_from_slice(&self.output_bias);
         for (j, x) in hidden.iter_mut().enumerate() {
-            *x = x.max(0.0);
-            if *x > 0.0 {
+            // The ReLU, keeping NaN (one unordered comparison: `x > 0` or NaN): a NaN weight
+            // must give NaN probabilities, which the update's checks catch, not a quiet 0.
+            if *x > 0.0 || x.is_nan() {
                 let row = &self.output_weight[j * self.num_actions..(j + 1) * self.num_actions];
                 for (logit, w) in probabilities.iter_mut().zip(row) {
                     *logit += *x * w;
                 }
+            } else {
+                *x = 0.0;
             }
         }
         softmax_in_place(probabilities);
@@ -146,5 +151,54 @@ fn softmax_in_place(logits: &mut [f32]) {
     }
     for l in logits.iter_mut() {
         *l /= sum;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::backend::NdArray;
+
+    use crate::PolicyConfig;
+
+    fn snapshot() -> super::PolicySnapshot {
+        PolicyConfig::new()
+            .with_input_size(6)
+            .with_hidden_size(4)
+            .init::<NdArray>(3, &Default::default())
+            .snapshot()
+    }
+
+    #[test]
+    fn nan_weights_give_nan_probabilities() {
+        let active = [1, 4];
+        let good = snapshot();
+        assert!(good.probabilities(&active).iter().all(|p| p.is_finite()));
+        let (h, a) = (good.hidden_size, good.num_actions);
+        // Each kind of parameter the forward reads, poisoned one value at a time: weights of
+        // an active input (whichever way its unit goes, as the ReLU would hide it at <= 0),
+        // hidden biases, output weights of a unit that is on, output biases.
+        let mut cases: Vec<(&str, super::PolicySnapshot)> = Vec::new();
+        for j in 0..h {
+            let mut s = good.clone();
+            s.hidden_weight[active[1] as usize * h + j] = f32::NAN;
+            cases.push(("hidden weight", s));
+            let mut s = good.clone();
+            s.hidden_bias[j] = f32::NAN;
+            cases.push(("hidden bias", s));
+        }
+        let mut hidden = vec![0.0; h];
+        good.forward_into(&active, &mut hidden, &mut vec![0.0; a]);
+        let on = hidden.iter().position(|&x| x > 0.0).expect("a unit is on");
+        let mut s = good.clone();
+        s.output_weight[on * a] = f32::NAN;
+        cases.push(("output weight", s));
+        let mut s = good.clone();
+        s.output_bias[a - 1] = f32::NAN;
+        cases.push(("output bias", s));
+        for (what, s) in cases {
+            let p = s.probabilities(&active);
+            assert!(p.iter().all(|p| p.is_nan()), "NaN {what}: {p:?}");
+            assert!(!s.is_finite());
+        }
     }
 }
