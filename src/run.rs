@@ -42,6 +42,10 @@ pub fn train_pong(
     )
     .with_context(|| format!("training {}", run.name));
     match &result {
+        // A stopped run is checkpointed at its last episode (see `train`).
+        Ok(s) if s.stopped && s.counters.episodes == 0 => {
+            progress.finish("stopped before the first episode; nothing to resume")
+        }
         Ok(s) if s.stopped => progress.finish(&format!(
             "stopped after {} episodes, checkpoint written; continue with --resume",
             s.counters.episodes

@@ -15,17 +15,31 @@ use crate::agent::{Agent, NotFinite};
 use crate::checkpoint::Counters;
 use crate::config::TrainingConfig;
 use crate::eval::evaluate;
-use crate::metrics::{CsvLog, EpisodeRecord, EvaluationRecord};
+use crate::metrics::{CsvLog, EpisodeRecord, EvaluationRecord, MetricsWriter};
 use crate::progress::AgentProgress;
 use crate::reinforce;
 use crate::rollout::{ActionChoice, Trajectory, Workers};
 use crate::run_dir::{RunDir, StartMode};
 
+/// Whether training has been asked to stop: asked once per iteration, before it starts. A stop
+/// ends the loop after the update in progress, and the run is checkpointed where it stopped.
+pub trait StopRequest {
+    fn requested(&self) -> bool;
+}
+
+/// The flag a Ctrl-C handler or a timer sets.
+impl StopRequest for AtomicBool {
+    fn requested(&self) -> bool {
+        self.load(Ordering::SeqCst)
+    }
+}
+
 /// How a call to [`train`] ended.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrainingSummary {
     pub counters: Counters,
-    /// Stopped on request before the last episode.
+    /// Stopped on request before the last episode. A checkpoint of `counters` is there
+    /// whenever an episode was played.
     pub stopped: bool,
     /// Mean total reward of the last 100 episodes.
     pub recent_reward: f32,
@@ -37,13 +51,16 @@ pub struct TrainingSummary {
 /// `trajectories_per_update = N`, N emulators made by `make_env` play N episodes at once, one
 /// per thread. Episode `e` is seeded from the run's seed and `e` alone, whichever thread plays
 /// it, so a resumed run plays exactly the episodes an uninterrupted one would.
+///
+/// A checkpoint is written every `checkpoint_every` episodes and, when training ends (done,
+/// or stopped on request), of its last episode, unless that one is already there.
 pub fn train<B: AutodiffBackend, E: Environment>(
     config: &TrainingConfig,
     make_env: &(dyn Fn() -> Result<E, EnvError> + Sync),
     out: &Path,
     mode: StartMode,
     progress: &mut AgentProgress,
-    stop: &AtomicBool,
+    stop: &dyn StopRequest,
     device: &B::Device,
 ) -> Result<TrainingSummary> {
     let mut env = make_env()?;
@@ -71,17 +88,30 @@ pub fn train<B: AutodiffBackend, E: Environment>(
         let workers = Workers::start(scope, make_env, config.trajectories_per_update - 1);
         // Training time counts from when every emulator is ready (loading one takes ~0.1 s).
         let started = Instant::now();
-        while counters.episodes < config.episodes && !stop.load(Ordering::SeqCst) {
+        // The episodes of the newest checkpoint: a resumed run starts from one.
+        let mut checkpointed = counters.episodes;
+        // The stop request is read once per iteration, here: whatever moment it arrives at,
+        // the loop ends with the checkpoint after it.
+        while counters.episodes < config.episodes && !stop.requested() {
             let first = counters.episodes;
             let n = (config.episodes - first).min(config.trajectories_per_update as u64) as usize;
             let played = reinforce::iteration(config, &mut env, &workers, &mut agent, first, n)
                 .map_err(|e| match e.downcast::<NotFinite>() {
-                    Ok(not_finite) => anyhow!(
-                        "episode {}: {not_finite}. Training stopped; the last good checkpoint is \
-                         kept in {} (a smaller learning rate may help)",
-                        first + 1,
-                        run.checkpoints().display()
-                    ),
+                    Ok(not_finite) => {
+                        let kept = if checkpointed > 0 {
+                            format!(
+                                "the last good checkpoint, of episode {checkpointed}, is kept in {}",
+                                run.checkpoints().display()
+                            )
+                        } else {
+                            "no checkpoint had been written yet".to_string()
+                        };
+                        anyhow!(
+                            "episode {}: {not_finite}. Training stopped; {kept} (a smaller \
+                             learning rate may help)",
+                            first + 1,
+                        )
+                    }
                     Err(e) => e,
                 })?;
 
@@ -99,14 +129,13 @@ pub fn train<B: AutodiffBackend, E: Environment>(
                     evaluate_during_training(&agent, config, &counters, log)?;
                 }
             }
-            let last = counters.episodes == config.episodes || stop.load(Ordering::SeqCst);
-            if crossed(config.checkpoint_every) || last {
-                metrics.sync()?;
-                if let Some(log) = evaluations.as_mut() {
-                    log.sync()?;
-                }
-                run.save_checkpoint(&agent, &counters)?;
+            if crossed(config.checkpoint_every) {
+                save_checkpoint(&run, &mut metrics, evaluations.as_mut(), &agent, &counters)?;
+                checkpointed = counters.episodes;
             }
+        }
+        if counters.episodes > checkpointed {
+            save_checkpoint(&run, &mut metrics, evaluations.as_mut(), &agent, &counters)?;
         }
         Ok(TrainingSummary {
             stopped: counters.episodes < config.episodes,
@@ -114,6 +143,21 @@ pub fn train<B: AutodiffBackend, E: Environment>(
             recent_reward: progress.mean_recent_reward(),
         })
     })
+}
+
+/// Makes the logs durable, then writes the checkpoint, so that no checkpoint is ahead of them.
+fn save_checkpoint<B: AutodiffBackend>(
+    run: &RunDir,
+    metrics: &mut MetricsWriter,
+    evaluations: Option<&mut CsvLog<EvaluationRecord>>,
+    agent: &Agent<B>,
+    counters: &Counters,
+) -> Result<()> {
+    metrics.sync()?;
+    if let Some(log) = evaluations {
+        log.sync()?;
+    }
+    run.save_checkpoint(agent, counters)
 }
 
 fn episode_record(counters: &Counters, trajectory: &Trajectory, loss: f32) -> EpisodeRecord {

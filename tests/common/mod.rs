@@ -1,5 +1,6 @@
 //! What the integration tests share: a small environment with a known best policy, training
-//! into a directory without a progress display, and metrics compared without wall clock.
+//! into a directory without a progress display, metrics compared without wall clock, and the
+//! checkpoints a run holds.
 #![allow(dead_code)] // each test crate uses its own part of this module
 
 use std::path::Path;
@@ -10,7 +11,7 @@ use pixel_perfect::config::TrainingConfig;
 use pixel_perfect::metrics::EpisodeRecord;
 use pixel_perfect::progress::ProgressBoard;
 use pixel_perfect::run_dir::StartMode;
-use pixel_perfect::train::{train, TrainingSummary};
+use pixel_perfect::train::{train, StopRequest, TrainingSummary};
 use pong_env::{EnvError, Environment, Info, Observation, Step};
 use rand::{Rng, SeedableRng};
 
@@ -107,6 +108,17 @@ pub fn train_in<E: Environment>(
     out: &Path,
     mode: StartMode,
 ) -> anyhow::Result<TrainingSummary> {
+    train_until(config, make_env, out, mode, &AtomicBool::new(false))
+}
+
+/// [`train_in`], stopping when `stop` says so.
+pub fn train_until<E: Environment>(
+    config: &TrainingConfig,
+    make_env: &(dyn Fn() -> Result<E, EnvError> + Sync),
+    out: &Path,
+    mode: StartMode,
+    stop: &dyn StopRequest,
+) -> anyhow::Result<TrainingSummary> {
     let mut progress = ProgressBoard::plain().agent("test", 0, config.episodes);
     train::<B, E>(
         config,
@@ -114,9 +126,26 @@ pub fn train_in<E: Environment>(
         out,
         mode,
         &mut progress,
-        &AtomicBool::new(false),
+        stop,
         &Default::default(),
     )
+}
+
+/// The names in the run's `checkpoints/` folder, sorted (empty when there is none).
+pub fn checkpoint_names(run: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(run.join("checkpoints"))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| e.file_name().into_string().ok())
+        .collect();
+    names.sort();
+    names
+}
+
+/// The names of checkpoints of `episodes`, as a run writes them.
+pub fn checkpoints_of(episodes: &[u64]) -> Vec<String> {
+    episodes.iter().map(|e| format!("episode-{e:08}")).collect()
 }
 
 /// The rows with their wall clock zeroed: what two runs of the same seed must agree on.
