@@ -4,7 +4,8 @@
 //! and the run's counters. It is written under a temporary name and renamed when complete, so
 //! a crash leaves either the whole checkpoint or none of it. The action sampling and the
 //! emulator are re-seeded every episode from the run's seed and the episode number, so the
-//! counters are the random generators' state.
+//! counters are the random generators' state. A checkpoint found damaged on resume is set aside
+//! as `damaged-episode-NNNNNNNN/`, out of the count of the last two kept.
 
 use std::path::{Path, PathBuf};
 
@@ -18,6 +19,8 @@ use crate::files::{checksum, write_atomically};
 
 const KEEP: usize = 2;
 const PREFIX: &str = "episode-";
+/// The prefix of a damaged checkpoint set aside: `damaged-episode-NNNNNNNN`.
+pub const DAMAGED: &str = "damaged-";
 
 /// The run's counters at a checkpoint.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -54,7 +57,8 @@ fn checkpoint_dirs(root: &Path) -> Vec<(u64, PathBuf)> {
     found
 }
 
-/// Writes a checkpoint of `agent` and `counters` under `root`, then drops all but the last two.
+/// Writes a checkpoint of `agent` and `counters` under `root`, then drops all but the last two
+/// (damaged ones set aside by [`load_latest`] are not among them).
 pub fn save<B: AutodiffBackend>(
     root: &Path,
     agent: &Agent<B>,
@@ -108,7 +112,8 @@ fn sync_dir(dir: &Path) {
 
 /// Loads the newest checkpoint under `root` that reads back whole into `agent` (whose sizes
 /// it must have), and returns its counters; `None` when there is no checkpoint. A damaged
-/// newest checkpoint is reported on stderr and the one before it used.
+/// newest checkpoint is set aside (renamed `damaged-episode-NNNNNNNN`), reported on stderr
+/// with its new name, and the one before it used. When none reads back, all are left in place.
 pub fn load_latest<B: AutodiffBackend>(
     root: &Path,
     agent: &mut Agent<B>,
@@ -118,26 +123,54 @@ pub fn load_latest<B: AutodiffBackend>(
     if dirs.is_empty() {
         return Ok(None);
     }
-    let mut failures = Vec::new();
-    for (_, dir) in dirs.iter().rev() {
+    let mut failures: Vec<(u64, &Path, String)> = Vec::new();
+    for (episode, dir) in dirs.iter().rev() {
         match load(dir, agent, device) {
             Ok(counters) => {
-                for failure in &failures {
+                // Set aside, a damaged checkpoint is kept for a look but no longer counts as one
+                // of the last two: pruning would otherwise keep it and delete a good one.
+                for (episode, damaged, failure) in &failures {
+                    let aside = set_aside(root, damaged, *episode)?;
                     eprintln!(
-                        "warning: {failure}; resuming from {} instead",
+                        "warning: {failure}; set aside as {}; resuming from {} instead",
+                        aside.display(),
                         dir.display()
                     );
                 }
                 return Ok(Some(counters));
             }
-            Err(err) => failures.push(format!("{err:#}")),
+            Err(err) => failures.push((*episode, dir.as_path(), format!("{err:#}"))),
         }
     }
+    // None is set aside here: with no good checkpoint to go on from, the run is left as it is.
+    let failures: Vec<&str> = failures.iter().map(|(_, _, f)| f.as_str()).collect();
     bail!(
         "no checkpoint under {} could be read:\n  {}\nstart over with --force",
         root.display(),
         failures.join("\n  ")
     )
+}
+
+/// Renames the damaged checkpoint `dir`, of `episode`, to `damaged-episode-NNNNNNNN` (with a
+/// suffix if that name is taken) beside it, where [`checkpoint_dirs`] does not see it; returns
+/// the new path.
+fn set_aside(root: &Path, dir: &Path, episode: u64) -> Result<PathBuf> {
+    let name = format!("{DAMAGED}{PREFIX}{episode:08}");
+    let mut aside = root.join(&name);
+    let mut n = 1;
+    while aside.symlink_metadata().is_ok() {
+        n += 1;
+        aside = root.join(format!("{name}-{n}"));
+    }
+    std::fs::rename(dir, &aside).with_context(|| {
+        format!(
+            "{} is damaged and could not be set aside as {}",
+            dir.display(),
+            aside.display()
+        )
+    })?;
+    sync_dir(root);
+    Ok(aside)
 }
 
 fn load<B: AutodiffBackend>(
@@ -179,4 +212,27 @@ fn load<B: AutodiffBackend>(
         .restore(policy, bytes, device)
         .with_context(|| format!("{} is unreadable", optimizer_path.display()))?;
     Ok(counters)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_checkpoint_set_aside_takes_a_free_name_out_of_the_count() {
+        let root = tempfile::tempdir().unwrap();
+        let root = root.path();
+        for (i, expected) in ["damaged-episode-00000012", "damaged-episode-00000012-2"]
+            .iter()
+            .enumerate()
+        {
+            let dir = root.join("episode-00000012");
+            std::fs::create_dir(&dir).unwrap();
+            std::fs::write(dir.join("model.mpk"), [i as u8]).unwrap();
+            let aside = set_aside(root, &dir, 12).unwrap();
+            assert_eq!(aside, root.join(expected));
+            assert_eq!(std::fs::read(aside.join("model.mpk")).unwrap(), [i as u8]);
+            assert!(checkpoint_dirs(root).is_empty());
+        }
+    }
 }
