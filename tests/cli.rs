@@ -1,8 +1,12 @@
 //! The command line as a user meets it: a short Pong run, evaluation of what it wrote, and
 //! clear refusals of bad input.
 
+mod common;
+
 use std::path::Path;
 use std::process::{Command, Output};
+
+use common::{checkpoint_names, checkpoints_of};
 
 fn pixel_perfect(dir: &Path, args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_pixel-perfect"))
@@ -69,9 +73,11 @@ fn a_short_experiment_writes_a_run_that_eval_loads_and_plays() {
         let rows: Vec<&str> = lines.collect();
         assert_eq!(rows.len(), 2);
         assert!(rows[0].starts_with("1,60,240,240,"), "{}", rows[0]);
-        let checkpoints = std::fs::read_dir(run.join("checkpoints")).unwrap().count();
-        assert!(checkpoints >= 1);
     }
+    // "short" checkpoints every episode, "baseline" only at the end.
+    let run = |agent: &str| dir.path().join("artifacts/tiny").join(agent);
+    assert_eq!(checkpoint_names(&run("short")), checkpoints_of(&[1, 2]));
+    assert_eq!(checkpoint_names(&run("baseline")), checkpoints_of(&[2]));
     let config =
         std::fs::read_to_string(dir.path().join("artifacts/tiny/baseline/config.json")).unwrap();
     assert!(config.contains("\"baseline\": \"mean\""), "{config}");
@@ -90,34 +96,111 @@ fn a_short_experiment_writes_a_run_that_eval_loads_and_plays() {
     assert!(eval.status.success(), "{}", stderr(&eval));
     let result: serde_json::Value = serde_json::from_slice(&eval.stdout).unwrap();
     assert_eq!(result["games"], 2);
-    let (wins, losses) = (
-        result["wins"].as_u64().unwrap(),
-        result["losses"].as_u64().unwrap(),
-    );
-    assert!(wins + losses <= 2);
-    for field in [
-        "win_rate",
-        "win_rate_low",
-        "win_rate_high",
-        "mean_points_for",
-        "mean_points_against",
-    ] {
-        assert!(result[field].is_number(), "{field} missing: {result}");
-    }
+    assert_consistent_evaluation(&result);
     // An untrained agent loses: the computer reaches 21 in both games.
     assert_eq!(result["mean_points_against"], 21.0);
+    assert_eq!(
+        (result["wins"].as_u64(), result["losses"].as_u64()),
+        (Some(0), Some(2))
+    );
+    assert_eq!(result["win_rate"], 0.0);
 
     // The run is there now: starting it again is refused, --resume accepts it.
     let again = pixel_perfect(dir.path(), &["experiment", "tiny.toml"]);
     assert_user_error(&again, &["already hold", "--resume", "--force"]);
     let resumed = pixel_perfect(
         dir.path(),
-        &["experiment", "tiny.toml", "--resume", "--episodes", "3"],
+        &["experiment", "tiny.toml", "--resume", "--episodes", "5"],
     );
     assert!(resumed.status.success(), "{}", stderr(&resumed));
-    let metrics =
-        std::fs::read_to_string(dir.path().join("artifacts/tiny/short/metrics.csv")).unwrap();
-    assert_eq!(metrics.lines().count(), 4);
+    let metrics = std::fs::read_to_string(run("short").join("metrics.csv")).unwrap();
+    assert_eq!(metrics.lines().count(), 6);
+    // Of the five checkpoints "short" wrote, three of them now, the last two are kept.
+    assert_eq!(checkpoint_names(&run("short")), checkpoints_of(&[4, 5]));
+    assert_eq!(checkpoint_names(&run("baseline")), checkpoints_of(&[2, 5]));
+}
+
+/// The emulator's cap on a game's frames (Pong-v5's), after which a game is cut short.
+const FRAME_CAP: u64 = 108_000;
+
+/// What `eval --json` reports must hold together: a game ends when one side reaches 21, or is
+/// cut by the frame cap with neither at 21; so wins and losses are the games of a side at 21,
+/// the rest played to the cap, and the points add up to them.
+fn assert_consistent_evaluation(result: &serde_json::Value) {
+    let count = |field: &str| {
+        result[field]
+            .as_u64()
+            .unwrap_or_else(|| panic!("{field} missing: {result}"))
+    };
+    let number = |field: &str| {
+        result[field]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{field} missing: {result}"))
+    };
+    let (games, wins, losses, frames) = (
+        count("games"),
+        count("wins"),
+        count("losses"),
+        count("frames"),
+    );
+    assert!(wins + losses <= games, "{result}");
+    let cut = games - wins - losses;
+    assert!(
+        frames >= cut * FRAME_CAP,
+        "{cut} games neither won nor lost, yet only {frames} frames: {result}"
+    );
+    assert_eq!(number("win_rate"), wins as f64 / games as f64, "{result}");
+    assert!(
+        number("win_rate_low") <= number("win_rate")
+            && number("win_rate") <= number("win_rate_high"),
+        "{result}"
+    );
+    // Sums of whole points: 21 in each game the side won, at most 20 in the others.
+    for (field, won) in [("mean_points_for", wins), ("mean_points_against", losses)] {
+        let points = number(field) * games as f64;
+        assert!(
+            (points - points.round()).abs() < 1e-6,
+            "{field} is no mean of whole points: {result}"
+        );
+        let points = points.round() as u64;
+        assert!(
+            points >= 21 * won && points <= 21 * won + 20 * (games - won),
+            "{field}: {points} points in all with {won} games to 21: {result}"
+        );
+    }
+}
+
+#[test]
+fn training_that_blows_up_is_a_clear_error_and_writes_no_policy() {
+    // A learning rate beyond f32 (allowed: it is a positive number) makes the first step's
+    // parameters infinite or NaN.
+    let dir = tempfile::tempdir().unwrap();
+    let out = pixel_perfect(
+        dir.path(),
+        &[
+            "train",
+            "--episodes",
+            "3",
+            "--max-steps",
+            "60",
+            "--learning-rate",
+            "1e39",
+            "--out",
+            "run",
+        ],
+    );
+    assert_user_error(
+        &out,
+        &[
+            "episode 1: a parameter of the policy became infinite or NaN",
+            "no checkpoint had been written yet",
+            "smaller learning rate",
+        ],
+    );
+    assert_eq!(out.status.code(), Some(1));
+    let run = dir.path().join("run");
+    assert!(!run.join("model.mpk").exists());
+    assert!(checkpoint_names(&run).is_empty());
 }
 
 #[test]

@@ -1,17 +1,23 @@
-//! Runs that survive crashes: kill -9 at random moments, damaged checkpoints, two processes on
-//! one run, NaN, a full disk.
+//! Runs that survive crashes: kill -9 at random moments, a stop at any moment, damaged
+//! checkpoints, two processes on one run, NaN, a full disk.
 
 mod common;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use burn::backend::NdArray;
-use common::{train_in, without_wall_clock, Lights};
+use common::{
+    checkpoint_names, checkpoints_of, train_in, train_until, without_wall_clock, Lights, B,
+};
+use pixel_perfect::agent::Agent;
+use pixel_perfect::checkpoint;
 use pixel_perfect::config::TrainingConfig;
 use pixel_perfect::metrics::read_metrics;
 use pixel_perfect::run_dir::StartMode;
+use pixel_perfect::train::StopRequest;
 use pong_env::{Environment, Pong, PongConfig};
 use rand::{Rng, SeedableRng};
 
@@ -134,6 +140,84 @@ fn kill_9_at_random_moments_then_resume_gives_the_uninterrupted_metrics() {
     assert_eq!(resumed, expected);
 }
 
+/// A stop request that arrives the `n`-th time training asks whether to stop, and stays.
+struct StopOnAsking {
+    n: usize,
+    asked: AtomicUsize,
+}
+
+impl StopOnAsking {
+    fn new(n: usize) -> Self {
+        Self {
+            n,
+            asked: AtomicUsize::new(0),
+        }
+    }
+}
+
+impl StopRequest for StopOnAsking {
+    fn requested(&self) -> bool {
+        self.asked.fetch_add(1, Ordering::SeqCst) + 1 >= self.n
+    }
+}
+
+#[test]
+fn a_stop_at_any_moment_leaves_a_checkpoint_of_the_last_episode_played() {
+    // Whichever time training asks, a stop then must end with a checkpoint (and model.mpk) of
+    // the last episode played, from which a resumed run plays what an uninterrupted one would.
+    // Checkpoints are far apart here: only the one written at the stop can hold that episode.
+    let config = TrainingConfig::new()
+        .with_episodes(5)
+        .with_checkpoint_every(100)
+        .with_hidden_size(4);
+    let make_env = || Ok(Lights::new());
+    let dir = tempfile::tempdir().unwrap();
+    let whole = dir.path().join("whole");
+    train_in(&config, &make_env, &whole, StartMode::New).unwrap();
+    let expected = without_wall_clock(read_metrics(&whole.join("metrics.csv")).unwrap());
+    let mut stopped_midway = 0;
+    for n in 1..=12 {
+        let run = dir.path().join(format!("stop-{n}"));
+        let summary = train_until(
+            &config,
+            &make_env,
+            &run,
+            StartMode::New,
+            &StopOnAsking::new(n),
+        )
+        .unwrap();
+        let played = summary.counters.episodes;
+        let rows = read_metrics(&run.join("metrics.csv")).unwrap();
+        assert_eq!(rows.len() as u64, played, "stop on asking {n}");
+        if played == 0 {
+            assert!(checkpoint_names(&run).is_empty(), "stop on asking {n}");
+            continue;
+        }
+        assert_eq!(
+            newest_checkpoint(&run),
+            played,
+            "stop on asking {n}: {played} episodes played, checkpoints {:?}",
+            checkpoint_names(&run)
+        );
+        let checkpointed = run.join(format!("checkpoints/episode-{played:08}/model.mpk"));
+        assert_eq!(
+            std::fs::read(run.join("model.mpk")).ok(),
+            std::fs::read(checkpointed).ok(),
+            "stop on asking {n}: model.mpk is not the last episode's policy"
+        );
+        if summary.stopped {
+            stopped_midway += 1;
+            train_in(&config, &make_env, &run, StartMode::Resume).unwrap();
+            let resumed = without_wall_clock(read_metrics(&run.join("metrics.csv")).unwrap());
+            assert_eq!(resumed, expected, "stop on asking {n}, then resumed");
+        }
+    }
+    assert!(
+        stopped_midway >= 4,
+        "only {stopped_midway} stops between the first episode and the last"
+    );
+}
+
 #[test]
 fn a_damaged_newest_checkpoint_falls_back_to_the_one_before() {
     let dir = tempfile::tempdir().unwrap();
@@ -195,6 +279,87 @@ fn a_damaged_newest_checkpoint_falls_back_to_the_one_before() {
         !out.status.success() && stderr.contains("model.mpk") && !stderr.contains("panicked"),
         "{stderr}"
     );
+}
+
+/// Flips a byte in the middle of `file`: it still parses, its checksum tells.
+fn damage(file: &Path) {
+    let mut bytes = std::fs::read(file).unwrap();
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 0x55;
+    std::fs::write(file, bytes).unwrap();
+}
+
+/// Loads the checkpoint folder `checkpoint` (of a Pong agent of the default sizes, maybe set
+/// aside) on its own; returns its episodes.
+fn load_checkpoint(checkpoint: &Path) -> anyhow::Result<u64> {
+    let root = tempfile::tempdir()?;
+    // Under a checkpoint's name whatever its own: the episodes come from its counters.
+    let copy = root.path().join("episode-00000000");
+    std::fs::create_dir(&copy)?;
+    for entry in std::fs::read_dir(checkpoint)? {
+        let entry = entry?;
+        std::fs::copy(entry.path(), copy.join(entry.file_name()))?;
+    }
+    let device = Default::default();
+    let mut agent = Agent::<B>::new(model::PolicyConfig::new().init(0, &device), 1e-4);
+    let counters = checkpoint::load_latest(root.path(), &mut agent, &device)?;
+    Ok(counters.expect("one checkpoint").episodes)
+}
+
+#[test]
+fn a_damaged_checkpoint_is_set_aside_and_never_kept_in_place_of_a_good_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    // A checkpoint every 4 episodes and one at the end: 8 and 10.
+    let out = finish(train_command(&run, &["--episodes", "10"]).spawn().unwrap());
+    assert!(out.status.success());
+    assert_eq!(checkpoint_names(&run), checkpoints_of(&[8, 10]));
+    damage(&run.join("checkpoints/episode-00000010/model.mpk"));
+
+    // Resumed from 8, the run writes 12: of 8, 10 and 12 the last two are the damaged 10 and
+    // 12, unless 10 was set aside.
+    let out = finish(
+        train_command(&run, &["--episodes", "12", "--resume"])
+            .spawn()
+            .unwrap(),
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let aside = run.join("checkpoints/damaged-episode-00000010");
+    assert!(
+        stderr.contains("episode-00000010/model.mpk is damaged")
+            && stderr.contains(&format!("set aside as {}", aside.display()))
+            && stderr.contains("resuming from"),
+        "{stderr}"
+    );
+    let mut expected = vec!["damaged-episode-00000010".to_string()];
+    expected.extend(checkpoints_of(&[8, 12]));
+    assert_eq!(checkpoint_names(&run), expected);
+    for episodes in [8, 12] {
+        let kept = run.join(format!("checkpoints/episode-{episodes:08}"));
+        assert_eq!(load_checkpoint(&kept).unwrap(), episodes);
+    }
+    // What was damaged is kept for a look, still damaged.
+    let err = load_checkpoint(&aside).unwrap_err();
+    assert!(format!("{err:#}").contains("is damaged"), "{err:#}");
+
+    // Training on: the last two good ones are kept, the damaged one stays aside.
+    let out = finish(
+        train_command(&run, &["--episodes", "16", "--resume"])
+            .spawn()
+            .unwrap(),
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(!stderr.contains("damaged"), "{stderr}");
+    let mut expected = vec!["damaged-episode-00000010".to_string()];
+    expected.extend(checkpoints_of(&[12, 16]));
+    assert_eq!(checkpoint_names(&run), expected);
+    for episodes in [12, 16] {
+        let kept = run.join(format!("checkpoints/episode-{episodes:08}"));
+        assert_eq!(load_checkpoint(&kept).unwrap(), episodes);
+    }
+    assert_eq!(read_metrics(&run.join("metrics.csv")).unwrap().len(), 16);
 }
 
 #[test]
@@ -263,6 +428,52 @@ fn a_nan_stops_training_and_keeps_the_last_good_checkpoint() {
 }
 
 #[test]
+fn parameters_that_become_infinite_stop_training_and_keep_the_last_good_checkpoint() {
+    // Three good episodes, then the same run under a learning rate so large (1e39 is beyond
+    // f32) that the optimizer's step makes the parameters infinite or NaN: the check after the
+    // step must stop training there, before anything of that step is written.
+    let dir = tempfile::tempdir().unwrap();
+    let config = TrainingConfig::new()
+        .with_episodes(3)
+        .with_checkpoint_every(1)
+        .with_hidden_size(4);
+    let make_env = || Ok(Lights::new());
+    train_in(&config, &make_env, dir.path(), StartMode::New).unwrap();
+    let good_model = std::fs::read(dir.path().join("model.mpk")).unwrap();
+    let blowing_up = config.clone().with_episodes(10).with_learning_rate(1e39);
+    // The run's config as if it had been started so (resume refuses other hyperparameters).
+    std::fs::write(dir.path().join("config.json"), blowing_up.to_string()).unwrap();
+    let err = train_in(&blowing_up, &make_env, dir.path(), StartMode::Resume).unwrap_err();
+    let message = format!("{err:#}");
+    assert!(
+        message.contains("episode 4: a parameter of the policy became infinite or NaN")
+            && message.contains("the last good checkpoint, of episode 3, is kept in")
+            && message.contains("smaller learning rate"),
+        "{message}"
+    );
+    assert_eq!(
+        read_metrics(&dir.path().join("metrics.csv")).unwrap().len(),
+        3
+    );
+    assert_eq!(checkpoint_names(dir.path()), checkpoints_of(&[2, 3]));
+    assert_eq!(
+        std::fs::read(dir.path().join("model.mpk")).unwrap(),
+        good_model
+    );
+    let policy = model::Policy::<NdArray>::load(dir.path(), &Default::default()).unwrap();
+    assert!(policy.snapshot().is_finite());
+
+    // The checkpoint kept carries on under a sane learning rate.
+    let sane = config.clone().with_episodes(5);
+    std::fs::write(dir.path().join("config.json"), sane.to_string()).unwrap();
+    train_in(&sane, &make_env, dir.path(), StartMode::Resume).unwrap();
+    assert_eq!(
+        read_metrics(&dir.path().join("metrics.csv")).unwrap().len(),
+        5
+    );
+}
+
+#[test]
 fn an_unwritable_output_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("a-file"), b"").unwrap();
@@ -278,8 +489,15 @@ fn an_unwritable_output_is_a_clear_error() {
     );
 }
 
+/// Set to 1, lets [`a_full_disk_is_a_clear_error_and_leaves_nothing_that_looks_complete`]
+/// pass without running where it cannot mount its filesystem.
+const SKIP_MOUNT: &str = "PIXEL_PERFECT_SKIP_MOUNT_TESTS";
+
 /// A disk that fills up: a 2 MB tmpfs, too small for the first checkpoint (the policy alone is
-/// 5 MB). Needs root to mount; CI runs as root.
+/// 5 MB). Mounting needs root; CI runs as root. Where it cannot mount, the test fails rather
+/// than passing without having run, unless `PIXEL_PERFECT_SKIP_MOUNT_TESTS=1` says to skip it;
+/// [`a_file_that_cannot_grow_is_a_clear_error_and_leaves_nothing_that_looks_complete`] checks
+/// the same without a mount.
 #[test]
 fn a_full_disk_is_a_clear_error_and_leaves_nothing_that_looks_complete() {
     let dir = tempfile::tempdir().unwrap();
@@ -288,20 +506,58 @@ fn a_full_disk_is_a_clear_error_and_leaves_nothing_that_looks_complete() {
     let mounted = Command::new("mount")
         .args(["-t", "tmpfs", "-o", "size=2m", "tmpfs"])
         .arg(&mount)
+        .stderr(Stdio::null())
         .status()
         .map(|s| s.success())
         .unwrap_or(false);
     if !mounted {
-        assert!(!is_root(), "root could not mount a tmpfs");
-        eprintln!("skipped: mounting a small filesystem needs root");
-        return;
+        if std::env::var(SKIP_MOUNT).is_ok_and(|v| v == "1") {
+            eprintln!("skipped, as {SKIP_MOUNT}=1 asks: could not mount a small filesystem");
+            return;
+        }
+        panic!(
+            "this test mounts a 2 MB tmpfs, and {}: run it as root (CI does), or set \
+             {SKIP_MOUNT}=1 to skip it knowingly",
+            if is_root() {
+                "root could not mount one here"
+            } else {
+                "that needs root"
+            }
+        );
     }
+    let unmount = Unmount(mount.clone());
     let run = mount.join("run");
     let out = finish(train_command(&run, &["--episodes", "4"]).spawn().unwrap());
-    let stderr = String::from_utf8_lossy(&out.stderr);
     let listing: Vec<String> = walk(&run);
-    Command::new("umount").arg(&mount).status().unwrap();
-    assert!(!out.status.success());
+    drop(unmount);
+    assert_failed_writing_the_first_checkpoint(&out, &listing);
+}
+
+/// The full disk as a limit on the size of a file, below the policy's 5 MB (`ulimit -f 4096`:
+/// 2 MB in dash's 512-byte blocks, 4 MB in bash's), with SIGXFSZ ignored so that a write past
+/// it fails rather than killing the process. Needs no root.
+#[test]
+fn a_file_that_cannot_grow_is_a_clear_error_and_leaves_nothing_that_looks_complete() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let train = train_command(&run, &["--episodes", "4"]);
+    let out = Command::new("sh")
+        .arg("-c")
+        .arg("trap '' XFSZ && ulimit -f 4096 && exec \"$0\" \"$@\"")
+        .arg(train.get_program())
+        .args(train.get_args())
+        .env_remove("RUST_BACKTRACE")
+        .stdout(Stdio::null())
+        .output()
+        .unwrap();
+    assert_failed_writing_the_first_checkpoint(&out, &walk(&run));
+}
+
+/// A run of 4 episodes that could not write its checkpoint: a clear error, and nothing in the
+/// run directory (`listing`) that looks complete.
+fn assert_failed_writing_the_first_checkpoint(out: &Output, listing: &[String]) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
     assert!(
         stderr.contains("could not write") && !stderr.contains("panicked"),
         "{stderr}"
@@ -320,11 +576,20 @@ fn a_full_disk_is_a_clear_error_and_leaves_nothing_that_looks_complete() {
     );
 }
 
+/// Unmounts its path when dropped, however the test ends.
+struct Unmount(PathBuf);
+
+impl Drop for Unmount {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.0).status();
+    }
+}
+
 fn is_root() -> bool {
     Command::new("id")
         .arg("-u")
         .output()
-        .map(|o| o.stdout.starts_with(b"0"))
+        .map(|o| o.stdout.starts_with(b"0\n"))
         .unwrap_or(false)
 }
 
