@@ -200,9 +200,8 @@ fn a_stop_at_any_moment_leaves_a_checkpoint_of_the_last_episode_played() {
             checkpoint_names(&run)
         );
         let checkpointed = run.join(format!("checkpoints/episode-{played:08}/model.mpk"));
-        assert_eq!(
-            std::fs::read(run.join("model.mpk")).ok(),
-            std::fs::read(checkpointed).ok(),
+        assert!(
+            std::fs::read(run.join("model.mpk")).ok() == std::fs::read(checkpointed).ok(),
             "stop on asking {n}: model.mpk is not the last episode's policy"
         );
         if summary.stopped {
@@ -456,9 +455,9 @@ fn parameters_that_become_infinite_stop_training_and_keep_the_last_good_checkpoi
         3
     );
     assert_eq!(checkpoint_names(dir.path()), checkpoints_of(&[2, 3]));
-    assert_eq!(
-        std::fs::read(dir.path().join("model.mpk")).unwrap(),
-        good_model
+    assert!(
+        std::fs::read(dir.path().join("model.mpk")).unwrap() == good_model,
+        "model.mpk is no longer the policy of episode 3"
     );
     let policy = model::Policy::<NdArray>::load(dir.path(), &Default::default()).unwrap();
     assert!(policy.snapshot().is_finite());
