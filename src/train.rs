@@ -20,6 +20,7 @@ use crate::progress::AgentProgress;
 use crate::reinforce;
 use crate::rollout::{ActionChoice, Trajectory, Workers};
 use crate::run_dir::{RunDir, StartMode};
+use crate::tensorboard::RunEvents;
 
 /// How a call to [`train`] ended.
 #[derive(Debug, Clone, PartialEq)]
@@ -65,6 +66,12 @@ pub fn train<B: AutodiffBackend, E: Environment>(
         Some(_) => Some(run.open_evaluations(counters.episodes)?),
         None => None,
     };
+    let mut events = RunEvents::open(
+        &run,
+        counters.episodes,
+        counters.elapsed_s,
+        config.trajectories_per_update,
+    )?;
     let elapsed_before = counters.elapsed_s;
 
     std::thread::scope(|scope| -> Result<TrainingSummary> {
@@ -91,17 +98,19 @@ pub fn train<B: AutodiffBackend, E: Environment>(
                 counters.elapsed_s = elapsed_before + started.elapsed().as_secs_f64();
                 let record = episode_record(&counters, trajectory, *loss);
                 metrics.append(&record)?;
+                events.episode(&record)?;
                 progress.episode(&record);
             }
             let crossed = |every: u64| counters.episodes / every > first / every;
             if let (Some(every), Some(log)) = (config.eval_every, evaluations.as_mut()) {
                 if crossed(every) {
-                    evaluate_during_training(&agent, config, &counters, log)?;
+                    evaluate_during_training(&agent, config, &counters, log, &mut events)?;
                 }
             }
             let last = counters.episodes == config.episodes || stop.load(Ordering::SeqCst);
             if crossed(config.checkpoint_every) || last {
                 metrics.sync()?;
+                events.sync()?;
                 if let Some(log) = evaluations.as_mut() {
                     log.sync()?;
                 }
@@ -138,6 +147,7 @@ fn evaluate_during_training<B: AutodiffBackend>(
     config: &TrainingConfig,
     counters: &Counters,
     log: &mut CsvLog<EvaluationRecord>,
+    events: &mut RunEvents,
 ) -> Result<()> {
     for (choice, name) in [
         (ActionChoice::Sample, "sampled"),
@@ -152,7 +162,7 @@ fn evaluate_during_training<B: AutodiffBackend>(
             choice,
             config.trajectories_per_update,
         )?;
-        log.append(&EvaluationRecord {
+        let record = EvaluationRecord {
             episode: counters.episodes,
             total_frames: counters.total_frames,
             wall_clock_s: counters.elapsed_s,
@@ -163,7 +173,9 @@ fn evaluate_during_training<B: AutodiffBackend>(
             win_rate: e.win_rate,
             mean_points_for: e.mean_points_for,
             mean_points_against: e.mean_points_against,
-        })?;
+        };
+        log.append(&record)?;
+        events.evaluation(&record)?;
     }
     Ok(())
 }

@@ -1,0 +1,262 @@
+//! The TensorBoard event files a run writes, read back with TensorBoard's own reader (the
+//! Python `tensorboard` package): a point per episode and per evaluation, equal to the rows of
+//! `metrics.csv` and `evaluations.csv`, and exactly one per episode after a resume that
+//! replayed episodes.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Command;
+
+use common::{train_in, Lights};
+use pixel_perfect::config::TrainingConfig;
+use pixel_perfect::metrics::{read_metrics, read_rows, EpisodeRecord, EvaluationRecord};
+use pixel_perfect::run_dir::StartMode;
+use pixel_perfect::tensorboard::event_files;
+use pong_env::Pong;
+
+/// A point of a scalar: step, value, wall time.
+type Point = (u64, f64, f64);
+
+const READER: &str = r#"
+import json, sys
+try:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+except ImportError as e:
+    print(e, file=sys.stderr)
+    sys.exit(3)
+acc = EventAccumulator(sys.argv[1], size_guidance={"scalars": 0})
+acc.Reload()
+print(json.dumps({tag: [[s.step, s.value, s.wall_time] for s in acc.Scalars(tag)]
+                  for tag in acc.Tags()["scalars"]}))
+"#;
+
+/// The scalars TensorBoard reads from the run directory `dir`, by tag.
+fn scalars(dir: &Path) -> BTreeMap<String, Vec<Point>> {
+    let python = std::env::var("TENSORBOARD_PYTHON").unwrap_or_else(|_| "python3".into());
+    let install = format!(
+        "these tests read event files with TensorBoard's own reader, the Python `tensorboard` \
+         package: install it with `{python} -m pip install tensorboard` (or set \
+         TENSORBOARD_PYTHON to a Python that has it; .ci/run installs it)"
+    );
+    let output = Command::new(&python)
+        .arg("-c")
+        .arg(READER)
+        .arg(dir)
+        .output()
+        .unwrap_or_else(|e| panic!("could not run {python} ({e}): {install}"));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    match output.status.code() {
+        Some(0) => {}
+        Some(3) => panic!(
+            "{python} has no tensorboard module ({}): {install}",
+            stderr.trim()
+        ),
+        _ => panic!("TensorBoard's reader failed on {}: {stderr}", dir.display()),
+    }
+    serde_json::from_slice(&output.stdout).expect("the reader's JSON")
+}
+
+const EPISODE_TAGS: [&str; 4] = [
+    "episode/frames_per_s",
+    "episode/loss",
+    "episode/steps",
+    "episode/total_reward",
+];
+
+/// Frames per second of training time for each row, worked out here again: the episodes of
+/// an update (`per_update` of them) share its frames over the time since the update before.
+fn frame_rates(rows: &[EpisodeRecord], per_update: usize) -> Vec<f64> {
+    let mut rates = Vec::new();
+    let mut before = 0.0;
+    for update in rows.chunks(per_update) {
+        let frames: u64 = update.iter().map(|r| r.episode_frames).sum();
+        let end = update.last().unwrap().wall_clock_s;
+        rates.extend(update.iter().map(|_| frames as f64 / (end - before)));
+        before = end;
+    }
+    rates
+}
+
+/// Every episode tag has exactly one point per row of `metrics.csv`, in order, of its value.
+fn assert_episode_points(
+    dir: &Path,
+    tags: &BTreeMap<String, Vec<Point>>,
+    per_update: usize,
+) -> Vec<EpisodeRecord> {
+    let rows = read_metrics(&dir.join("metrics.csv")).unwrap();
+    let rates = frame_rates(&rows, per_update);
+    let expected = |tag: &str, r: &EpisodeRecord, i: usize| match tag {
+        "episode/total_reward" => r.total_reward,
+        "episode/loss" => r.loss,
+        "episode/steps" => r.steps as f32,
+        "episode/frames_per_s" => rates[i] as f32,
+        _ => unreachable!(),
+    };
+    for tag in EPISODE_TAGS {
+        let points = &tags[tag];
+        let steps: Vec<u64> = points.iter().map(|p| p.0).collect();
+        let episodes: Vec<u64> = rows.iter().map(|r| r.episode).collect();
+        assert_eq!(steps, episodes, "{tag}: one point per episode");
+        for (i, (r, p)) in rows.iter().zip(points).enumerate() {
+            assert_eq!(
+                p.1 as f32,
+                expected(tag, r, i),
+                "{tag} at episode {}",
+                r.episode
+            );
+            // Wall times keep the rows' training time apart.
+            let (first_row, first_point) = (&rows[0], &points[0]);
+            let apart = (p.2 - first_point.2) - (r.wall_clock_s - first_row.wall_clock_s);
+            assert!(
+                apart.abs() < 1e-3,
+                "{tag} at episode {}: {apart}",
+                r.episode
+            );
+        }
+    }
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64();
+    let last = tags["episode/loss"].last().unwrap().2;
+    assert!((now - last).abs() < 600.0, "wall time {last}, now {now}");
+    rows
+}
+
+/// Each kind of evaluation has a win rate and a score point per row of `evaluations.csv`.
+fn assert_evaluation_points(dir: &Path, tags: &BTreeMap<String, Vec<Point>>) {
+    let rows: Vec<EvaluationRecord> = read_rows(&dir.join("evaluations.csv")).unwrap();
+    for actions in ["sampled", "greedy"] {
+        let rows: Vec<&EvaluationRecord> = rows.iter().filter(|r| r.actions == actions).collect();
+        assert!(!rows.is_empty());
+        for (what, value) in [
+            (
+                "win_rate",
+                (|r: &EvaluationRecord| r.win_rate) as fn(&_) -> f64,
+            ),
+            ("score", |r| r.mean_points_for - r.mean_points_against),
+        ] {
+            let tag = format!("eval/{actions}/{what}");
+            let points = tags.get(&tag).unwrap_or_else(|| panic!("no {tag}"));
+            let expected: Vec<(u64, f32)> =
+                rows.iter().map(|r| (r.episode, value(r) as f32)).collect();
+            let read: Vec<(u64, f32)> = points.iter().map(|p| (p.0, p.1 as f32)).collect();
+            assert_eq!(read, expected, "{tag}");
+        }
+    }
+}
+
+fn tag_names(tags: &BTreeMap<String, Vec<Point>>) -> Vec<&str> {
+    tags.keys().map(String::as_str).collect()
+}
+
+fn one_event_file(dir: &Path) -> String {
+    let files = event_files(dir).unwrap();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let name = files[0].file_name().unwrap().to_string_lossy().into_owned();
+    let parts: Vec<&str> = name.split('.').collect();
+    assert_eq!(parts[..3], ["events", "out", "tfevents"], "{name}");
+    assert!(parts[3].parse::<u64>().is_ok(), "{name}");
+    assert!(parts.len() > 4 && !parts[4].is_empty(), "{name}");
+    name
+}
+
+#[test]
+fn each_episode_is_a_point_of_each_tag_equal_to_its_metrics_row() {
+    for per_update in [1, 3] {
+        let dir = tempfile::tempdir().unwrap();
+        // 10 episodes of 3 per update: a last update of one.
+        let config = TrainingConfig::new()
+            .with_episodes(10)
+            .with_hidden_size(8)
+            .with_trajectories_per_update(per_update)
+            .with_checkpoint_every(4);
+        train_in(&config, &|| Ok(Lights::new()), dir.path(), StartMode::New).unwrap();
+        one_event_file(dir.path());
+        let tags = scalars(dir.path());
+        assert_eq!(tag_names(&tags), EPISODE_TAGS);
+        let rows = assert_episode_points(dir.path(), &tags, per_update);
+        assert_eq!(rows.len(), 10);
+    }
+}
+
+#[test]
+fn evaluations_during_training_are_points_too() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = TrainingConfig::new()
+        .with_episodes(2)
+        .with_max_steps(Some(50))
+        .with_eval_every(Some(1))
+        .with_eval_games(1)
+        .with_seed(2);
+    let pong = || Pong::new(config.pong());
+    train_in(&config, &pong, dir.path(), StartMode::New).unwrap();
+    let tags = scalars(dir.path());
+    let mut expected: Vec<&str> = EPISODE_TAGS.to_vec();
+    expected.extend([
+        "eval/greedy/score",
+        "eval/greedy/win_rate",
+        "eval/sampled/score",
+        "eval/sampled/win_rate",
+    ]);
+    expected.sort();
+    assert_eq!(tag_names(&tags), expected);
+    assert_episode_points(dir.path(), &tags, 1);
+    assert_evaluation_points(dir.path(), &tags);
+    assert_eq!(tags["eval/sampled/win_rate"].len(), 2);
+}
+
+#[test]
+fn a_resumed_run_has_exactly_one_point_per_episode() {
+    let config = TrainingConfig::new()
+        .with_episodes(6)
+        .with_max_steps(Some(50))
+        .with_checkpoint_every(2)
+        .with_eval_every(Some(2))
+        .with_eval_games(1)
+        .with_seed(4);
+    let pong = || Pong::new(config.pong());
+    let dir = tempfile::tempdir().unwrap();
+    train_in(&config, &pong, dir.path(), StartMode::New).unwrap();
+    let before = one_event_file(dir.path());
+    assert_eq!(scalars(dir.path())["episode/loss"].len(), 6);
+
+    // Lose the last checkpoint: the resumed run goes back to episode 4 and replays 5 and 6
+    // (and their evaluation at 6) before it plays 7 and 8.
+    std::fs::remove_dir_all(dir.path().join("checkpoints/episode-00000006")).unwrap();
+    // A second later, so that the new event file has a name of its own.
+    std::thread::sleep(std::time::Duration::from_millis(1100));
+    train_in(
+        &config.clone().with_episodes(8),
+        &pong,
+        dir.path(),
+        StartMode::Resume,
+    )
+    .unwrap();
+    let after = one_event_file(dir.path());
+    assert_ne!(before, after, "the old event file is replaced");
+    let tags = scalars(dir.path());
+    let rows = assert_episode_points(dir.path(), &tags, 1);
+    assert_eq!(rows.len(), 8);
+    assert_evaluation_points(dir.path(), &tags);
+    let steps: Vec<u64> = tags["eval/greedy/score"].iter().map(|p| p.0).collect();
+    assert_eq!(steps, [2, 4, 6, 8]);
+}
+
+#[test]
+fn a_run_started_over_keeps_no_point_of_the_old_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = TrainingConfig::new().with_episodes(5).with_hidden_size(8);
+    let lights = || Ok(Lights::new());
+    train_in(&config, &lights, dir.path(), StartMode::New).unwrap();
+    // A leftover of an interrupted rewrite is ignored and replaced.
+    std::fs::write(dir.path().join(".tensorboard.partial"), b"torn").unwrap();
+    let config = config.with_episodes(3).with_seed(9);
+    train_in(&config, &lights, dir.path(), StartMode::Force).unwrap();
+    one_event_file(dir.path());
+    let tags = scalars(dir.path());
+    assert_eq!(assert_episode_points(dir.path(), &tags, 1).len(), 3);
+    assert!(!dir.path().join(".tensorboard.partial").exists());
+}
