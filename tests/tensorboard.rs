@@ -95,7 +95,9 @@ fn assert_episode_points(
         _ => unreachable!(),
     };
     for tag in EPISODE_TAGS {
-        let points = &tags[tag];
+        let points = tags
+            .get(tag)
+            .unwrap_or_else(|| panic!("no {tag} points; tags: {:?}", tag_names(tags)));
         let steps: Vec<u64> = points.iter().map(|p| p.0).collect();
         let episodes: Vec<u64> = rows.iter().map(|r| r.episode).collect();
         assert_eq!(steps, episodes, "{tag}: one point per episode");
@@ -235,14 +237,14 @@ fn a_resumed_run_has_exactly_one_point_per_episode() {
         StartMode::Resume,
     )
     .unwrap();
-    let after = one_event_file(dir.path());
-    assert_ne!(before, after, "the old event file is replaced");
     let tags = scalars(dir.path());
     let rows = assert_episode_points(dir.path(), &tags, 1);
     assert_eq!(rows.len(), 8);
     assert_evaluation_points(dir.path(), &tags);
     let steps: Vec<u64> = tags["eval/greedy/score"].iter().map(|p| p.0).collect();
     assert_eq!(steps, [2, 4, 6, 8]);
+    let after = one_event_file(dir.path());
+    assert_ne!(before, after, "the old event file is replaced");
 }
 
 #[test]
