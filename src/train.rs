@@ -20,6 +20,7 @@ use crate::progress::AgentProgress;
 use crate::reinforce;
 use crate::rollout::{ActionChoice, Trajectory, Workers};
 use crate::run_dir::{RunDir, StartMode};
+use crate::tensorboard::RunEvents;
 
 /// Whether training has been asked to stop: asked once per iteration, before it starts. A stop
 /// ends the loop after the update in progress, and the run is checkpointed where it stopped.
@@ -82,6 +83,12 @@ pub fn train<B: AutodiffBackend, E: Environment>(
         Some(_) => Some(run.open_evaluations(counters.episodes)?),
         None => None,
     };
+    let mut events = RunEvents::open(
+        &run,
+        counters.episodes,
+        counters.elapsed_s,
+        config.trajectories_per_update,
+    )?;
     let elapsed_before = counters.elapsed_s;
 
     std::thread::scope(|scope| -> Result<TrainingSummary> {
@@ -121,20 +128,23 @@ pub fn train<B: AutodiffBackend, E: Environment>(
                 counters.elapsed_s = elapsed_before + started.elapsed().as_secs_f64();
                 let record = episode_record(&counters, trajectory, *loss);
                 metrics.append(&record)?;
+                events.episode(&record)?;
                 progress.episode(&record);
             }
             let crossed = |every: u64| counters.episodes / every > first / every;
             if let (Some(every), Some(log)) = (config.eval_every, evaluations.as_mut()) {
                 if crossed(every) {
-                    evaluate_during_training(&agent, config, &counters, log)?;
+                    evaluate_during_training(&agent, config, &counters, log, &mut events)?;
                 }
             }
             if crossed(config.checkpoint_every) {
+                events.sync()?;
                 save_checkpoint(&run, &mut metrics, evaluations.as_mut(), &agent, &counters)?;
                 checkpointed = counters.episodes;
             }
         }
         if counters.episodes > checkpointed {
+            events.sync()?;
             save_checkpoint(&run, &mut metrics, evaluations.as_mut(), &agent, &counters)?;
         }
         Ok(TrainingSummary {
@@ -182,6 +192,7 @@ fn evaluate_during_training<B: AutodiffBackend>(
     config: &TrainingConfig,
     counters: &Counters,
     log: &mut CsvLog<EvaluationRecord>,
+    events: &mut RunEvents,
 ) -> Result<()> {
     for (choice, name) in [
         (ActionChoice::Sample, "sampled"),
@@ -196,7 +207,7 @@ fn evaluate_during_training<B: AutodiffBackend>(
             choice,
             config.trajectories_per_update,
         )?;
-        log.append(&EvaluationRecord {
+        let record = EvaluationRecord {
             episode: counters.episodes,
             total_frames: counters.total_frames,
             wall_clock_s: counters.elapsed_s,
@@ -207,7 +218,9 @@ fn evaluate_during_training<B: AutodiffBackend>(
             win_rate: e.win_rate,
             mean_points_for: e.mean_points_for,
             mean_points_against: e.mean_points_against,
-        })?;
+        };
+        log.append(&record)?;
+        events.evaluation(&record)?;
     }
     Ok(())
 }
