@@ -25,7 +25,10 @@ const COLOURS: [RGBColor; 6] = [
 ];
 
 /// Curves to draw: a name for the legend and its (x, y) points.
-type Series = Vec<(String, Vec<(f64, f64)>)>;
+pub(super) type Series = Vec<(String, Vec<(f64, f64)>)>;
+
+/// A band under a curve: (x, low, high) at each of its points.
+pub(super) type Band = Vec<(f64, f64, f64)>;
 
 /// Registers the embedded font, so that no system font is needed to draw text.
 pub(super) fn register_font() -> Result<()> {
@@ -183,29 +186,50 @@ fn win_rates(runs: &[AgentRun], x: fn(&EvaluationRecord) -> f64) -> Series {
 
 /// Writes `stem.png` and `stem.svg` of the smoothed curves.
 fn plot(stem: &Path, title: &str, labels: (&str, &str), series: &Series) -> Result<()> {
+    plot_with_bands(stem, title, labels, series, &[])
+}
+
+/// Writes `stem.png` and `stem.svg` of the curves, each over the band of the same index (if
+/// any), shaded in the curve's colour.
+pub(super) fn plot_with_bands(
+    stem: &Path,
+    title: &str,
+    labels: (&str, &str),
+    series: &Series,
+    bands: &[Band],
+) -> Result<()> {
     let png = stem.with_extension("png");
     write_through(&png, |tmp| {
         draw_curves(
             BitMapBackend::new(tmp, (WIDTH, HEIGHT)),
             title,
             labels,
-            series,
+            (series, bands),
         )
         .with_context(|| format!("could not draw {}", png.display()))
     })?;
     let svg = stem.with_extension("svg");
     write_through(&svg, |tmp| {
-        draw_curves(SVGBackend::new(tmp, (WIDTH, HEIGHT)), title, labels, series)
-            .with_context(|| format!("could not draw {}", svg.display()))
+        draw_curves(
+            SVGBackend::new(tmp, (WIDTH, HEIGHT)),
+            title,
+            labels,
+            (series, bands),
+        )
+        .with_context(|| format!("could not draw {}", svg.display()))
     })
 }
 
-/// The axes' ranges: x from 0 to the largest x (at least 1), y over all points with a 5%
-/// margin (and at least 2 wide).
-fn ranges(series: &Series) -> (Range<f64>, Range<f64>) {
-    let points = series.iter().flat_map(|(_, s)| s.iter());
+/// The axes' ranges: x from 0 to the largest x (at least 1), y over all points and bands with
+/// a 5% margin (and at least 2 wide).
+fn ranges(series: &Series, bands: &[Band]) -> (Range<f64>, Range<f64>) {
+    let band_points = bands
+        .iter()
+        .flatten()
+        .flat_map(|&(x, low, high)| [(x, low), (x, high)]);
+    let points = series.iter().flat_map(|(_, s)| s.iter().copied());
     let (mut x_max, mut y_min, mut y_max) = (1.0f64, f64::MAX, f64::MIN);
-    for &(x, y) in points {
+    for (x, y) in points.chain(band_points) {
         x_max = x_max.max(x);
         y_min = y_min.min(y);
         y_max = y_max.max(y);
@@ -221,14 +245,14 @@ fn draw_curves<DB: DrawingBackend>(
     backend: DB,
     title: &str,
     (x_label, y_label): (&str, &str),
-    series: &Series,
+    (series, bands): (&Series, &[Band]),
 ) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
     let root = backend.into_drawing_area();
     root.fill(&WHITE)?;
-    let (x_range, y_range) = ranges(series);
+    let (x_range, y_range) = ranges(series, bands);
     let x_max = x_range.end;
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 26))
@@ -250,6 +274,16 @@ where
         .label_style(("sans-serif", 16))
         .axis_desc_style(("sans-serif", 18))
         .draw()?;
+    for (i, band) in bands.iter().enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        // The high edge forwards, then the low edge back.
+        let outline = band.iter().map(|&(x, _, high)| (x, high));
+        let outline = outline.chain(band.iter().rev().map(|&(x, low, _)| (x, low)));
+        chart.draw_series(std::iter::once(Polygon::new(
+            outline.collect::<Vec<_>>(),
+            colour.mix(0.2).filled(),
+        )))?;
+    }
     for (i, (name, points)) in series.iter().enumerate() {
         let colour = COLOURS[i % COLOURS.len()];
         chart

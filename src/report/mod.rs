@@ -3,17 +3,22 @@
 //! with the paper's numbers beside them in `report.md`.
 //!
 //! Each section has its module: `statistics` (Table I), `curves`, `weights` (Figure 3),
-//! `win_rates`, `markdown` (the rest of `report.md`), and `runs` finds what to report on.
+//! `win_rates`, `markdown` (the rest of `report.md`), and `runs` finds what to report on. A
+//! sweep (`DIR/<agent>/seed-<S>/`) gets its own report (`sweep`, `sweep_curves`), made with
+//! the statistics across seeds in `seeds`.
 
 mod curves;
 mod markdown;
 mod runs;
+mod seeds;
 mod statistics;
+mod sweep;
+mod sweep_curves;
 mod weights;
 mod win_rates;
 
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use model::Policy;
@@ -33,25 +38,43 @@ pub struct ReportOptions {
     pub fresh_eval: bool,
 }
 
-/// Writes the report of the runs at `target`; returns the report folder.
+/// Writes the report of the runs, or of the sweep, at `target`; returns the report folder.
 pub fn write_report(target: &str, options: &ReportOptions) -> Result<PathBuf> {
-    let (root, runs) = runs::find_runs(target)?;
+    let found = runs::find(target)?;
+    let root = match &found {
+        runs::Found::Runs(root, _) | runs::Found::Sweep(root, ..) => root,
+    };
     let out = root.join("report");
     std::fs::create_dir_all(&out).with_context(|| format!("could not create {}", out.display()))?;
     weights::remove_old_images(&out)?;
     curves::register_font()?;
+    match &found {
+        runs::Found::Runs(root, runs) => write_runs_report(root, runs, &out, options)?,
+        runs::Found::Sweep(root, agents, left_out) => {
+            sweep::write_sweep_report(root, agents, left_out, &out, options)?
+        }
+    }
+    Ok(out)
+}
 
+/// The report of a run or a folder of runs, into `out`.
+fn write_runs_report(
+    root: &Path,
+    runs: &[runs::AgentRun],
+    out: &Path,
+    options: &ReportOptions,
+) -> Result<()> {
     let mut md = String::new();
-    markdown::write_header(&mut md, &root)?;
-    statistics::write_table_i(&mut md, &runs, &out)?;
-    curves::write_learning_curves(&mut md, &runs, &out)?;
-    curves::write_training_win_rates(&mut md, &runs, &out)?;
-    markdown::write_progress_table(&mut md, &runs)?;
+    markdown::write_header(&mut md, root)?;
+    statistics::write_table_i(&mut md, runs, out)?;
+    curves::write_learning_curves(&mut md, runs, out)?;
+    curves::write_training_win_rates(&mut md, runs, out)?;
+    markdown::write_progress_table(&mut md, runs)?;
 
     // Figure 3 and the win rates need the models.
     weights::write_intro(&mut md)?;
     let mut win_rows = Vec::new();
-    for run in &runs {
+    for run in runs {
         let policy = match Policy::<Compute>::load(&run.dir, &backend::device()) {
             Ok(p) => p.snapshot(),
             Err(e) => {
@@ -59,12 +82,11 @@ pub fn write_report(target: &str, options: &ReportOptions) -> Result<PathBuf> {
                 continue;
             }
         };
-        weights::write_run_weights(&mut md, run, &policy, &out)?;
+        weights::write_run_weights(&mut md, run, &policy, out)?;
         win_rows.push((run, win_rates::win_rate(run, &policy, options)?));
     }
     win_rates::write_win_rate_table(&mut md, &win_rows)?;
-    markdown::save(&md, &out)?;
-    Ok(out)
+    markdown::save(&md, out)
 }
 
 #[cfg(test)]

@@ -1,4 +1,5 @@
-//! Run discovery: the runs a report is made of, and what it reads of each.
+//! Run discovery: the runs a report is made of, and what it reads of each. A target is a run,
+//! a folder of runs, or a sweep: a folder of agents, each a folder of runs `seed-<S>/`.
 
 use std::path::{Path, PathBuf};
 
@@ -16,9 +17,96 @@ pub(super) struct AgentRun {
     pub evaluations: Vec<EvaluationRecord>,
 }
 
+/// One agent of a sweep: its runs, one per seed, in the order of the seeds.
+pub(super) struct SweepAgent {
+    pub name: String,
+    pub seeds: Vec<(u64, AgentRun)>,
+}
+
+/// What a report is made of.
+pub(super) enum Found {
+    /// A run or a folder of runs, as `find_runs` reads them.
+    Runs(PathBuf, Vec<AgentRun>),
+    /// A sweep: its folder, its agents in the order of their names, and the seed folders left
+    /// out because they have no complete episode yet.
+    Sweep(PathBuf, Vec<SweepAgent>, Vec<PathBuf>),
+}
+
+/// What `target` (as `find_runs` takes it) holds: a sweep if one of its folders holds runs
+/// named `seed-<S>`, else runs.
+pub(super) fn find(target: &str) -> Result<Found> {
+    let root = resolve_root(target)?;
+    if root.join(METRICS_FILE).is_file() {
+        return find_runs(target).map(|(root, runs)| Found::Runs(root, runs));
+    }
+    let mut agents = Vec::new();
+    let mut left_out = Vec::new();
+    for dir in sorted_folders(&root)? {
+        let seeds = seed_runs(&dir)?;
+        if seeds.is_empty() {
+            continue;
+        }
+        let name = folder_name(&dir);
+        let mut runs = Vec::new();
+        for (seed, seed_dir) in seeds {
+            match read_started_run(seed_dir.clone())? {
+                Some(mut run) => {
+                    run.name = format!("{name}/{}", run.name);
+                    runs.push((seed, run));
+                }
+                None => left_out.push(seed_dir),
+            }
+        }
+        if !runs.is_empty() {
+            agents.push(SweepAgent { name, seeds: runs });
+        }
+    }
+    if agents.is_empty() && left_out.is_empty() {
+        return find_runs(target).map(|(root, runs)| Found::Runs(root, runs));
+    }
+    if agents.is_empty() {
+        bail!(
+            "the sweep in {} has no run with a complete episode yet",
+            root.display()
+        );
+    }
+    Ok(Found::Sweep(root, agents, left_out))
+}
+
+/// The folders in `root`, in the order of their names.
+fn sorted_folders(root: &Path) -> Result<Vec<PathBuf>> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(root)
+        .with_context(|| format!("could not read {}", root.display()))?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.is_dir())
+        .collect();
+    dirs.sort();
+    Ok(dirs)
+}
+
+/// The runs `seed-<S>/` (folders holding a metrics file) in `agent_dir`, in the order of `S`.
+fn seed_runs(agent_dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
+    let mut seeds: Vec<(u64, PathBuf)> = sorted_folders(agent_dir)?
+        .into_iter()
+        .filter(|p| p.join(METRICS_FILE).is_file())
+        .filter_map(|p| {
+            let seed = folder_name(&p).strip_prefix("seed-")?.parse().ok()?;
+            Some((seed, p))
+        })
+        .collect();
+    seeds.sort_by_key(|(seed, _)| *seed);
+    Ok(seeds)
+}
+
+fn folder_name(dir: &Path) -> String {
+    dir.file_name()
+        .map_or("run".into(), |n| n.to_string_lossy().into_owned())
+}
+
 /// The runs under `target`: an experiment name (`artifacts/NAME`), a folder of runs, or a run.
 /// Returns the folder they were found in and the runs, in the order of their folders' names.
-pub(super) fn find_runs(target: &str) -> Result<(PathBuf, Vec<AgentRun>)> {
+fn find_runs(target: &str) -> Result<(PathBuf, Vec<AgentRun>)> {
     let root = resolve_root(target)?;
     let mut dirs: Vec<PathBuf> = if root.join(METRICS_FILE).is_file() {
         vec![root.clone()]
@@ -60,26 +148,28 @@ fn resolve_root(target: &str) -> Result<PathBuf> {
 
 /// The metrics and evaluations of the run in `dir`, which must have a complete episode.
 fn read_run(dir: PathBuf) -> Result<AgentRun> {
+    let path = dir.join(METRICS_FILE);
+    read_started_run(dir)?
+        .with_context(|| format!("{} has no complete episode yet", path.display()))
+}
+
+/// The metrics and evaluations of the run in `dir`, or None if it has no complete episode.
+fn read_started_run(dir: PathBuf) -> Result<Option<AgentRun>> {
     let metrics = read_metrics(&dir.join(METRICS_FILE))?;
     if metrics.is_empty() {
-        bail!(
-            "{} has no complete episode yet",
-            dir.join(METRICS_FILE).display()
-        );
+        return Ok(None);
     }
-    let name = dir
-        .file_name()
-        .map_or("run".into(), |n| n.to_string_lossy().into_owned());
+    let name = folder_name(&dir);
     let evaluations_path = dir.join(EVALUATIONS_FILE);
     let evaluations = if evaluations_path.is_file() {
         read_rows(&evaluations_path)?
     } else {
         Vec::new()
     };
-    Ok(AgentRun {
+    Ok(Some(AgentRun {
         name,
         dir,
         metrics,
         evaluations,
-    })
+    }))
 }

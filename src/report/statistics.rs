@@ -73,7 +73,21 @@ const PAPER_TABLE_I: [(&str, [f64; 4], [f64; 4]); 3] = [
 ];
 
 /// The two metrics of Table I.
-const METRICS: [&str; 2] = ["loss", "total reward"];
+pub(super) const METRICS: [&str; 2] = ["loss", "total reward"];
+
+/// The values of `metric` (one of `METRICS`) over `run`'s episodes.
+pub(super) fn metric_values(run: &AgentRun, metric: &str) -> Vec<f64> {
+    run.metrics
+        .iter()
+        .map(|r| {
+            if metric == "loss" {
+                r.loss as f64
+            } else {
+                r.total_reward as f64
+            }
+        })
+        .collect()
+}
 
 /// Writes Table I into `md` and, as `table1.json`, into `out`: the loss and total reward of
 /// every run over all its episodes, beside the paper's values for an agent of the same name.
@@ -84,18 +98,7 @@ pub(super) fn write_table_i(md: &mut String, runs: &[AgentRun], out: &Path) -> R
     let mut table = Vec::new();
     for metric in METRICS {
         for run in runs {
-            let values: Vec<f64> = run
-                .metrics
-                .iter()
-                .map(|r| {
-                    if metric == "loss" {
-                        r.loss as f64
-                    } else {
-                        r.total_reward as f64
-                    }
-                })
-                .collect();
-            let s = summarize(&values);
+            let s = summarize(&metric_values(run, metric));
             writeln!(
                 md,
                 "| {} | {metric} | {} | {:.2} | {:.2} | {:.2} | {:.2} {} |",
@@ -115,7 +118,7 @@ pub(super) fn write_table_i(md: &mut String, runs: &[AgentRun], out: &Path) -> R
 }
 
 /// The paper's columns of Table I for `agent`'s `metric`, dashes if the paper has no such agent.
-fn paper_columns(agent: &str, metric: &str) -> String {
+pub(super) fn paper_columns(agent: &str, metric: &str) -> String {
     PAPER_TABLE_I
         .iter()
         .find(|(a, _, _)| *a == agent)

@@ -28,6 +28,14 @@ const PAPER_AGENTS: [(&str, &str, &str, u64); 4] = [
     ("agent4", "109 h", "~62%", 506_007_959),
 ];
 
+/// The paper's win rate of the agent called `agent`, if the paper has one of that name.
+pub(super) fn paper_win_rate(agent: &str) -> Option<&'static str> {
+    PAPER_AGENTS
+        .iter()
+        .find(|(a, ..)| *a == agent)
+        .map(|(_, _, w, _)| *w)
+}
+
 /// The evaluation saved beside a run, if it is of the run's current model.
 #[derive(Serialize, Deserialize)]
 pub(super) struct SavedEvaluation {

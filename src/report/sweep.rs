@@ -1,0 +1,345 @@
+//! The report of a sweep (`DIR/<agent>/seed-<S>/`, each an ordinary run): Table I per seed and
+//! pooled over the seeds, the learning curves across seeds with bootstrap bands, and each
+//! agent's final win rate and score per seed and across seeds (mean, interquartile mean and
+//! their percentile bootstrap intervals, as rliable makes them), also saved as `sweep.json`.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+use model::Policy;
+use serde::Serialize;
+
+use super::markdown::{self, hours};
+use super::runs::{AgentRun, SweepAgent};
+use super::seeds::{
+    bootstrap_interval, iqm, mean, resample_indices, Interval, BOOTSTRAP_SEED, RESAMPLES,
+};
+use super::statistics::{metric_values, paper_columns, summarize, Summary, METRICS};
+use super::win_rates::{paper_win_rate, win_rate, SavedEvaluation};
+use super::{sweep_curves, ReportOptions};
+use crate::backend::{self, Compute};
+use crate::files::write_atomically;
+
+/// The file of the across-seed numbers in the report folder.
+pub(super) const SWEEP_FILE: &str = "sweep.json";
+
+/// How the across-seed statistics are made, as the report and `sweep.json` state it.
+fn method() -> String {
+    format!(
+        "Across seeds: the mean; the interquartile mean (IQM) as scipy's trim_mean(x, 0.25) \
+         that rliable uses: the seeds' values sorted, floor(n / 4) of them dropped from each \
+         end (none with fewer than 4 seeds, where the IQM is the mean), the mean of the rest; \
+         95% intervals by the percentile bootstrap: {RESAMPLES} resamples of the seeds with \
+         replacement (ChaCha8 seeded with {BOOTSTRAP_SEED}, so the report is the same each \
+         time), the statistic of each, and the 2.5% and 97.5% quantiles of those \
+         (interpolated linearly between order statistics, as numpy's default). With one seed \
+         an interval is that seed's value."
+    )
+}
+
+/// A statistic across seeds: the mean and the IQM with their 95% bootstrap intervals.
+#[derive(Debug, Serialize)]
+pub(super) struct AcrossSeeds {
+    pub mean: f64,
+    pub mean_ci: Interval,
+    pub iqm: f64,
+    pub iqm_ci: Interval,
+}
+
+/// The mean, the IQM and their intervals of the seeds' `values`.
+pub(super) fn across_seeds(values: &[f64]) -> AcrossSeeds {
+    let resamples = resample_indices(values.len(), RESAMPLES, BOOTSTRAP_SEED);
+    AcrossSeeds {
+        mean: mean(values),
+        mean_ci: bootstrap_interval(values, mean, &resamples),
+        iqm: iqm(values),
+        iqm_ci: bootstrap_interval(values, iqm, &resamples),
+    }
+}
+
+/// One seed's final evaluation.
+#[derive(Serialize)]
+struct SeedResult {
+    seed: u64,
+    games: u64,
+    win_rate: f64,
+    /// Mean points for minus mean points against.
+    score: f64,
+}
+
+/// An agent's final evaluations, per seed and across them.
+#[derive(Serialize)]
+struct AgentResult {
+    agent: String,
+    seeds: Vec<SeedResult>,
+    win_rate: AcrossSeeds,
+    score: AcrossSeeds,
+}
+
+#[derive(Serialize)]
+struct SweepResult {
+    method: String,
+    resamples: usize,
+    bootstrap_seed: u64,
+    agents: Vec<AgentResult>,
+}
+
+/// Writes the report of the sweep in `root` into `out`.
+pub(super) fn write_sweep_report(
+    root: &Path,
+    agents: &[SweepAgent],
+    left_out: &[PathBuf],
+    out: &Path,
+    options: &ReportOptions,
+) -> Result<()> {
+    let mut md = String::new();
+    markdown::write_header(&mut md, root)?;
+    write_intro(&mut md, agents, left_out)?;
+    write_table_i(&mut md, agents, out)?;
+    sweep_curves::write_curves(&mut md, agents, out)?;
+    write_win_rates(&mut md, agents, out, options)?;
+    markdown::save(&md, out)
+}
+
+/// What the sweep holds, and what a sweep's report leaves to the reports of its runs.
+fn write_intro(md: &mut String, agents: &[SweepAgent], left_out: &[PathBuf]) -> Result<()> {
+    writeln!(md, "## Sweep\n")?;
+    writeln!(
+        md,
+        "{} agents, each trained from several seeds (`<agent>/seed-<S>/`):\n",
+        agents.len()
+    )?;
+    for agent in agents {
+        let seeds: Vec<String> = agent.seeds.iter().map(|(s, _)| s.to_string()).collect();
+        writeln!(md, "- {}: seeds {}", agent.name, seeds.join(", "))?;
+    }
+    writeln!(md)?;
+    for dir in left_out {
+        writeln!(
+            md,
+            "Left out: {} (no complete episode yet).\n",
+            dir.display()
+        )?;
+    }
+    writeln!(
+        md,
+        "The first-layer weights (Figure 3) are drawn per run: `report <agent>/seed-<S>` in \
+         this folder draws them.\n"
+    )?;
+    Ok(())
+}
+
+/// One row of Table I: `agent`, which seeds (`which`), `metric`, its summary and the paper's.
+fn write_table_i_row(
+    md: &mut String,
+    agent: &str,
+    which: &str,
+    metric: &str,
+    s: &Summary,
+) -> Result<()> {
+    writeln!(
+        md,
+        "| {agent} | {which} | {metric} | {} | {:.2} | {:.2} | {:.2} | {:.2} {} |",
+        s.n,
+        s.mean,
+        s.variance,
+        s.std,
+        s.sem,
+        paper_columns(agent, metric)
+    )?;
+    Ok(())
+}
+
+/// Table I of every seed and pooled over each agent's seeds (all their episodes), beside the
+/// paper's values, into `md` and `table1.json`.
+fn write_table_i(md: &mut String, agents: &[SweepAgent], out: &Path) -> Result<()> {
+    #[derive(Serialize)]
+    struct Row<'a> {
+        agent: &'a str,
+        /// None: pooled over the seeds.
+        seed: Option<u64>,
+        metric: &'a str,
+        summary: Summary,
+    }
+    writeln!(md, "## Table I per seed and pooled\n")?;
+    writeln!(
+        md,
+        "Each seed over its episodes, and pooled: over all the agent's seeds' episodes \
+         together.\n"
+    )?;
+    writeln!(md, "| agent | seeds | metric | episodes | mean | variance | std | SEM | paper: mean | variance | std | SEM |")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|")?;
+    let mut table = Vec::new();
+    for metric in METRICS {
+        for agent in agents {
+            let name = agent.name.as_str();
+            let mut pooled = Vec::new();
+            for (seed, run) in &agent.seeds {
+                let values = metric_values(run, metric);
+                let summary = summarize(&values);
+                write_table_i_row(md, name, &format!("seed-{seed}"), metric, &summary)?;
+                table.push(Row {
+                    agent: name,
+                    seed: Some(*seed),
+                    metric,
+                    summary,
+                });
+                pooled.extend(values);
+            }
+            let summary = summarize(&pooled);
+            let which = format!("pooled ({} seeds)", agent.seeds.len());
+            write_table_i_row(md, name, &which, metric, &summary)?;
+            table.push(Row {
+                agent: name,
+                seed: None,
+                metric,
+                summary,
+            });
+        }
+    }
+    writeln!(md)?;
+    let path = out.join("table1.json");
+    write_atomically(&path, serde_json::to_string_pretty(&table)?.as_bytes())
+}
+
+/// The final evaluation of each of `agent`'s seeds that has a model (saved as `eval.json`, or
+/// played now); a seed without one is noted in `md` and left out.
+fn evaluate_seeds<'a>(
+    md: &mut String,
+    agent: &'a SweepAgent,
+    options: &ReportOptions,
+) -> Result<Vec<(u64, &'a AgentRun, SavedEvaluation)>> {
+    let mut evaluated = Vec::new();
+    for (seed, run) in &agent.seeds {
+        let policy = match Policy::<Compute>::load(&run.dir, &backend::device()) {
+            Ok(p) => p.snapshot(),
+            Err(e) => {
+                writeln!(md, "{}: no model to evaluate ({e}); left out.\n", run.name)?;
+                continue;
+            }
+        };
+        evaluated.push((*seed, run, win_rate(run, &policy, options)?));
+    }
+    Ok(evaluated)
+}
+
+/// The final win rate and score of every seed, and across each agent's seeds, into `md` and
+/// `sweep.json`.
+fn write_win_rates(
+    md: &mut String,
+    agents: &[SweepAgent],
+    out: &Path,
+    options: &ReportOptions,
+) -> Result<()> {
+    writeln!(md, "## Final win rate and score across seeds\n")?;
+    writeln!(
+        md,
+        "Each seed's model over {} whole games with actions sampled from the policy, as the \
+         paper evaluated (95% Wilson interval); the score is the mean of points for minus \
+         points against. {}\n",
+        options.games,
+        method()
+    )?;
+    let mut per_seed = String::new();
+    let mut results = Vec::new();
+    for agent in agents {
+        let evaluated = evaluate_seeds(md, agent, options)?;
+        for (seed, run, e) in &evaluated {
+            write_seed_row(&mut per_seed, &agent.name, *seed, run, e)?;
+        }
+        if !evaluated.is_empty() {
+            results.push(agent_result(&agent.name, &evaluated));
+        }
+    }
+    writeln!(md, "| agent | seeds | win rate: mean (95% CI) | IQM (95% CI) | score: mean (95% CI) | IQM (95% CI) | paper: win rate |")?;
+    writeln!(md, "|---|---|---|---|---|---|---|")?;
+    for r in &results {
+        let (w, s) = (&r.win_rate, &r.score);
+        writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            r.agent,
+            r.seeds.len(),
+            percent(w.mean, w.mean_ci),
+            percent(w.iqm, w.iqm_ci),
+            points(s.mean, s.mean_ci),
+            points(s.iqm, s.iqm_ci),
+            paper_win_rate(&r.agent).unwrap_or("-"),
+        )?;
+    }
+    writeln!(md, "\nPer seed:\n")?;
+    writeln!(md, "| agent | seed | games | win rate (95% CI) | points for / against | score | training time | episodes | emulator frames |")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|---|")?;
+    md.push_str(&per_seed);
+    let sweep = SweepResult {
+        method: method(),
+        resamples: RESAMPLES,
+        bootstrap_seed: BOOTSTRAP_SEED,
+        agents: results,
+    };
+    let path = out.join(SWEEP_FILE);
+    write_atomically(&path, serde_json::to_string_pretty(&sweep)?.as_bytes())
+}
+
+/// An agent's seeds' results and the statistics across them.
+fn agent_result(agent: &str, evaluated: &[(u64, &AgentRun, SavedEvaluation)]) -> AgentResult {
+    let seeds: Vec<SeedResult> = evaluated
+        .iter()
+        .map(|(seed, _, e)| SeedResult {
+            seed: *seed,
+            games: e.games,
+            win_rate: e.win_rate,
+            score: e.mean_points_for - e.mean_points_against,
+        })
+        .collect();
+    let win_rates: Vec<f64> = seeds.iter().map(|s| s.win_rate).collect();
+    let scores: Vec<f64> = seeds.iter().map(|s| s.score).collect();
+    AgentResult {
+        agent: agent.to_string(),
+        win_rate: across_seeds(&win_rates),
+        score: across_seeds(&scores),
+        seeds,
+    }
+}
+
+/// The per-seed table's row of `agent`'s `seed`.
+fn write_seed_row(
+    md: &mut String,
+    agent: &str,
+    seed: u64,
+    run: &AgentRun,
+    e: &SavedEvaluation,
+) -> Result<()> {
+    let last = run.metrics.last().expect("a run has an episode");
+    writeln!(
+        md,
+        "| {agent} | {seed} | {} | {:.1}% ({:.1}-{:.1}%) | {:.2} / {:.2} | {:+.2} | {} | {} | {} |",
+        e.games,
+        100.0 * e.win_rate,
+        100.0 * e.win_rate_low,
+        100.0 * e.win_rate_high,
+        e.mean_points_for,
+        e.mean_points_against,
+        e.mean_points_for - e.mean_points_against,
+        hours(last.wall_clock_s),
+        last.episode,
+        last.total_frames,
+    )?;
+    Ok(())
+}
+
+/// A win rate and its interval in percent, such as `52.0% (40.0-64.0%)`.
+fn percent(value: f64, ci: Interval) -> String {
+    format!(
+        "{:.1}% ({:.1}-{:.1}%)",
+        100.0 * value,
+        100.0 * ci.low,
+        100.0 * ci.high
+    )
+}
+
+/// A score and its interval, such as `-3.50 (-6.00 to -1.00)`.
+fn points(value: f64, ci: Interval) -> String {
+    format!("{value:+.2} ({:+.2} to {:+.2})", ci.low, ci.high)
+}

@@ -1,0 +1,297 @@
+//! `report` on a sweep made by hand (`<agent>/seed-<S>/`, runs without training, each with an
+//! evaluation saved so that no game is played): Table I per seed and pooled, the win rates and
+//! scores across seeds, where the curves' grids end, and the images' sizes.
+
+use std::path::Path;
+use std::process::Command;
+
+use burn::backend::NdArray;
+use burn::config::Config;
+use model::PolicyConfig;
+use pixel_perfect::config::TrainingConfig;
+use pixel_perfect::eval::GameRules;
+
+/// A seed's run: episode i scores `rewards[i - 1]` (its loss ten times that), ends at
+/// i * `seconds` of training and i * `frames` emulator frames; a model and an evaluation of
+/// 10 games with `wins` won and these mean points.
+struct Seed {
+    rewards: &'static [f64],
+    seconds: f64,
+    frames: u64,
+    wins: u64,
+    points: (f64, f64),
+}
+
+fn make_seed(dir: &Path, seed: u64, s: &Seed) {
+    std::fs::create_dir_all(dir).unwrap();
+    let mut metrics = String::from("episode,steps,episode_frames,total_frames,total_reward,mean_reward_per_step,loss,agent_points,computer_points,wall_clock_s\n");
+    for (i, r) in (1u64..).zip(s.rewards) {
+        metrics += &format!(
+            "{i},100,{},{},{r},0.0,{},0,21,{}\n",
+            s.frames,
+            s.frames * i,
+            10.0 * r,
+            s.seconds * i as f64
+        );
+    }
+    std::fs::write(dir.join("metrics.csv"), metrics).unwrap();
+    TrainingConfig::new()
+        .with_seed(seed)
+        .save(dir.join("config.json"))
+        .unwrap();
+    PolicyConfig::new()
+        .init::<NdArray>(seed + 100, &Default::default())
+        .save(&dir.join("model"))
+        .unwrap();
+    let modified = std::fs::metadata(dir.join("model.mpk"))
+        .unwrap()
+        .modified()
+        .unwrap()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs();
+    let (rules, _) = GameRules::of_model(dir).unwrap().unwrap();
+    let mut saved = serde_json::to_value(rules).unwrap();
+    let rate = s.wins as f64 / 10.0;
+    for (key, value) in [
+        ("model_modified_s", serde_json::json!(modified)),
+        ("games", 10.into()),
+        ("seed", 0.into()),
+        ("wins", s.wins.into()),
+        ("losses", (10 - s.wins).into()),
+        ("win_rate", rate.into()),
+        ("win_rate_low", (rate / 2.0).into()),
+        ("win_rate_high", ((rate + 1.0) / 2.0).into()),
+        ("mean_points_for", s.points.0.into()),
+        ("mean_points_against", s.points.1.into()),
+    ] {
+        saved[key] = value;
+    }
+    std::fs::write(dir.join("eval.json"), saved.to_string()).unwrap();
+}
+
+/// agent1: three seeds of different lengths in episodes, time and frames; agent2: five seeds,
+/// whose win rates' IQM (0.6) differs from their mean (0.56); a seed not started yet.
+fn make_sweep(root: &Path) {
+    let agent1 = [
+        (
+            1,
+            &[-21.0, -19.0, -17.0, -15.0][..],
+            30.0,
+            1_000_000,
+            1,
+            (5.0, 21.0),
+        ),
+        (2, &[-20.0, -18.0][..], 90.0, 1_500_000, 2, (10.0, 21.0)),
+        (
+            3,
+            &[-21.0, -21.0, -21.0][..],
+            60.0,
+            600_000,
+            6,
+            (21.0, 15.0),
+        ),
+    ];
+    for (seed, rewards, seconds, frames, wins, points) in agent1 {
+        let s = Seed {
+            rewards,
+            seconds,
+            frames,
+            wins,
+            points,
+        };
+        make_seed(&root.join(format!("agent1/seed-{seed}")), seed, &s);
+    }
+    for (seed, wins) in [(1, 0), (2, 5), (3, 6), (4, 7), (10, 10)] {
+        let s = Seed {
+            rewards: &[-21.0, -20.0],
+            seconds: 60.0,
+            frames: 1_000_000,
+            wins,
+            points: (wins as f64, 21.0),
+        };
+        make_seed(&root.join(format!("agent2/seed-{seed}")), seed, &s);
+    }
+    std::fs::create_dir_all(root.join("agent2/seed-11")).unwrap();
+    std::fs::write(
+        root.join("agent2/seed-11/metrics.csv"),
+        "episode,steps,episode_frames,total_frames,total_reward,mean_reward_per_step,loss,agent_points,computer_points,wall_clock_s\n",
+    )
+    .unwrap();
+    std::fs::create_dir_all(root.join("notes")).unwrap();
+}
+
+fn png_size(path: &Path) -> (u32, u32) {
+    image::open(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .to_luma8()
+        .dimensions()
+}
+
+fn report(cwd: &Path, target: &str) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_pixel-perfect"))
+        .args(["report", target, "--games", "10"])
+        .current_dir(cwd)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        !stderr.contains("evaluating"),
+        "no game is played: {stderr}"
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn a_sweep_is_reported_per_seed_and_across_seeds() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("artifacts/sweeps/exp");
+    make_sweep(&root);
+    let printed = report(dir.path(), "sweeps/exp");
+    assert!(
+        printed.contains("artifacts/sweeps/exp/report/report.md"),
+        "{printed}"
+    );
+    let out = root.join("report");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+
+    assert!(
+        md.contains("- agent1: seeds 1, 2, 3\n- agent2: seeds 1, 2, 3, 4, 10\n"),
+        "{md}"
+    );
+    assert!(md.contains("seed-11 (no complete episode yet)"), "{md}");
+    table_i(&md);
+    win_rates(&md, &out);
+    // Episodes: seed-2 of agent1 ends first, at episode 2; time: seed-1 at 4 x 30 s = 2 min;
+    // frames: seed-3 at 3 x 0.6 M.
+    for line in [
+        "Against episodes: the grid ends at episode 2 for agent1 (where seed-2 ends), at episode 2 for agent2 (where seed-1 ends).",
+        "Against training time: the grid ends at 2.0 min for agent1 (where seed-1 ends), at 2.0 min for agent2 (where seed-1 ends).",
+        "Against emulator frames: the grid ends at 1.80 M frames for agent1 (where seed-3 ends), at 2.00 M frames for agent2 (where seed-1 ends).",
+    ] {
+        assert!(md.contains(line), "{line}\n{md}");
+    }
+    for curve in [
+        "total_reward",
+        "total_reward_by_time",
+        "total_reward_by_frames",
+    ] {
+        assert_eq!(png_size(&out.join(format!("{curve}.png"))), (1000, 600));
+        let svg = std::fs::read_to_string(out.join(format!("{curve}.svg"))).unwrap();
+        assert!(svg.contains("agent1 (3 seeds)") && svg.contains("agent2 (5 seeds)"));
+        assert!(svg.contains("<polygon"), "a band is drawn");
+        assert!(
+            md.contains(&format!("({curve}.png) ([SVG]({curve}.svg))")),
+            "{md}"
+        );
+    }
+
+    curves(&out);
+
+    // Made again, the report is the same: the bootstrap is seeded. The sweep's folder given
+    // as a path reads the same sweep.
+    let sweep = std::fs::read_to_string(out.join("sweep.json")).unwrap();
+    report(dir.path(), "sweeps/exp");
+    assert_eq!(md, std::fs::read_to_string(out.join("report.md")).unwrap());
+    report(dir.path(), root.to_str().unwrap());
+    assert_eq!(
+        sweep,
+        std::fs::read_to_string(out.join("sweep.json")).unwrap()
+    );
+}
+
+/// agent1's seeds: rewards -21, -19, -17, -15 (mean -18, sample variance 20/3, std 2.58, SEM
+/// 1.29); -20, -18 (mean -19, variance 2, std 1.41, SEM 1); -21 three times (no spread).
+/// Pooled, the nine: sum -173, mean -19.22; sum of squares 3363 - 173^2 / 9 = 37.56, variance
+/// 37.56 / 8 = 4.69, std 2.17, SEM 2.17 / 3 = 0.72. The losses are ten times the rewards.
+fn table_i(md: &str) {
+    for row in [
+        "| agent1 | seed-1 | total reward | 4 | -18.00 | 6.67 | 2.58 | 1.29 | -3.95 | 21.45 | 4.63 | 0.03 |",
+        "| agent1 | seed-2 | total reward | 2 | -19.00 | 2.00 | 1.41 | 1.00 | -3.95 |",
+        "| agent1 | seed-3 | total reward | 3 | -21.00 | 0.00 | 0.00 | 0.00 | -3.95 |",
+        "| agent1 | pooled (3 seeds) | total reward | 9 | -19.22 | 4.69 | 2.17 | 0.72 | -3.95 | 21.45 | 4.63 | 0.03 |",
+        "| agent1 | pooled (3 seeds) | loss | 9 | -192.22 | 469.44 | 21.67 | 7.22 | -130.51 | 64041.91 | 253.07 | 1.79 |",
+        // -21, -20 in each of five seeds: mean -20.5, variance 10 x 0.25 / 9 = 0.28.
+        "| agent2 | pooled (5 seeds) | total reward | 10 | -20.50 | 0.28 | 0.53 | 0.17 | -3.54 |",
+    ] {
+        assert!(md.contains(row), "{row}\n{md}");
+    }
+}
+
+/// agent1's seeds won 1, 2 and 6 of 10 and scored -16, -11, +6: with three seeds the IQM is
+/// the mean (30%, -7), and each seed drawn three times over has chance 1/27 (370 of 10,000
+/// resamples, more than the 250 below the 2.5% quantile): the intervals run from the lowest
+/// seed to the highest. agent2's five won 0, 5, 6, 7, 10: mean 56%, IQM (5 + 6 + 7) / 30 =
+/// 60%; scores -21, -16, -15, -14, -11: mean -15.4, IQM -15.
+fn win_rates(md: &str, out: &Path) {
+    for row in [
+        "| agent1 | 3 | 30.0% (10.0-60.0%) | 30.0% (10.0-60.0%) | -7.00 (-16.00 to +6.00) | -7.00 (-16.00 to +6.00) | ~28% |",
+        "| agent1 | 3 | 10 | 60.0% (30.0-80.0%) | 21.00 / 15.00 | +6.00 | 0 h 03 min | 3 | 1800000 |",
+        "| agent2 | 10 | 10 | 100.0% (50.0-100.0%) | 10.00 / 21.00 | -11.00 |",
+    ] {
+        assert!(md.contains(row), "{row}\n{md}");
+    }
+    assert!(
+        md.contains("trim_mean(x, 0.25)") && md.contains("10000 resamples"),
+        "{md}"
+    );
+    let sweep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap()).unwrap();
+    let agent2 = &sweep["agents"][1];
+    assert_eq!(agent2["agent"], "agent2");
+    let close = |v: &serde_json::Value, x: f64| (v.as_f64().unwrap() - x).abs() < 1e-9;
+    let (w, s) = (&agent2["win_rate"], &agent2["score"]);
+    assert!(close(&w["mean"], 0.56) && close(&w["iqm"], 0.6), "{w}");
+    assert!(close(&s["mean"], -15.4) && close(&s["iqm"], -15.0), "{s}");
+    for (stat, ci, within) in [
+        ("mean", "mean_ci", (0.0, 1.0)),
+        ("iqm", "iqm_ci", (0.0, 1.0)),
+    ] {
+        let (low, high) = (
+            w[ci]["low"].as_f64().unwrap(),
+            w[ci]["high"].as_f64().unwrap(),
+        );
+        let value = w[stat].as_f64().unwrap();
+        assert!(
+            within.0 < low && low < value && value < high && high < within.1,
+            "{w}"
+        );
+    }
+    assert_eq!(sweep["resamples"], 10_000);
+}
+
+/// agent1 against training time: its seeds' smoothed rewards are -21, -20, -19, -18 at 0.5, 1,
+/// 1.5 and 2 min (seed-1), -20, -19 (the mean of -20 and -18) at 1.5 and 3 min (seed-2), -21
+/// at 1, 2 and 3 min (seed-3). The grid runs from 1.5 min (seed-2's start) to 2 min (seed-1's
+/// end): at 1.5 the mean of -19, -20, -21 is -20; at 2 seed-2 is interpolated to
+/// -20 + 0.5 / 1.5 = -19.67, and the mean of -18, -19.67, -21 is -19.56. Each seed drawn three times over is in
+/// more than 2.5% of the resamples: the band runs from the lowest seed to the highest.
+fn curves(out: &Path) {
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("sweep_curves.json")).unwrap())
+            .unwrap();
+    let curve = saved
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["figure"] == "total_reward_by_time" && c["agent"] == "agent1")
+        .unwrap();
+    let at = |key: &str, i: usize| curve[key][i].as_f64().unwrap();
+    let n = curve["x"].as_array().unwrap().len();
+    assert_eq!(n, 500);
+    let seed2 = -20.0 + 0.5 / 1.5;
+    for (i, x, mean, low, high) in [
+        (0, 1.5, -20.0, -21.0, -19.0),
+        (n - 1, 2.0, (-18.0 + seed2 - 21.0) / 3.0, -21.0, -18.0),
+    ] {
+        for (key, want) in [("x", x), ("mean", mean), ("low", low), ("high", high)] {
+            assert!(
+                (at(key, i) - want).abs() < 1e-9,
+                "{key}[{i}] = {}, not {want}",
+                at(key, i)
+            );
+        }
+    }
+    assert_eq!(curve["seeds"], 3);
+}
