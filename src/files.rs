@@ -74,7 +74,17 @@ impl RunLock {
             .truncate(false)
             .open(&path)
             .with_context(|| format!("could not open {}", path.display()))?;
-        match file.try_lock() {
+        // `status` takes the lock for an instant to tell whether a run is training
+        // ([`RunLock::is_held`]): a process starting then waits for it rather than failing.
+        let mut attempts = 0;
+        let locked = loop {
+            match file.try_lock() {
+                Err(TryLockError::WouldBlock) if attempts < 10 => attempts += 1,
+                other => break other,
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        };
+        match locked {
             Ok(()) => {}
             Err(TryLockError::WouldBlock) => {
                 let mut holder = String::new();
@@ -98,6 +108,24 @@ impl RunLock {
 
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// Whether a process trains in `dir` now: its lock is held. Takes a shared lock for an
+    /// instant to tell, and creates nothing.
+    pub fn is_held(dir: &Path) -> Result<bool> {
+        let path = dir.join(".lock");
+        let file = match File::open(&path) {
+            Ok(file) => file,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
+            Err(e) => return Err(e).with_context(|| format!("could not open {}", path.display())),
+        };
+        match file.try_lock_shared() {
+            Ok(()) => Ok(false),
+            Err(TryLockError::WouldBlock) => Ok(true),
+            Err(TryLockError::Error(e)) => {
+                Err(e).with_context(|| format!("could not test the lock {}", path.display()))
+            }
+        }
     }
 }
 

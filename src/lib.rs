@@ -26,4 +26,5 @@ pub mod report;
 pub mod rollout;
 pub mod run;
 pub mod run_dir;
+pub mod sweep;
 pub mod train;

@@ -5,7 +5,7 @@ mod commands;
 
 use clap::{Parser, Subcommand};
 
-use commands::{bench, eval, experiment, list, record, report, train};
+use commands::{bench, eval, experiment, list, record, report, status, sweep, train};
 
 /// Train a neural network to play Atari Pong from pixels with the REINFORCE policy gradient,
 /// reproducing "Pixel Perfect - Playing Atari Pong with Policy Gradient Reinforcement Learning".
@@ -20,6 +20,11 @@ struct Cli {
 enum Command {
     /// Train the agents of an experiment (exp1, exp2, agent4, or a .toml file), a thread each.
     Experiment(experiment::Args),
+    /// Train an experiment's agents over several seeds, each run its own `train`: here, a few
+    /// at a time, or on Slurm as a job array (--slurm).
+    Sweep(sweep::Args),
+    /// Show where each run of a sweep (or of a folder of runs) stands.
+    Status(status::Args),
     /// Train one agent from flags, or from an experiment file's agent with flags on top.
     Train(train::Args),
     /// Measure how often a trained agent wins whole games.
@@ -39,6 +44,8 @@ enum Command {
 fn main() {
     let result = match Cli::parse().command {
         Command::Experiment(args) => experiment::run(args),
+        Command::Sweep(args) => sweep::run(args),
+        Command::Status(args) => status::run(args),
         Command::Train(args) => train::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Report(args) => report::run(args),

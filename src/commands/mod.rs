@@ -6,10 +6,12 @@ pub mod experiment;
 pub mod list;
 pub mod record;
 pub mod report;
+pub mod status;
+pub mod sweep;
 pub mod train;
 
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use anyhow::{bail, Context, Result};
 use pixel_perfect::config::MAX_FRAMESKIP;
@@ -48,22 +50,43 @@ impl StartFlags {
         }
     }
 
-    /// Checks `--max-minutes`, then arms the stop flag: on Ctrl-C and after the minutes.
+    /// Checks `--max-minutes`, then arms the stop flag: on Ctrl-C, on SIGTERM and after the
+    /// minutes.
     fn arm(&self) -> Result<&'static AtomicBool> {
-        if let Some(minutes) = self.max_minutes {
-            if !(minutes > 0.0 && minutes.is_finite()) {
-                bail!("--max-minutes must be a positive number of minutes");
-            }
-        }
-        install_stop_handler()?;
+        check_minutes(self.max_minutes)?;
+        install_stop_handler(SecondCtrlC::Exits)?;
         stop_after(self.max_minutes);
         Ok(&STOP)
     }
 }
 
-/// Ctrl-C asks the training loops to stop after the current update and write a checkpoint;
-/// a second Ctrl-C exits at once.
+/// Refuses a `--max-minutes` that is not a positive number.
+fn check_minutes(minutes: Option<f64>) -> Result<()> {
+    if let Some(minutes) = minutes {
+        if !(minutes > 0.0 && minutes.is_finite()) {
+            bail!("--max-minutes must be a positive number of minutes");
+        }
+    }
+    Ok(())
+}
+
+/// Ctrl-C and SIGTERM ask the training loops to stop after the current update and write a
+/// checkpoint. A second Ctrl-C exits at once; SIGTERM never does: Slurm sends it at
+/// preemption, at a requeue and before the time limit, and follows it with SIGKILL only after
+/// a grace period, which the checkpoint must be written within.
 static STOP: AtomicBool = AtomicBool::new(false);
+/// Ctrl-Cs (SIGINT) and SIGTERMs received, for `sweep` to pass on to its runs.
+static CTRL_C: AtomicUsize = AtomicUsize::new(0);
+static TERMINATE: AtomicUsize = AtomicUsize::new(0);
+
+/// What a Ctrl-C after the first does.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum SecondCtrlC {
+    /// Exit at once (a training process).
+    Exits,
+    /// Only count it (`sweep`, which passes it on to its runs and waits for them).
+    Counts,
+}
 
 /// Sets the stop flag after `minutes`, so that runs can be sized to the time a user has.
 fn stop_after(minutes: Option<f64>) {
@@ -83,14 +106,60 @@ fn stop_after(minutes: Option<f64>) {
     });
 }
 
-fn install_stop_handler() -> Result<()> {
-    ctrlc::set_handler(|| {
-        if STOP.swap(true, Ordering::SeqCst) {
-            std::process::exit(130);
+fn install_stop_handler(second: SecondCtrlC) -> Result<()> {
+    ctrlc::set_handler(move || {
+        CTRL_C.fetch_add(1, Ordering::SeqCst);
+        let stopping = STOP.swap(true, Ordering::SeqCst);
+        match second {
+            SecondCtrlC::Exits if stopping => std::process::exit(130),
+            SecondCtrlC::Exits => {
+                eprintln!("\nstopping after the current update (Ctrl-C again to quit at once)")
+            }
+            SecondCtrlC::Counts => {}
         }
-        eprintln!("\nstopping after the current update (Ctrl-C again to quit at once)");
     })
-    .context("could not install the Ctrl-C handler")
+    .context("could not install the Ctrl-C handler")?;
+    install_termination_handler(second)
+}
+
+/// Arms the stop handlers for `sweep`, which passes every Ctrl-C and SIGTERM on to its runs
+/// and waits for them.
+fn sweep_signals() -> Result<pixel_perfect::sweep::Signals> {
+    install_stop_handler(SecondCtrlC::Counts)?;
+    Ok(pixel_perfect::sweep::Signals {
+        ctrl_c: &CTRL_C,
+        terminate: &TERMINATE,
+    })
+}
+
+/// SIGTERM: the first sets the stop flag, later ones change nothing (SIGKILL quits at once).
+#[cfg(unix)]
+fn install_termination_handler(second: SecondCtrlC) -> Result<()> {
+    use signal_hook::consts::SIGTERM;
+    let mut signals = signal_hook::iterator::Signals::new([SIGTERM])
+        .context("could not install the SIGTERM handler")?;
+    std::thread::spawn(move || {
+        for _ in signals.forever() {
+            TERMINATE.fetch_add(1, Ordering::SeqCst);
+            let stopping = STOP.swap(true, Ordering::SeqCst);
+            if second == SecondCtrlC::Exits {
+                if stopping {
+                    eprintln!("\nSIGTERM again: still stopping after the current update");
+                } else {
+                    eprintln!(
+                        "\nSIGTERM: stopping after the current update, checkpoint written; \
+                         continue with --resume"
+                    );
+                }
+            }
+        }
+    });
+    Ok(())
+}
+
+#[cfg(not(unix))]
+fn install_termination_handler(_: SecondCtrlC) -> Result<()> {
+    Ok(())
 }
 
 /// The rules of the games `eval` and `record` play: the flags', else those the model at
