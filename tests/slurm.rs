@@ -1,0 +1,504 @@
+//! A sweep on a real Slurm: a one-node cluster started on this machine (munged, slurmctld and
+//! slurmd of Debian's `slurm-wlm` and `munge`, with a key and a slurm.conf in a temporary
+//! folder, used through SLURM_CONF), a 2-agent x 2-seed sweep submitted with `--slurm`, one
+//! running task requeued with `scontrol requeue` mid-run, and every run's metrics compared
+//! with local runs of the same seeds.
+//!
+//! Ignored by default: it needs root and the two packages, which a developer's machine may
+//! lack. `.ci/run` installs them and runs it with `--ignored`; run that way, a cluster that
+//! cannot start is a failure that says why, never a pass.
+
+mod common;
+
+use std::fmt::Write as _;
+use std::io::Read;
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use common::without_wall_clock;
+use pixel_perfect::metrics::{read_metrics, EpisodeRecord};
+
+const BIN: &str = env!("CARGO_BIN_EXE_pixel-perfect");
+const EPISODES: usize = 60;
+
+/// Two tiny agents: a run takes a few seconds, long enough to be requeued in the middle.
+const EXPERIMENT: &str = r#"
+description = "two tiny agents for the Slurm test"
+[[agents]]
+name = "a"
+max_steps = 120
+hidden_size = 8
+episodes = 60
+checkpoint_every = 2
+
+[[agents]]
+name = "b"
+max_steps = 120
+hidden_size = 8
+episodes = 60
+checkpoint_every = 2
+baseline = "mean"
+"#;
+
+/// A one-node cluster of this machine, its daemons stopped (and its jobs cancelled) on drop.
+struct Cluster {
+    dir: tempfile::TempDir,
+    conf: PathBuf,
+    daemons: Vec<(&'static str, Child)>,
+}
+
+impl Cluster {
+    /// Starts munged, slurmctld and slurmd; the error says why the cluster cannot run here.
+    fn start() -> Result<Self, String> {
+        let root = output_of(Command::new("id").arg("-u")).is_ok_and(|id| id == "0");
+        if !root {
+            return Err("the daemons must run as root, and this test does not".into());
+        }
+        let missing: Vec<&str> = [
+            "munged",
+            "slurmctld",
+            "slurmd",
+            "sbatch",
+            "squeue",
+            "scontrol",
+            "sinfo",
+            "scancel",
+        ]
+        .into_iter()
+        .filter(|tool| which(tool).is_none())
+        .collect();
+        if !missing.is_empty() {
+            return Err(format!(
+                "{} not found: install Debian's slurm-wlm and munge (apt-get install -y \
+                 slurm-wlm munge)",
+                missing.join(", ")
+            ));
+        }
+        let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
+        let root = dir.path().to_path_buf();
+        // munged refuses a socket in a folder that others cannot enter.
+        set_mode(&root, 0o755)?;
+        for sub in ["state", "spool"] {
+            std::fs::create_dir(root.join(sub)).map_err(|e| e.to_string())?;
+        }
+        let key = root.join("munge.key");
+        let mut bytes = vec![0u8; 1024];
+        std::fs::File::open("/dev/urandom")
+            .and_then(|mut f| f.read_exact(&mut bytes))
+            .and_then(|()| std::fs::write(&key, &bytes))
+            .map_err(|e| format!("could not write the munge key: {e}"))?;
+        set_mode(&key, 0o400)?;
+        let conf = root.join("slurm.conf");
+        let mut cluster = Cluster {
+            dir,
+            conf: conf.clone(),
+            daemons: Vec::new(),
+        };
+        let socket = root.join("munge.socket");
+        cluster.spawn(
+            "munged",
+            Command::new("munged").arg("-F").args([
+                format!("--key-file={}", key.display()),
+                format!("--socket={}", socket.display()),
+                format!("--pid-file={}", root.join("munged.pid").display()),
+                format!("--log-file={}", root.join("munged.log").display()),
+                format!("--seed-file={}", root.join("munged.seed").display()),
+            ]),
+        )?;
+        cluster.wait("munged's socket", 20, || socket.exists())?;
+
+        let host = output_of(Command::new("hostname").arg("-s"))
+            .map_err(|e| format!("hostname -s: {e}"))?;
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let memory_mb = std::fs::read_to_string("/proc/meminfo")
+            .ok()
+            .and_then(|m| {
+                let line = m.lines().find(|l| l.starts_with("MemTotal:"))?;
+                line.split_whitespace().nth(1)?.parse::<u64>().ok()
+            })
+            .map_or(1024, |kb| kb / 1024);
+        let (ctld_port, d_port) = (free_port()?, free_port()?);
+        let r = root.display();
+        let mut text = String::new();
+        for line in [
+            "ClusterName=pixelperfect".to_string(),
+            format!("SlurmctldHost={host}(127.0.0.1)"),
+            format!("SlurmctldPort={ctld_port}"),
+            format!("SlurmdPort={d_port}"),
+            "SlurmUser=root".into(),
+            "SlurmdUser=root".into(),
+            "AuthType=auth/munge".into(),
+            "CredType=cred/munge".into(),
+            format!("AuthInfo=socket={}", socket.display()),
+            format!("StateSaveLocation={r}/state"),
+            format!("SlurmdSpoolDir={r}/spool"),
+            format!("SlurmctldPidFile={r}/slurmctld.pid"),
+            format!("SlurmdPidFile={r}/slurmd.pid"),
+            format!("SlurmctldLogFile={r}/slurmctld.log"),
+            format!("SlurmdLogFile={r}/slurmd.log"),
+            "ProctrackType=proctrack/linuxproc".into(),
+            "TaskPlugin=task/none".into(),
+            "JobAcctGatherType=jobacct_gather/none".into(),
+            "AccountingStorageType=accounting_storage/none".into(),
+            "SelectType=select/cons_tres".into(),
+            "SelectTypeParameters=CR_CPU".into(),
+            "MpiDefault=none".into(),
+            "ReturnToService=2".into(),
+            // The grace between a requeue's SIGTERM and its SIGKILL.
+            "KillWait=30".into(),
+            "MailProg=/bin/true".into(),
+            format!(
+                "NodeName={host} NodeAddr=127.0.0.1 CPUs={cpus} RealMemory={memory_mb} \
+                 State=UNKNOWN"
+            ),
+            "PartitionName=debug Nodes=ALL Default=YES MaxTime=INFINITE State=UP".into(),
+        ] {
+            writeln!(text, "{line}").unwrap();
+        }
+        std::fs::write(&conf, text).map_err(|e| e.to_string())?;
+        let mut ctld = Command::new("slurmctld");
+        ctld.args(["-D", "-i", "-f"]).arg(&conf);
+        cluster.spawn("slurmctld", &mut ctld)?;
+        let mut d = Command::new("slurmd");
+        d.args(["-D", "-f"]).arg(&conf);
+        cluster.spawn("slurmd", &mut d)?;
+        let conf_path = conf.clone();
+        cluster.wait("the node to be idle", 60, || {
+            output_of(
+                Command::new("sinfo")
+                    .args(["-h", "-o", "%t"])
+                    .env("SLURM_CONF", &conf_path),
+            )
+            .is_ok_and(|s| s.trim() == "idle")
+        })?;
+        Ok(cluster)
+    }
+
+    fn spawn(&mut self, name: &'static str, command: &mut Command) -> Result<(), String> {
+        let log = std::fs::File::create(self.dir.path().join(format!("{name}.out")))
+            .map_err(|e| e.to_string())?;
+        let child = command
+            .env("SLURM_CONF", &self.conf)
+            .stdin(Stdio::null())
+            .stdout(log.try_clone().map_err(|e| e.to_string())?)
+            .stderr(log)
+            .spawn()
+            .map_err(|e| format!("could not start {name}: {e}"))?;
+        self.daemons.push((name, child));
+        Ok(())
+    }
+
+    /// Waits up to `seconds` for `ready`; the error has the daemons' logs.
+    fn wait(
+        &mut self,
+        what: &str,
+        seconds: u64,
+        mut ready: impl FnMut() -> bool,
+    ) -> Result<(), String> {
+        let start = Instant::now();
+        while !ready() {
+            let exited = self
+                .daemons
+                .iter_mut()
+                .find_map(|(name, child)| Some((*name, child.try_wait().ok()??)));
+            if let Some((name, status)) = exited {
+                return Err(format!(
+                    "{name} exited ({status}) while waiting for {what}:\n{}",
+                    self.logs()
+                ));
+            }
+            if start.elapsed() > Duration::from_secs(seconds) {
+                return Err(format!("timed out waiting for {what}:\n{}", self.logs()));
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        Ok(())
+    }
+
+    /// The end of every daemon's log.
+    fn logs(&self) -> String {
+        let mut text = String::new();
+        for name in [
+            "munged.out",
+            "slurmctld.out",
+            "slurmctld.log",
+            "slurmd.out",
+            "slurmd.log",
+        ] {
+            let log = std::fs::read_to_string(self.dir.path().join(name)).unwrap_or_default();
+            let lines: Vec<&str> = log.lines().collect();
+            let tail = lines[lines.len().saturating_sub(15)..].join("\n    ");
+            let _ = writeln!(text, "  {name}:\n    {tail}");
+        }
+        text
+    }
+
+    /// A Slurm command of this cluster.
+    fn command(&self, program: &str) -> Command {
+        let mut c = Command::new(program);
+        c.env("SLURM_CONF", &self.conf).stdin(Stdio::null());
+        c
+    }
+
+    fn output(&self, command: &mut Command) -> Result<String, String> {
+        output_of(command.env("SLURM_CONF", &self.conf))
+    }
+
+    /// `JOB_TASK STATE REASON` of each task of `job` still queued or running.
+    fn tasks(&self, job: &str) -> Vec<(usize, String, String)> {
+        self.output(
+            self.command("squeue")
+                .args(["-h", "-r", "-j", job, "-o", "%K %T %r"]),
+        )
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| {
+            let mut w = l.split_whitespace();
+            Some((
+                w.next()?.parse().ok()?,
+                w.next()?.to_string(),
+                w.next().unwrap_or("").to_string(),
+            ))
+        })
+        .collect()
+    }
+}
+
+impl Drop for Cluster {
+    fn drop(&mut self) {
+        // Cancel what is left so that no slurmstepd outlives the cluster, then stop the
+        // daemons, newest first.
+        let _ = self
+            .command("scancel")
+            .args(["--full", "-u", "root"])
+            .output();
+        let start = Instant::now();
+        while start.elapsed() < Duration::from_secs(20)
+            && self
+                .output(self.command("squeue").arg("-h"))
+                .is_ok_and(|s| !s.trim().is_empty())
+        {
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        while let Some((_, mut child)) = self.daemons.pop() {
+            let pid = nix::unistd::Pid::from_raw(child.id() as i32);
+            let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
+            let start = Instant::now();
+            while matches!(child.try_wait(), Ok(None)) && start.elapsed() < Duration::from_secs(10)
+            {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+fn which(tool: &str) -> Option<PathBuf> {
+    let path = std::env::var_os("PATH")?;
+    std::env::split_paths(&path)
+        .chain(["/usr/sbin".into(), "/sbin".into()])
+        .map(|d| d.join(tool))
+        .find(|p| p.is_file())
+}
+
+fn set_mode(path: &Path, mode: u32) -> Result<(), String> {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode))
+        .map_err(|e| format!("chmod {}: {e}", path.display()))
+}
+
+fn free_port() -> Result<u16, String> {
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .map_err(|e| format!("no free port: {e}"))
+}
+
+fn output_of(command: &mut Command) -> Result<String, String> {
+    let out = command.output().map_err(|e| e.to_string())?;
+    if out.status.success() {
+        Ok(String::from_utf8_lossy(&out.stdout).trim().to_string())
+    } else {
+        Err(format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stderr),
+            String::from_utf8_lossy(&out.stdout)
+        ))
+    }
+}
+
+fn pixel_perfect(dir: &Path, conf: &Path, args: &[&str]) -> Output {
+    Command::new(BIN)
+        .args(args)
+        .current_dir(dir)
+        .env("SLURM_CONF", conf)
+        .env_remove("RUST_BACKTRACE")
+        .stdin(Stdio::null())
+        .output()
+        .unwrap()
+}
+
+fn rows(run: &Path) -> usize {
+    read_metrics(&run.join("metrics.csv")).map_or(0, |r| r.len())
+}
+
+fn metrics(run: &Path) -> Vec<EpisodeRecord> {
+    without_wall_clock(read_metrics(&run.join("metrics.csv")).unwrap_or_default())
+}
+
+/// Polls `ready` every 100 ms for up to `seconds`.
+fn wait_until(what: &str, seconds: u64, cluster: &Cluster, mut ready: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !ready() {
+        assert!(
+            start.elapsed() < Duration::from_secs(seconds),
+            "timed out waiting for {what}\n{}",
+            cluster.logs()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+#[ignore = "starts a one-node Slurm cluster: needs root, slurm-wlm and munge; .ci/run runs it \
+            with --ignored"]
+fn a_slurm_sweep_survives_a_requeue_mid_run_and_ends_as_local_runs_do() {
+    let cluster = match Cluster::start() {
+        Ok(cluster) => cluster,
+        Err(why) => panic!("Slurm could not be started on this machine: {why}"),
+    };
+    let conf = cluster.conf.clone();
+    let work = tempfile::tempdir().unwrap();
+    let dir = work.path();
+    std::fs::write(dir.join("tiny.toml"), EXPERIMENT).unwrap();
+    let submitted = pixel_perfect(
+        dir,
+        &conf,
+        &[
+            "sweep",
+            "tiny.toml",
+            "--seeds",
+            "0-1",
+            "--out",
+            "sweep",
+            "--slurm",
+            "--time",
+            "00:10:00",
+        ],
+    );
+    let stderr = String::from_utf8_lossy(&submitted.stderr);
+    assert!(submitted.status.success(), "{stderr}");
+    let job = String::from_utf8_lossy(&submitted.stdout)
+        .trim()
+        .to_string();
+    assert!(
+        job.chars().all(|c| c.is_ascii_digit()) && !job.is_empty(),
+        "job id {job:?}: {stderr}"
+    );
+    let sweep = dir.join("sweep");
+    let script = std::fs::read_to_string(sweep.join("sweep.sbatch")).unwrap();
+    assert!(script.contains("#SBATCH --array=0-3"), "{script}");
+    let run_dir = |i: usize| {
+        let (agent, seed) = [("a", 0), ("a", 1), ("b", 0), ("b", 1)][i];
+        sweep.join(agent).join(format!("seed-{seed}"))
+    };
+
+    // Requeue a task that is running and part way through its episodes.
+    let mut requeued = None;
+    wait_until("a task part way through", 180, &cluster, || {
+        for (task, state, _) in cluster.tasks(&job) {
+            let done = rows(&run_dir(task));
+            if state == "RUNNING" && (6..EPISODES - 20).contains(&done) {
+                let target = format!("{job}_{task}");
+                if cluster
+                    .output(cluster.command("scontrol").args(["requeue", &target]))
+                    .is_ok()
+                {
+                    requeued = Some(task);
+                    return true;
+                }
+            }
+        }
+        false
+    });
+    let task = requeued.unwrap();
+    let run = run_dir(task);
+    // A requeued task waits (BeginTime) before it may start again, 2 minutes on Slurm 22.05:
+    // let it start now, as a real cluster would a little later.
+    let target = format!("{job}_{task}");
+    wait_until("the requeued task to start again", 120, &cluster, || {
+        let tasks = cluster.tasks(&job);
+        match tasks.iter().find(|(t, _, _)| *t == task) {
+            Some((_, state, _)) if state == "PENDING" => {
+                let _ = cluster.output(cluster.command("scontrol").args([
+                    "update",
+                    &format!("jobid={target}"),
+                    "StartTime=now",
+                ]));
+                false
+            }
+            Some((_, state, _)) if state == "COMPLETING" => false,
+            _ => std::fs::read_to_string(run.join("train.log"))
+                .is_ok_and(|l| l.contains("(restart 1)")),
+        }
+    });
+    wait_until("every task to end", 300, &cluster, || {
+        cluster.tasks(&job).is_empty()
+    });
+
+    let log = std::fs::read_to_string(run.join("train.log")).unwrap();
+    let attempts: Vec<&str> = log.split("\n== ").collect();
+    assert_eq!(attempts.len(), 2, "one start and one restart:\n{log}");
+    assert!(
+        attempts[0].contains("SIGTERM: stopping") && attempts[0].contains("checkpoint written"),
+        "the requeue's SIGTERM reached the training process, which wrote its checkpoint:\n{log}"
+    );
+    assert!(attempts[1].contains("done: 60 episodes"), "{log}");
+    let slurm_out =
+        std::fs::read_to_string(sweep.join(format!("slurm/{job}_{task}.out"))).unwrap_or_default();
+    assert!(slurm_out.contains("REQUEUE"), "{slurm_out}");
+
+    let status = pixel_perfect(dir, &conf, &["status", "sweep"]);
+    let table = String::from_utf8_lossy(&status.stdout);
+    assert!(status.status.success(), "{table}");
+    assert!(table.contains(&format!("Slurm job(s) {job}")), "{table}");
+    assert_eq!(
+        table
+            .lines()
+            .filter(|l| l.contains("60/60") && l.contains(" done "))
+            .count(),
+        4,
+        "{table}"
+    );
+
+    for i in 0..4 {
+        let (agent, seed) = [("a", "0"), ("a", "1"), ("b", "0"), ("b", "1")][i];
+        let alone = dir.join("alone").join(agent).join(seed);
+        let local = pixel_perfect(
+            dir,
+            &conf,
+            &[
+                "train",
+                "--from",
+                "tiny.toml",
+                "--agent",
+                agent,
+                "--seed",
+                seed,
+                "--out",
+                alone.to_str().unwrap(),
+            ],
+        );
+        assert!(
+            local.status.success(),
+            "{}",
+            String::from_utf8_lossy(&local.stderr)
+        );
+        assert_eq!(rows(&run_dir(i)), EPISODES, "{agent} seed {seed}");
+        assert_eq!(metrics(&run_dir(i)), metrics(&alone), "{agent} seed {seed}");
+    }
+    drop(cluster);
+}
