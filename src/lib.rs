@@ -26,5 +26,6 @@ pub mod report;
 pub mod rollout;
 pub mod run;
 pub mod run_dir;
+pub mod sweep;
 pub mod tensorboard;
 pub mod train;

@@ -1,0 +1,111 @@
+//! Where a run of a sweep stands: episodes, frames, recent reward, its state.
+
+#[allow(unused_imports)]
+use super::*;
+
+/// Complete rows of a run's metrics.csv; 0 when it has none.
+pub(super) fn completed_episodes(dir: &Path) -> u64 {
+    read_metrics(&RunDir::new(dir).metrics()).map_or(0, |rows| rows.len() as u64)
+}
+
+/// Where a run stands.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RunState {
+    /// Nothing trained yet.
+    NotStarted,
+    /// A process trains it now (its lock is held).
+    Running,
+    /// Its metrics have all its episodes.
+    Done,
+    /// Stopped before the end (Ctrl-C, SIGTERM, --max-minutes, a kill): continue with --resume.
+    Stopped,
+    /// Its last attempt ended with this error (from its train.log).
+    Failed(String),
+}
+
+impl fmt::Display for RunState {
+    fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
+        match self {
+            RunState::NotStarted => f.write_str("not started"),
+            RunState::Running => f.write_str("running"),
+            RunState::Done => f.write_str("done"),
+            RunState::Stopped => f.write_str("stopped"),
+            RunState::Failed(_) => f.write_str("failed"),
+        }
+    }
+}
+
+/// A run's progress, from its directory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunProgress {
+    pub episodes: u64,
+    /// Its episodes in all; `None` when neither the sweep nor its config.json says.
+    pub total: Option<u64>,
+    pub frames: u64,
+    /// Mean total reward of the last 100 episodes.
+    pub recent_reward: Option<f32>,
+    pub state: RunState,
+}
+
+/// Reads where the run in `dir` stands; `total` is its number of episodes if known (else
+/// its config.json's).
+pub fn run_progress(dir: &Path, total: Option<u64>) -> Result<RunProgress> {
+    let run = RunDir::new(dir);
+    let rows: Vec<EpisodeRecord> = if run.metrics().exists() {
+        read_metrics(&run.metrics())?
+    } else {
+        Vec::new()
+    };
+    let total = match total {
+        Some(n) => Some(n),
+        None if run.config().exists() => Some(TrainingConfig::read(&run.config())?.episodes),
+        None => None,
+    };
+    let episodes = rows.len() as u64;
+    let last = rows.iter().rev().take(100);
+    let recent_reward = (!rows.is_empty())
+        .then(|| last.clone().map(|r| r.total_reward).sum::<f32>() / last.count() as f32);
+    let state = if RunLock::is_held(dir)? {
+        RunState::Running
+    } else if total.is_some_and(|t| episodes >= t) {
+        RunState::Done
+    } else if let Some(error) = last_error(&dir.join(LOG_FILE)) {
+        RunState::Failed(error)
+    } else if run.holds_run() {
+        RunState::Stopped
+    } else {
+        RunState::NotStarted
+    };
+    Ok(RunProgress {
+        episodes,
+        total,
+        frames: rows.last().map_or(0, |r| r.total_frames),
+        recent_reward,
+        state,
+    })
+}
+
+/// The lines of the last attempt in a run's train.log.
+pub(super) fn last_attempt(log: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(log).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    let start = lines
+        .iter()
+        .rposition(|l| l.starts_with(ATTEMPT_MARK))
+        .map_or(0, |i| i + 1);
+    lines[start..].iter().map(|l| l.to_string()).collect()
+}
+
+/// The error the last attempt in `log` ended with (`error: ...` and what follows), if any.
+pub(super) fn last_error(log: &Path) -> Option<String> {
+    let lines = last_attempt(log);
+    let at = lines.iter().rposition(|l| l.starts_with("error: "))?;
+    Some(lines[at..].join("\n"))
+}
+
+/// The last `n` lines of the last attempt in `log`.
+pub(super) fn log_tail(log: &Path, n: usize) -> Vec<String> {
+    let lines = last_attempt(log);
+    let skip = lines.len().saturating_sub(n);
+    lines.into_iter().skip(skip).collect()
+}

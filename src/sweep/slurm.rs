@@ -1,0 +1,273 @@
+//! The Slurm executor: a job array with a task per run, submitted with sbatch.
+
+#[allow(unused_imports)]
+use super::*;
+
+/// How a sweep is submitted to Slurm.
+#[derive(Debug, Clone, Default)]
+pub struct SlurmOptions {
+    pub partition: Option<String>,
+    pub time: Option<SlurmTime>,
+    /// At most this many tasks at once (`--array=...%N`).
+    pub throttle: Option<usize>,
+}
+
+/// Checks a `--partition`: it is written into the script.
+pub fn check_partition(partition: &str) -> Result<(), SweepError> {
+    let ok = !partition.is_empty()
+        && partition.split(',').all(|p| {
+            !p.is_empty()
+                && p.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+        });
+    if ok {
+        Ok(())
+    } else {
+        Err(SweepError::Partition(partition.to_string()))
+    }
+}
+
+/// `0-3,5,7-9`: the indices as Slurm's `--array` gives them.
+pub fn array_spec(indices: &[usize]) -> String {
+    let mut sorted = indices.to_vec();
+    sorted.sort_unstable();
+    sorted.dedup();
+    let mut parts: Vec<String> = Vec::new();
+    let mut i = 0;
+    while i < sorted.len() {
+        let mut j = i;
+        while j + 1 < sorted.len() && sorted[j + 1] == sorted[j] + 1 {
+            j += 1;
+        }
+        parts.push(if i == j {
+            sorted[i].to_string()
+        } else {
+            format!("{}-{}", sorted[i], sorted[j])
+        });
+        i = j + 1;
+    }
+    parts.join(",")
+}
+
+/// The indices an `--array` spec names (as [`array_spec`] writes them).
+pub fn array_indices(spec: &str) -> Vec<usize> {
+    let spec = spec.split('%').next().unwrap_or("");
+    let mut out = Vec::new();
+    for part in spec.split(',') {
+        match part.split_once('-') {
+            Some((a, b)) => {
+                if let (Ok(a), Ok(b)) = (a.parse::<usize>(), b.parse::<usize>()) {
+                    out.extend(a..=b);
+                }
+            }
+            None => out.extend(part.parse::<usize>().ok()),
+        }
+    }
+    out
+}
+
+/// Quotes `s` for the shell, in single quotes.
+pub(super) fn shell_quote(s: &str) -> String {
+    if !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "/-_.,:=+@".contains(c))
+    {
+        return s.to_string();
+    }
+    format!("'{}'", s.replace('\'', r"'\''"))
+}
+
+/// A path for an `#SBATCH` line, which takes no quoting.
+pub(super) fn sbatch_path(path: &Path) -> Result<String, SweepError> {
+    let text = path.display().to_string();
+    if text
+        .chars()
+        .any(|c| c.is_whitespace() || "\"'%$\\`#".contains(c))
+    {
+        return Err(SweepError::UnscriptablePath(text));
+    }
+    Ok(text)
+}
+
+/// The sbatch script of `sweep`: a job array whose tasks `tasks` (indices into its runs) each
+/// run `train ... --resume` for their run, `exec`ed so that the SIGTERM of a preemption, a
+/// requeue or the time limit reaches the training process itself.
+pub fn slurm_script(sweep: &Sweep, tasks: &[usize], options: &SlurmOptions) -> Result<String> {
+    let dir = sbatch_path(&sweep.dir)?;
+    sbatch_path(&sweep.workdir)?;
+    let mut array = array_spec(tasks);
+    if let Some(n) = options.throttle {
+        array.push_str(&format!("%{n}"));
+    }
+    let mut s = String::new();
+    let seeds = sweep
+        .seeds
+        .iter()
+        .map(|s| s.to_string())
+        .collect::<Vec<_>>()
+        .join(",");
+    s.push_str("#!/bin/bash\n");
+    s.push_str(&format!(
+        "# Pixel Perfect sweep of {} ({}): agents {}, seeds {seeds}.\n",
+        sweep.experiment,
+        sweep.source,
+        sweep.agents.join(",")
+    ));
+    s.push_str(
+        "# A task per run (agent x seed), each `pixel-perfect train ... --resume` into its own run\n\
+         # directory. Written by `pixel-perfect sweep --slurm`; `pixel-perfect status DIR` shows\n\
+         # the runs and their tasks.\n",
+    );
+    s.push_str(&format!("#SBATCH --job-name=pp-{}\n", sweep.experiment));
+    s.push_str(&format!("#SBATCH --array={array}\n"));
+    s.push_str("#SBATCH --ntasks=1\n");
+    s.push_str(&format!("#SBATCH --cpus-per-task={}\n", sweep.threads()));
+    if let Some(partition) = &options.partition {
+        s.push_str(&format!("#SBATCH --partition={partition}\n"));
+    }
+    if let Some(time) = options.time {
+        s.push_str(&format!("#SBATCH --time={time}\n"));
+    }
+    s.push_str("#SBATCH --requeue\n");
+    s.push_str(&format!("#SBATCH --signal=B:TERM@{SIGNAL_LEAD_S}\n"));
+    s.push_str("#SBATCH --open-mode=append\n");
+    s.push_str(&format!(
+        "#SBATCH --output={dir}/{SLURM_OUTPUT_DIR}/%A_%a.out\n"
+    ));
+    s.push_str(
+        "#\n\
+         # A preemption, `scontrol requeue` and the time limit (--signal: SIGTERM that many\n\
+         # seconds before it) send the batch shell SIGTERM. The shell is replaced by the program\n\
+         # (exec), so the program gets it: it stops after its current update, writes a\n\
+         # checkpoint and exits; a requeued task (--requeue) resumes from that checkpoint.\n\
+         set -eu\n",
+    );
+    s.push_str(
+        "case \"${SLURM_ARRAY_TASK_ID:?submit this script with sbatch: it is a job array}\" in\n",
+    );
+    for (i, run) in sweep.runs.iter().enumerate() {
+        s.push_str(&format!(
+            "  {i}) agent={} seed={} ;;\n",
+            run.agent, run.seed
+        ));
+    }
+    s.push_str(&format!(
+        "  *) echo \"task $SLURM_ARRAY_TASK_ID: this sweep has tasks 0-{} only\" >&2; exit 2 ;;\n\
+         esac\n",
+        sweep.runs.len().saturating_sub(1)
+    ));
+    s.push_str(&format!(
+        "run={}/\"$agent/seed-$seed\"\n",
+        shell_quote(&dir)
+    ));
+    s.push_str("mkdir -p \"$run\"\n");
+    s.push_str(&format!(
+        "cd {}\n",
+        shell_quote(&sweep.workdir.display().to_string())
+    ));
+    s.push_str(&format!(
+        "echo \"{ATTEMPT_MARK}Slurm job ${{SLURM_ARRAY_JOB_ID:-?}}_$SLURM_ARRAY_TASK_ID (restart \
+         ${{SLURM_RESTART_COUNT:-0}}) on $(hostname) at $(date): $agent seed $seed ==\" >>\"$run/{LOG_FILE}\"\n"
+    ));
+    // The command of run 0, with its agent, seed and directory made the task's.
+    let first = &sweep.runs[0].command;
+    let mut args: Vec<String> = Vec::new();
+    let mut k = 0;
+    while k < first.len() {
+        let arg = &first[k];
+        let value = first.get(k + 1);
+        match (arg.as_str(), value) {
+            ("--agent", Some(_)) => args.extend(["--agent".into(), "\"$agent\"".into()]),
+            ("--seed", Some(_)) => args.extend(["--seed".into(), "\"$seed\"".into()]),
+            ("--out", Some(_)) => args.extend(["--out".into(), "\"$run\"".into()]),
+            _ => {
+                args.push(shell_quote(arg));
+                k += 1;
+                continue;
+            }
+        }
+        k += 2;
+    }
+    s.push_str(&format!(
+        "exec {} >>\"$run/{LOG_FILE}\" 2>&1\n",
+        args.join(" ")
+    ));
+    Ok(s)
+}
+
+/// Submits the script at `script` with `sbatch`; returns the job id.
+pub fn submit(script: &Path) -> Result<String> {
+    let output = match Command::new("sbatch")
+        .arg("--parsable")
+        .arg(script)
+        .output()
+    {
+        Ok(output) => output,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(SweepError::NoSbatch.into())
+        }
+        Err(e) => return Err(e).context("could not run sbatch"),
+    };
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let id = stdout.trim().split(';').next().unwrap_or("").to_string();
+    if !output.status.success() || id.is_empty() || !id.chars().all(|c| c.is_ascii_digit()) {
+        return Err(SweepError::Submit {
+            script: script.display().to_string(),
+            message: format!(
+                "{} {}",
+                String::from_utf8_lossy(&output.stderr).trim(),
+                stdout.trim()
+            )
+            .trim()
+            .to_string(),
+        }
+        .into());
+    }
+    Ok(id)
+}
+
+/// The Slurm state of each run of `sweep` (by index) in the latest job that has its task:
+/// from `squeue` while the task is queued or running, else from `sacct` where accounting is
+/// on. `None` when `squeue` is not installed or the sweep was never submitted.
+pub fn slurm_states(sweep: &Sweep) -> Option<HashMap<usize, String>> {
+    if sweep.slurm_jobs.is_empty() {
+        return None;
+    }
+    let ids: Vec<&str> = sweep.slurm_jobs.iter().map(|j| j.id.as_str()).collect();
+    let squeue = Command::new("squeue")
+        .args(["-h", "-r", "-o", "%i|%T", "-j", &ids.join(",")])
+        .stderr(Stdio::null())
+        .output()
+        .ok()?;
+    let mut by_task: HashMap<String, String> = HashMap::new();
+    let mut parse = |text: &[u8]| {
+        for line in String::from_utf8_lossy(text).lines() {
+            if let Some((task, state)) = line.trim().split_once('|') {
+                let state = state.split_whitespace().next().unwrap_or("").to_string();
+                by_task.entry(task.to_string()).or_insert(state);
+            }
+        }
+    };
+    parse(&squeue.stdout);
+    if let Ok(sacct) = Command::new("sacct")
+        .args(["-n", "-X", "-P", "-o", "JobID,State", "-j", &ids.join(",")])
+        .stderr(Stdio::null())
+        .output()
+    {
+        if sacct.status.success() {
+            parse(&sacct.stdout);
+        }
+    }
+    let mut states = HashMap::new();
+    for job in &sweep.slurm_jobs {
+        for index in array_indices(&job.array) {
+            let state = by_task
+                .get(&format!("{}_{index}", job.id))
+                .cloned()
+                .unwrap_or_else(|| "ended".to_string());
+            // Later jobs replace earlier ones.
+            states.insert(index, format!("{}_{index} {state}", job.id));
+        }
+    }
+    Some(states)
+}
