@@ -5,8 +5,12 @@
 //! [`Pong`] implements it over the Arcade Learning Environment with the defaults of Gymnasium's
 //! `ALE/Pong-v5`, and [`preprocess`] turns a screen into the paper's 6,400 binary inputs.
 //!
+//! [`atari`] has the DQN and PPO papers' preprocessing (84 x 84 luminance, four images stacked)
+//! for convolutional policies.
+//!
 //! This crate knows nothing of neural networks: an [`Observation`] is a list of active inputs.
 
+pub mod atari;
 mod emulator;
 mod observation;
 mod pong;

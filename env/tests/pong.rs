@@ -236,6 +236,47 @@ fn preprocessing_of_real_frames() {
     );
 }
 
+/// The Atari papers' preprocessing of the same two real frames, hand-worked from the screen
+/// (an output pixel covers 2.5 screen rows and 1.905 columns). At the reset the game shows its
+/// start colours: output column 74 (screen columns 140.95-142.86) lies inside the agent's
+/// paddle (101, 111, 228: luminance 30.19 + 65.16 + 25.99 = 121.3), rows 39-43 (screen rows
+/// 97.5-110) too; the playfield (109, 118, 43) is 106.75, so 107. After 30 steps the playfield
+/// is (144, 72, 17), 87.24, and the ball (236, 236, 236, screen rows 170-173, columns 21-22)
+/// fills output pixel (68, 11) but for a sliver of playfield: 2.5 x (0.048 x 87 + 1.857 x
+/// 236) / 4.762 = 232.3.
+#[test]
+fn atari_preprocessing_of_real_frames() {
+    use pong_env::atari::{grayscale, resize_84, FrameStack, ATARI_INPUT_SIZE, ATARI_SIDE};
+    let config = PongConfig {
+        sticky_action_probability: 0.0,
+        keep_frame: true,
+        ..PongConfig::default()
+    };
+    let mut pong = Pong::new(config).unwrap();
+    let (first, _) = pong.reset(Some(1)).unwrap();
+    let image = |obs: &Observation| resize_84(&grayscale(obs.frame().unwrap()), 210, 160);
+    let at = |row: usize, col: usize| row * ATARI_SIDE + col;
+    let start = image(&first);
+    for row in 39..=43 {
+        assert_eq!(start[at(row, 74)], 121, "paddle, row {row}");
+    }
+    assert_eq!(start[at(40, 40)], 107, "playfield");
+    let mut stack = FrameStack::default();
+    stack.reset(start.clone());
+    let mut last = None;
+    for _ in 0..30 {
+        last = Some(pong.step(0).unwrap());
+    }
+    let later = image(&last.unwrap().observation);
+    assert_eq!(later[at(68, 11)], 232, "ball");
+    assert_eq!(later[at(40, 40)], 87, "playfield");
+    stack.push(later.clone());
+    let stacked = stack.stacked();
+    assert_eq!(stacked.len(), ATARI_INPUT_SIZE);
+    assert_eq!(&stacked[..ATARI_SIDE * ATARI_SIDE], start.as_slice());
+    assert_eq!(&stacked[3 * ATARI_SIDE * ATARI_SIDE..], later.as_slice());
+}
+
 #[test]
 fn a_seeded_reset_replays_an_episode_whatever_came_before() {
     let config = PongConfig {
