@@ -12,8 +12,12 @@
 //! layers ([`PolicySnapshot::accumulate_gradient`], `backward.rs`), and Burn's optimizer
 //! applies it to this module. Burn's autodiff through [`Policy`] is the reference the tests
 //! hold both to, to float rounding.
+//!
+//! [`ConvPolicy`] (`conv.rs`) is the Atari papers' convolutional network with a value head,
+//! for stacked 84 x 84 images; it trains through Burn's autodiff.
 
 mod backward;
+mod conv;
 mod forward;
 mod record;
 mod reductions;
@@ -26,6 +30,7 @@ use burn::tensor::IndexingUpdateOp;
 use rand::{Rng, SeedableRng};
 
 pub use backward::{PolicyGradient, MAX_ACTIONS};
+pub use conv::{ConvPolicy, ConvPolicyConfig};
 pub use forward::{PolicySnapshot, Scratch};
 pub use record::{record_stem, PolicyError};
 
