@@ -6,7 +6,7 @@ mod common;
 use std::path::Path;
 use std::process::{Command, Output};
 
-use common::{checkpoint_names, checkpoints_of};
+use common::{assert_user_error, checkpoint_names, checkpoints_of};
 
 fn pixel_perfect(dir: &Path, args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_pixel-perfect"))
@@ -19,22 +19,6 @@ fn pixel_perfect(dir: &Path, args: &[&str]) -> Output {
 
 fn stderr(output: &Output) -> String {
     String::from_utf8_lossy(&output.stderr).into_owned()
-}
-
-/// A failure a user caused: non-zero exit, a message, no panic or backtrace.
-fn assert_user_error(output: &Output, wanted: &[&str]) {
-    let text = stderr(output);
-    assert!(
-        !output.status.success(),
-        "expected failure, got success: {text}"
-    );
-    assert!(
-        !text.contains("panicked") && !text.contains("stack backtrace"),
-        "{text}"
-    );
-    for w in wanted {
-        assert!(text.contains(w), "expected {w:?} in: {text}");
-    }
 }
 
 const TINY: &str = r#"

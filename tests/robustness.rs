@@ -10,7 +10,8 @@ use std::time::{Duration, Instant};
 
 use burn::backend::NdArray;
 use common::{
-    checkpoint_names, checkpoints_of, train_in, train_until, without_wall_clock, Lights, B,
+    checkpoint_names, checkpoints_of, newest_checkpoint, train_in, train_until, without_wall_clock,
+    Lights, B,
 };
 use pixel_perfect::agent::Agent;
 use pixel_perfect::checkpoint;
@@ -49,23 +50,6 @@ fn train_command(out: &Path, extra: &[&str]) -> Command {
 
 fn finish(child: Child) -> Output {
     child.wait_with_output().unwrap()
-}
-
-fn newest_checkpoint(run: &Path) -> u64 {
-    std::fs::read_dir(run.join("checkpoints"))
-        .into_iter()
-        .flatten()
-        .flatten()
-        .filter_map(|e| {
-            e.file_name()
-                .into_string()
-                .ok()?
-                .strip_prefix("episode-")?
-                .parse()
-                .ok()
-        })
-        .max()
-        .unwrap_or(0)
 }
 
 #[test]

@@ -1,12 +1,13 @@
 //! A sweep on a real Slurm: a one-node cluster started on this machine (munged, slurmctld and
 //! slurmd of Debian's `slurm-wlm` and `munge`, with a key and a slurm.conf in a temporary
 //! folder, used through SLURM_CONF), a 2-agent x 2-seed sweep submitted with `--slurm`, one
-//! running task requeued with `scontrol requeue` mid-run, and every run's metrics compared
-//! with local runs of the same seeds.
+//! running task requeued with `scontrol requeue` mid-run, another's batch shell sent the time
+//! limit's SIGTERM, and every run's metrics compared with local runs of the same seeds.
 //!
-//! Ignored by default: it needs root and the two packages, which a developer's machine may
-//! lack. `.ci/run` installs them and runs it with `--ignored`; run that way, a cluster that
-//! cannot start is a failure that says why, never a pass.
+//! It needs root and the two packages, which a developer's machine may lack. Where the cluster
+//! cannot start, the test is reported as ignored with the reason (it never counts as passed);
+//! with `PIXEL_PERFECT_REQUIRE_SLURM=1` (as `.ci/run` sets, having installed the packages)
+//! that is a failure instead. The harness is libtest-mimic's, which can ignore at run time.
 
 mod common;
 
@@ -17,8 +18,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use common::without_wall_clock;
-use pixel_perfect::metrics::{read_metrics, EpisodeRecord};
+use common::{episodes_done, metrics};
+use libtest_mimic::{Arguments, Completion, Trial};
 
 const BIN: &str = env!("CARGO_BIN_EXE_pixel-perfect");
 const EPISODES: usize = 60;
@@ -99,7 +100,7 @@ impl Cluster {
         let socket = root.join("munge.socket");
         cluster.spawn(
             "munged",
-            Command::new("munged").arg("-F").args([
+            Command::new(tool("munged")).arg("-F").args([
                 format!("--key-file={}", key.display()),
                 format!("--socket={}", socket.display()),
                 format!("--pid-file={}", root.join("munged.pid").display()),
@@ -158,16 +159,16 @@ impl Cluster {
             writeln!(text, "{line}").unwrap();
         }
         std::fs::write(&conf, text).map_err(|e| e.to_string())?;
-        let mut ctld = Command::new("slurmctld");
+        let mut ctld = Command::new(tool("slurmctld"));
         ctld.args(["-D", "-i", "-f"]).arg(&conf);
         cluster.spawn("slurmctld", &mut ctld)?;
-        let mut d = Command::new("slurmd");
+        let mut d = Command::new(tool("slurmd"));
         d.args(["-D", "-f"]).arg(&conf);
         cluster.spawn("slurmd", &mut d)?;
         let conf_path = conf.clone();
         cluster.wait("the node to be idle", 60, || {
             output_of(
-                Command::new("sinfo")
+                Command::new(tool("sinfo"))
                     .args(["-h", "-o", "%t"])
                     .env("SLURM_CONF", &conf_path),
             )
@@ -237,7 +238,7 @@ impl Cluster {
 
     /// A Slurm command of this cluster.
     fn command(&self, program: &str) -> Command {
-        let mut c = Command::new(program);
+        let mut c = Command::new(tool(program));
         c.env("SLURM_CONF", &self.conf).stdin(Stdio::null());
         c
     }
@@ -304,6 +305,11 @@ fn which(tool: &str) -> Option<PathBuf> {
         .find(|p| p.is_file())
 }
 
+/// `name`'s path (the daemons are in /usr/sbin, which PATH may lack), else `name`.
+fn tool(name: &str) -> PathBuf {
+    which(name).unwrap_or_else(|| name.into())
+}
+
 fn set_mode(path: &Path, mode: u32) -> Result<(), String> {
     use std::os::unix::fs::PermissionsExt;
     std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode))
@@ -341,12 +347,25 @@ fn pixel_perfect(dir: &Path, conf: &Path, args: &[&str]) -> Output {
         .unwrap()
 }
 
-fn rows(run: &Path) -> usize {
-    read_metrics(&run.join("metrics.csv")).map_or(0, |r| r.len())
+/// Runs its closure when dropped during a panic: the logs of a failed test.
+struct OnFailure<F: FnMut()>(F);
+
+impl<F: FnMut()> Drop for OnFailure<F> {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            (self.0)();
+        }
+    }
 }
 
-fn metrics(run: &Path) -> Vec<EpisodeRecord> {
-    without_wall_clock(read_metrics(&run.join("metrics.csv")).unwrap_or_default())
+/// Every run's train.log under `sweep` and the daemons' logs: what a failed check shows.
+fn explain(sweep: &Path, cluster: &Cluster) -> String {
+    let mut text = String::new();
+    for run in ["a/seed-0", "a/seed-1", "b/seed-0", "b/seed-1"] {
+        let log = std::fs::read_to_string(sweep.join(run).join("train.log")).unwrap_or_default();
+        let _ = writeln!(text, "--- {run}/train.log:\n{log}");
+    }
+    text + &cluster.logs()
 }
 
 /// Polls `ready` every 100 ms for up to `seconds`.
@@ -362,18 +381,35 @@ fn wait_until(what: &str, seconds: u64, cluster: &Cluster, mut ready: impl FnMut
     }
 }
 
-#[test]
-#[ignore = "starts a one-node Slurm cluster: needs root, slurm-wlm and munge; .ci/run runs it \
-            with --ignored"]
-fn a_slurm_sweep_survives_a_requeue_mid_run_and_ends_as_local_runs_do() {
-    let cluster = match Cluster::start() {
-        Ok(cluster) => cluster,
-        Err(why) => panic!("Slurm could not be started on this machine: {why}"),
-    };
+const TEST: &str = "a_slurm_sweep_survives_a_requeue_and_a_time_limit_and_ends_as_local_runs_do";
+
+fn main() -> std::process::ExitCode {
+    let args = Arguments::from_args();
+    let trial = Trial::ignorable_test(TEST, || match Cluster::start() {
+        Ok(cluster) => {
+            a_slurm_sweep(cluster);
+            Ok(Completion::Completed)
+        }
+        Err(why) if std::env::var_os("PIXEL_PERFECT_REQUIRE_SLURM").is_some() => Err(format!(
+            "Slurm could not be started on this machine (PIXEL_PERFECT_REQUIRE_SLURM is set): \
+             {why}"
+        )
+        .into()),
+        Err(why) => Ok(Completion::Ignored {
+            reason: Some(format!("Slurm cannot start here: {why}")),
+        }),
+    });
+    libtest_mimic::run(&args, vec![trial]).exit_code()
+}
+
+/// The sweep on `cluster`; panics (a failure, with the runs' and daemons' logs) when a check
+/// does not hold.
+fn a_slurm_sweep(cluster: Cluster) {
     let conf = cluster.conf.clone();
     let work = tempfile::tempdir().unwrap();
     let dir = work.path();
     std::fs::write(dir.join("tiny.toml"), EXPERIMENT).unwrap();
+    let _explain = OnFailure(|| eprintln!("{}", explain(&dir.join("sweep"), &cluster)));
     let submitted = pixel_perfect(
         dir,
         &conf,
@@ -406,49 +442,67 @@ fn a_slurm_sweep_survives_a_requeue_mid_run_and_ends_as_local_runs_do() {
         sweep.join(agent).join(format!("seed-{seed}"))
     };
 
-    // Requeue a task that is running and part way through its episodes.
+    // A running task part way through its episodes, other than `not`.
+    let part_way = |not: Option<usize>| -> Option<usize> {
+        cluster
+            .tasks(&job)
+            .into_iter()
+            .find_map(|(task, state, _)| {
+                let done = episodes_done(&run_dir(task));
+                (state == "RUNNING" && Some(task) != not && (6..EPISODES - 20).contains(&done))
+                    .then_some(task)
+            })
+    };
+    let scontrol = |args: &[&str]| cluster.output(cluster.command("scontrol").args(args));
+
+    // Preemption: one running task requeued (Slurm sends SIGTERM to its processes).
     let mut requeued = None;
     wait_until("a task part way through", 180, &cluster, || {
-        for (task, state, _) in cluster.tasks(&job) {
-            let done = rows(&run_dir(task));
-            if state == "RUNNING" && (6..EPISODES - 20).contains(&done) {
-                let target = format!("{job}_{task}");
-                if cluster
-                    .output(cluster.command("scontrol").args(["requeue", &target]))
-                    .is_ok()
-                {
-                    requeued = Some(task);
-                    return true;
-                }
+        requeued = part_way(None).filter(|t| scontrol(&["requeue", &format!("{job}_{t}")]).is_ok());
+        requeued.is_some()
+    });
+    let requeued = requeued.unwrap();
+    // The time limit: another running task's batch shell alone gets SIGTERM, as with
+    // `--signal=B:TERM@...`; only `exec` in the script lets it reach the training process.
+    // A requeued task waits 2 minutes (BeginTime) before it may start again on Slurm 22.05:
+    // it is let start now, as a real cluster would a little later.
+    let mut signalled = None;
+    wait_until("the requeued task to start again", 180, &cluster, || {
+        if signalled.is_none() {
+            signalled = part_way(Some(requeued));
+            if let Some(task) = signalled {
+                // Its exit status says little: it may fail while the signal was delivered
+                // (the run's log below tells).
+                let sent = cluster.output(cluster.command("scancel").args([
+                    "--batch",
+                    "--signal=TERM",
+                    &format!("{job}_{task}"),
+                ]));
+                eprintln!("scancel --batch --signal=TERM {job}_{task}: {sent:?}");
             }
         }
-        false
-    });
-    let task = requeued.unwrap();
-    let run = run_dir(task);
-    // A requeued task waits (BeginTime) before it may start again, 2 minutes on Slurm 22.05:
-    // let it start now, as a real cluster would a little later.
-    let target = format!("{job}_{task}");
-    wait_until("the requeued task to start again", 120, &cluster, || {
         let tasks = cluster.tasks(&job);
-        match tasks.iter().find(|(t, _, _)| *t == task) {
+        let restarted = match tasks.iter().find(|(t, _, _)| *t == requeued) {
             Some((_, state, _)) if state == "PENDING" => {
-                let _ = cluster.output(cluster.command("scontrol").args([
+                let _ = scontrol(&[
                     "update",
-                    &format!("jobid={target}"),
+                    &format!("jobid={job}_{requeued}"),
                     "StartTime=now",
-                ]));
+                ]);
                 false
             }
             Some((_, state, _)) if state == "COMPLETING" => false,
-            _ => std::fs::read_to_string(run.join("train.log"))
+            _ => std::fs::read_to_string(run_dir(requeued).join("train.log"))
                 .is_ok_and(|l| l.contains("(restart 1)")),
-        }
+        };
+        restarted && signalled.is_some()
     });
+    let signalled = signalled.unwrap();
     wait_until("every task to end", 300, &cluster, || {
         cluster.tasks(&job).is_empty()
     });
 
+    let run = run_dir(requeued);
     let log = std::fs::read_to_string(run.join("train.log")).unwrap();
     let attempts: Vec<&str> = log.split("\n== ").collect();
     assert_eq!(attempts.len(), 2, "one start and one restart:\n{log}");
@@ -457,14 +511,73 @@ fn a_slurm_sweep_survives_a_requeue_mid_run_and_ends_as_local_runs_do() {
         "the requeue's SIGTERM reached the training process, which wrote its checkpoint:\n{log}"
     );
     assert!(attempts[1].contains("done: 60 episodes"), "{log}");
-    let slurm_out =
-        std::fs::read_to_string(sweep.join(format!("slurm/{job}_{task}.out"))).unwrap_or_default();
+    let slurm_out = std::fs::read_to_string(sweep.join(format!("slurm/{job}_{requeued}.out")))
+        .unwrap_or_default();
     assert!(slurm_out.contains("REQUEUE"), "{slurm_out}");
+
+    let run = run_dir(signalled);
+    let log = std::fs::read_to_string(run.join("train.log")).unwrap();
+    assert!(
+        log.contains("SIGTERM: stopping") && log.contains("checkpoint written"),
+        "the batch shell's SIGTERM reached the training process:\n{log}"
+    );
+    let stopped_at = episodes_done(&run);
+    assert!(
+        stopped_at < EPISODES,
+        "task {signalled} did not stop:\n{log}"
+    );
+    let status = pixel_perfect(dir, &conf, &["status", "sweep"]);
+    let table = String::from_utf8_lossy(&status.stdout).into_owned();
+    assert!(status.status.success(), "{table}");
+    assert_eq!(
+        table.lines().filter(|l| l.contains(" done ")).count(),
+        3,
+        "{table}"
+    );
+    assert!(
+        table
+            .lines()
+            .any(|l| l.contains(&format!("{stopped_at}/60")) && l.contains(" stopped ")),
+        "{table}"
+    );
+
+    // Resubmitted, the sweep's array has only the unfinished run.
+    let again = pixel_perfect(
+        dir,
+        &conf,
+        &[
+            "sweep",
+            "tiny.toml",
+            "--seeds",
+            "0-1",
+            "--out",
+            "sweep",
+            "--slurm",
+            "--resume",
+        ],
+    );
+    assert!(
+        again.status.success(),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    let second = String::from_utf8_lossy(&again.stdout).trim().to_string();
+    let script = std::fs::read_to_string(sweep.join("sweep.sbatch")).unwrap();
+    assert!(
+        script.contains(&format!("#SBATCH --array={signalled}\n")),
+        "{script}"
+    );
+    wait_until("the resubmitted task to end", 300, &cluster, || {
+        cluster.tasks(&second).is_empty()
+    });
 
     let status = pixel_perfect(dir, &conf, &["status", "sweep"]);
     let table = String::from_utf8_lossy(&status.stdout);
     assert!(status.status.success(), "{table}");
-    assert!(table.contains(&format!("Slurm job(s) {job}")), "{table}");
+    assert!(
+        table.contains(&format!("Slurm job(s) {job}, {second}")),
+        "{table}"
+    );
     assert_eq!(
         table
             .lines()
@@ -473,6 +586,8 @@ fn a_slurm_sweep_survives_a_requeue_mid_run_and_ends_as_local_runs_do() {
         4,
         "{table}"
     );
+    assert!(table.contains(&format!("{second}_{signalled}")), "{table}");
+    eprintln!("{table}");
 
     for i in 0..4 {
         let (agent, seed) = [("a", "0"), ("a", "1"), ("b", "0"), ("b", "1")][i];
@@ -497,8 +612,7 @@ fn a_slurm_sweep_survives_a_requeue_mid_run_and_ends_as_local_runs_do() {
             "{}",
             String::from_utf8_lossy(&local.stderr)
         );
-        assert_eq!(rows(&run_dir(i)), EPISODES, "{agent} seed {seed}");
+        assert_eq!(episodes_done(&run_dir(i)), EPISODES, "{agent} seed {seed}");
         assert_eq!(metrics(&run_dir(i)), metrics(&alone), "{agent} seed {seed}");
     }
-    drop(cluster);
 }

@@ -9,11 +9,11 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use common::without_wall_clock;
+use common::{assert_user_error, episodes_done, metrics, newest_checkpoint};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use pixel_perfect::files::RunLock;
-use pixel_perfect::metrics::{read_metrics, EpisodeRecord};
+use pixel_perfect::metrics::EpisodeRecord;
 
 const BIN: &str = env!("CARGO_BIN_EXE_pixel-perfect");
 
@@ -77,41 +77,6 @@ fn assert_ok(output: &Output) {
         text(&output.stdout),
         text(&output.stderr)
     );
-}
-
-/// A failure a user caused: non-zero exit, a message with `wanted`, no panic.
-fn assert_user_error(output: &Output, wanted: &[&str]) {
-    let stderr = text(&output.stderr);
-    assert!(!output.status.success(), "expected failure: {stderr}");
-    assert!(!stderr.contains("panicked"), "{stderr}");
-    for w in wanted {
-        assert!(stderr.contains(w), "expected {w:?} in: {stderr}");
-    }
-}
-
-fn metrics(run: &Path) -> Vec<EpisodeRecord> {
-    without_wall_clock(read_metrics(&run.join("metrics.csv")).unwrap_or_default())
-}
-
-fn rows(run: &Path) -> usize {
-    read_metrics(&run.join("metrics.csv")).map_or(0, |r| r.len())
-}
-
-fn newest_checkpoint(run: &Path) -> u64 {
-    std::fs::read_dir(run.join("checkpoints"))
-        .into_iter()
-        .flatten()
-        .flatten()
-        .filter_map(|e| {
-            e.file_name()
-                .into_string()
-                .ok()?
-                .strip_prefix("episode-")?
-                .parse()
-                .ok()
-        })
-        .max()
-        .unwrap_or(0)
 }
 
 /// Waits until `ready` holds, failing after 60 s.
@@ -196,7 +161,7 @@ fn sigterm_stops_a_train_run_with_its_checkpoint_and_it_resumes_to_the_uninterru
     let args = train(&stopped, &[]);
     let refs: Vec<&str> = args.iter().map(String::as_str).collect();
     let child = spawn(dir.path(), &refs);
-    wait_for("six episodes", || rows(&stopped) >= 6);
+    wait_for("six episodes", || episodes_done(&stopped) >= 6);
     // Twice, as a preempting scheduler may: the second must not cut the checkpoint short.
     signal(&child, Signal::SIGTERM);
     signal(&child, Signal::SIGTERM);
@@ -209,7 +174,7 @@ fn sigterm_stops_a_train_run_with_its_checkpoint_and_it_resumes_to_the_uninterru
     );
     assert!(stderr.contains("SIGTERM: stopping"), "{stderr}");
     assert!(stderr.contains("checkpoint written"), "{stderr}");
-    let done = rows(&stopped);
+    let done = episodes_done(&stopped);
     assert!(done < 60, "it did not stop: {done} episodes");
     assert_eq!(
         newest_checkpoint(&stopped),
@@ -342,15 +307,17 @@ fn ctrl_c_and_sigterm_stop_every_run_at_a_checkpoint_and_resume_finishes_only_th
 
     // One run at a time: a/seed-0 finishes, a/seed-1 is interrupted, the b runs never start.
     let child = sweep(&["--jobs", "1"]);
-    wait_for("a/seed-1 under way", || rows(&run_dir("a", 1)) >= 4);
+    wait_for("a/seed-1 under way", || {
+        episodes_done(&run_dir("a", 1)) >= 4
+    });
     signal(&child, Signal::SIGINT);
     let output = child.wait_with_output().unwrap();
     assert_ok(&output);
     let stderr = text(&output.stderr);
     assert!(stderr.contains("stopping"), "{stderr}");
     assert!(stderr.contains("--resume"), "{stderr}");
-    assert_eq!(rows(&run_dir("a", 0)), 40);
-    let stopped = rows(&run_dir("a", 1));
+    assert_eq!(episodes_done(&run_dir("a", 0)), 40);
+    let stopped = episodes_done(&run_dir("a", 1));
     assert!(stopped < 40, "{stopped}");
     assert_eq!(newest_checkpoint(&run_dir("a", 1)), stopped as u64);
     assert!(!run_dir("b", 0).join("metrics.csv").exists());
@@ -373,7 +340,9 @@ fn ctrl_c_and_sigterm_stop_every_run_at_a_checkpoint_and_resume_finishes_only_th
     // Two at a time (a/seed-1 and b/seed-0 first), and SIGTERM this time, as a scheduler
     // sends it.
     let child = sweep(&["--jobs", "2", "--resume"]);
-    wait_for("b/seed-0 under way", || rows(&run_dir("b", 0)) >= 4);
+    wait_for("b/seed-0 under way", || {
+        episodes_done(&run_dir("b", 0)) >= 4
+    });
     signal(&child, Signal::SIGTERM);
     let output = child.wait_with_output().unwrap();
     assert_ok(&output);
@@ -382,10 +351,10 @@ fn ctrl_c_and_sigterm_stop_every_run_at_a_checkpoint_and_resume_finishes_only_th
     let mut interrupted = 0;
     for (agent, seed) in runs {
         let run = run_dir(agent, seed);
-        if run.join("metrics.csv").exists() && rows(&run) < 40 {
+        if run.join("metrics.csv").exists() && episodes_done(&run) < 40 {
             assert_eq!(
                 newest_checkpoint(&run),
-                rows(&run) as u64,
+                episodes_done(&run) as u64,
                 "{agent} seed {seed}"
             );
             let log = std::fs::read_to_string(run.join("train.log")).unwrap();
@@ -397,7 +366,12 @@ fn ctrl_c_and_sigterm_stop_every_run_at_a_checkpoint_and_resume_finishes_only_th
     // Resumed again: only the unfinished runs start, and every run ends as it would have alone.
     let before: Vec<(usize, bool)> = runs
         .iter()
-        .map(|(a, s)| (attempts(&run_dir(a, *s)), rows(&run_dir(a, *s)) == 40))
+        .map(|(a, s)| {
+            (
+                attempts(&run_dir(a, *s)),
+                episodes_done(&run_dir(a, *s)) == 40,
+            )
+        })
         .collect();
     assert!(before[0].1, "a/seed-0 finished in the first sweep");
     let output = sweep(&["--resume"]).wait_with_output().unwrap();
@@ -448,7 +422,7 @@ fn a_failing_run_is_reported_with_its_error_and_the_others_go_on() {
         ],
     );
     for run in ["a/seed-0", "a/seed-1", "b/seed-1"] {
-        assert_eq!(rows(&out.join(run)), 6, "{run}");
+        assert_eq!(episodes_done(&out.join(run)), 6, "{run}");
     }
     let status = text(&run(dir, &["status", "sweep"]).stdout);
     assert!(
@@ -475,7 +449,7 @@ fn a_failing_run_is_reported_with_its_error_and_the_others_go_on() {
 
     let resumed = run(dir, &[&args[..], &["--resume"]].concat());
     assert_ok(&resumed);
-    assert_eq!(rows(&out.join("b/seed-0")), 6);
+    assert_eq!(episodes_done(&out.join("b/seed-0")), 6);
     let status = text(&run(dir, &["status", "sweep"]).stdout);
     assert_eq!(
         status.lines().filter(|l| l.ends_with("done")).count(),

@@ -142,7 +142,8 @@ fn local(args: &Args, sweep: &Sweep, todo: &[usize]) -> Result<()> {
         .filter(|(_, o)| matches!(o, Outcome::Failed(_)))
         .map(|(i, _)| sweep.runs[*i].name())
         .collect();
-    let unfinished = report.count(|o| matches!(o, Outcome::Stopped | Outcome::NotStarted));
+    let unfinished =
+        report.count(|o| matches!(o, Outcome::Stopped | Outcome::Quit | Outcome::NotStarted));
     if report.quit {
         eprintln!(
             "quit at once on a second Ctrl-C; continue with {}",

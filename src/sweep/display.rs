@@ -1,10 +1,15 @@
 //! One display of the whole sweep: runs done / running / waiting, each running run's
 //! episode and recent reward, an ETA; plain lines when not on a terminal.
 
-#[allow(unused_imports)]
-use super::*;
+use std::collections::HashMap;
+use std::path::Path;
+use std::time::{Duration, Instant};
 
-use super::local::*;
+use indicatif::{HumanDuration, MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use super::local::{MetricsTail, Outcome, Running};
+use super::progress::{completed_episodes, newest_checkpoint};
+use super::{Sweep, LOG_FILE};
 
 /// The display of a whole local sweep: on a terminal a line for the sweep and a bar per
 /// running run; otherwise plain lines, for events and every [`PLAIN_EVERY`].
@@ -18,12 +23,16 @@ pub(super) struct Board {
     pub(super) start_total: u64,
     /// Every run's episodes in all, for the ETA.
     pub(super) total_episodes: u64,
+    /// Episodes of the runs that have ended, as they ended.
+    pub(super) ended: HashMap<usize, u64>,
+    /// Runs at a time, for the ETA of a sweep whose runs stop after --max-minutes.
+    pub(super) jobs: usize,
 }
 
 pub(super) const PLAIN_EVERY: Duration = Duration::from_secs(15);
 
 impl Board {
-    pub(super) fn new(sweep: &Sweep, todo: &[usize], live: bool) -> Self {
+    pub(super) fn new(sweep: &Sweep, todo: &[usize], jobs: usize, live: bool) -> Self {
         let multi = live.then(|| MultiProgress::with_draw_target(ProgressDrawTarget::stderr()));
         let header = multi.as_ref().map(|m| {
             let bar = m.add(ProgressBar::new_spinner());
@@ -42,6 +51,8 @@ impl Board {
             start_episodes,
             start_total,
             total_episodes: sweep.runs.iter().map(|r| r.episodes).sum(),
+            ended: HashMap::new(),
+            jobs: jobs.max(1),
         };
         let done = sweep.runs.len() - todo.len();
         board.event(&format!(
@@ -98,7 +109,9 @@ impl Board {
         }
     }
 
-    pub(super) fn finish(&self, sweep: &Sweep, run: &Running, outcome: &Outcome) {
+    pub(super) fn finish(&mut self, sweep: &Sweep, run: &Running, outcome: &Outcome) {
+        self.ended
+            .insert(run.index, completed_episodes(&sweep.run_dir(run.index)));
         if let (Some(bar), Some(multi)) = (&run.bar, &self.multi) {
             bar.finish_and_clear();
             multi.remove(bar);
@@ -125,6 +138,10 @@ impl Board {
                 let rest: Vec<&str> = lines.collect();
                 self.failed(&name, how, &rest, Some(&log));
             }
+            Outcome::Quit => self.event(&format!(
+                "{name}: quit at once; its last checkpoint is kept (episode {})",
+                newest_checkpoint(&sweep.run_dir(run.index))
+            )),
             Outcome::NotStarted => {}
         }
     }
@@ -156,16 +173,16 @@ impl Board {
             .count();
         let stopped = outcomes
             .iter()
-            .filter(|(_, o)| matches!(o, Outcome::Stopped | Outcome::NotStarted))
+            .filter(|(_, o)| matches!(o, Outcome::Stopped | Outcome::Quit))
+            .count();
+        let not_started = outcomes
+            .iter()
+            .filter(|(_, o)| *o == Outcome::NotStarted)
             .count();
         // Episodes of every run now: the running ones from their metrics, the others as they
         // ended or began.
         let mut now: HashMap<usize, u64> = self.start_episodes.clone();
-        for (i, outcome) in outcomes {
-            if *outcome == Outcome::Done {
-                now.insert(*i, sweep.runs[*i].episodes);
-            }
-        }
+        now.extend(self.ended.iter().map(|(i, n)| (*i, *n)));
         for run in running {
             now.insert(run.index, run.tail.episodes);
         }
@@ -174,8 +191,11 @@ impl Board {
         let seconds = self.started.elapsed().as_secs_f64();
         let eta = if gained > 0 && !running.is_empty() {
             let remaining = self.total_episodes.saturating_sub(episodes) as f64;
-            let eta = Duration::from_secs_f64(remaining * seconds / gained as f64);
-            format!("ETA {}", HumanDuration(eta))
+            let mut eta = remaining * seconds / gained as f64;
+            if let Some(bound) = self.time_bound(sweep, running, waiting) {
+                eta = eta.min(bound);
+            }
+            format!("ETA {}", HumanDuration(Duration::from_secs_f64(eta)))
         } else {
             "ETA -".to_string()
         };
@@ -187,6 +207,9 @@ impl Board {
         if stopped > 0 {
             line.push_str(&format!(", {stopped} stopped"));
         }
+        if not_started > 0 {
+            line.push_str(&format!(", {not_started} not started"));
+        }
         if failed > 0 {
             line.push_str(&format!(", {failed} failed"));
         }
@@ -195,6 +218,22 @@ impl Board {
             self.total_episodes
         ));
         line
+    }
+
+    /// The most seconds the sweep has left when its runs stop after --max-minutes: what the
+    /// running runs have left of their minutes, and the waiting runs' minutes, shared by the
+    /// runs at a time. (A resumed run's minutes count from its restart.)
+    fn time_bound(&self, sweep: &Sweep, running: &[Running], waiting: usize) -> Option<f64> {
+        let limit = sweep.max_minutes? * 60.0;
+        let left: f64 = running
+            .iter()
+            .map(|r| (limit - r.started.elapsed().as_secs_f64()).max(0.0))
+            .sum();
+        let longest_left = running
+            .iter()
+            .map(|r| (limit - r.started.elapsed().as_secs_f64()).max(0.0))
+            .fold(0.0, f64::max);
+        Some(((left + waiting as f64 * limit) / self.jobs as f64).max(longest_left))
     }
 
     pub(super) fn tick(

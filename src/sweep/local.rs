@@ -1,9 +1,21 @@
 //! The local executor: each run a process of this program, a few at a time.
 
-#[allow(unused_imports)]
-use super::*;
+use std::collections::VecDeque;
+use std::fs::{File, OpenOptions};
+use std::io::{Read, Seek, SeekFrom, Write};
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
 
-use super::display::*;
+use anyhow::{Context, Result};
+use indicatif::ProgressBar;
+
+use super::display::Board;
+use super::progress::{completed_episodes, log_tail};
+use super::{Sweep, ATTEMPT_MARK, LOG_FILE};
+use crate::metrics::EpisodeRecord;
+use crate::run_dir::RunDir;
 
 /// The counts of Ctrl-C (SIGINT) and SIGTERM this process received; [`run_local`] passes each
 /// on to every run it has going.
@@ -26,8 +38,12 @@ impl Signals {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Outcome {
     Done,
-    /// Stopped before its last episode: on a signal or after --max-minutes.
+    /// Stopped before its last episode, its checkpoint written: on a signal or after
+    /// --max-minutes.
     Stopped,
+    /// Quit at once (a second Ctrl-C, or a signal before it could stop cleanly): it keeps its
+    /// last checkpoint.
+    Quit,
     /// Never started: the sweep was stopped first.
     NotStarted,
     /// Failed: how it exited and the last lines of its log.
@@ -56,6 +72,8 @@ pub(super) struct Running {
     pub(super) bar: Option<ProgressBar>,
     /// Ctrl-Cs and SIGTERMs passed on to it so far.
     pub(super) sent: (usize, usize),
+    /// When its process started.
+    pub(super) started: Instant,
 }
 
 /// Trains the runs `todo` of `sweep`, each as a process of its command, `jobs` at a time,
@@ -70,7 +88,7 @@ pub fn run_local(
     live: bool,
     signals: Signals,
 ) -> Result<LocalReport> {
-    let mut board = Board::new(sweep, todo, live);
+    let mut board = Board::new(sweep, todo, jobs, live);
     let mut waiting: VecDeque<usize> = todo.iter().copied().collect();
     let mut running: Vec<Running> = Vec::new();
     let mut outcomes: Vec<(usize, Outcome)> = Vec::new();
@@ -98,7 +116,9 @@ pub fn run_local(
             outcomes.extend(waiting.drain(..).map(|i| (i, Outcome::NotStarted)));
         }
         if ctrl_c == 2 && !running.is_empty() && running.iter().all(|r| r.sent.0 < 2) {
-            board.event("Ctrl-C again: every run quits at once, without a checkpoint");
+            board.event(
+                "Ctrl-C again: every run still going quits at once, keeping its last checkpoint",
+            );
         }
         for run in &mut running {
             forward(run, ctrl_c, terminate);
@@ -116,6 +136,7 @@ pub fn run_local(
                         tail: MetricsTail::new(RunDir::new(sweep.run_dir(index)).metrics()),
                         bar,
                         sent: (0, 0),
+                        started: Instant::now(),
                     });
                 }
                 Err(e) => {
@@ -237,7 +258,7 @@ pub(super) fn classify(
     // Stopped on the way: a second Ctrl-C (exit 130), or a signal that came before the run
     // had its handlers in place.
     if stopping && (status.code() == Some(130) || killed_by_stop_signal(status)) {
-        return Outcome::Stopped;
+        return Outcome::Quit;
     }
     let log = sweep.run_dir(run.index).join(LOG_FILE);
     let mut lines = vec![describe(status)];

@@ -10,40 +10,18 @@
 //! - [`run_progress`]: where a run stands (episodes, frames, recent reward, done / running /
 //!   stopped / failed), for `status` and for resuming only what is unfinished.
 
-#[allow(unused_imports)]
-use std::collections::{HashMap, VecDeque};
-#[allow(unused_imports)]
 use std::fmt;
-#[allow(unused_imports)]
-use std::fs::{File, OpenOptions};
-#[allow(unused_imports)]
-use std::io::{Read, Seek, SeekFrom, Write};
-#[allow(unused_imports)]
 use std::path::{Path, PathBuf};
-#[allow(unused_imports)]
-use std::process::{Child, Command, ExitStatus, Stdio};
-#[allow(unused_imports)]
-use std::sync::atomic::{AtomicUsize, Ordering};
-#[allow(unused_imports)]
-use std::time::{Duration, Instant};
 
-#[allow(unused_imports)]
 use anyhow::{Context, Result};
-#[allow(unused_imports)]
-use indicatif::{HumanDuration, MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
-#[allow(unused_imports)]
 use serde::{Deserialize, Serialize};
 
-#[allow(unused_imports)]
-use crate::config::{Settings, TrainingConfig};
-#[allow(unused_imports)]
+use crate::config::Settings;
 use crate::experiment::Experiment;
-#[allow(unused_imports)]
 use crate::files::{write_atomically, RunLock};
-#[allow(unused_imports)]
-use crate::metrics::{read_metrics, EpisodeRecord};
-#[allow(unused_imports)]
 use crate::run_dir::RunDir;
+
+use progress::completed_episodes;
 
 /// The manifest of a sweep, in its directory.
 pub const MANIFEST_FILE: &str = "sweep.json";

@@ -1,11 +1,36 @@
 //! Where a run of a sweep stands: episodes, frames, recent reward, its state.
 
-#[allow(unused_imports)]
-use super::*;
+use std::fmt;
+use std::path::Path;
+
+use anyhow::Result;
+
+use super::{ATTEMPT_MARK, LOG_FILE};
+use crate::config::TrainingConfig;
+use crate::files::RunLock;
+use crate::metrics::{read_metrics, EpisodeRecord};
+use crate::run_dir::RunDir;
 
 /// Complete rows of a run's metrics.csv; 0 when it has none.
 pub(super) fn completed_episodes(dir: &Path) -> u64 {
     read_metrics(&RunDir::new(dir).metrics()).map_or(0, |rows| rows.len() as u64)
+}
+
+/// The episode of the newest checkpoint in a run directory; 0 when it has none.
+pub(super) fn newest_checkpoint(dir: &Path) -> u64 {
+    std::fs::read_dir(RunDir::new(dir).checkpoints())
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| {
+            e.file_name()
+                .to_str()?
+                .strip_prefix("episode-")?
+                .parse()
+                .ok()
+        })
+        .max()
+        .unwrap_or(0)
 }
 
 /// Where a run stands.

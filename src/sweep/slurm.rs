@@ -1,7 +1,14 @@
 //! The Slurm executor: a job array with a task per run, submitted with sbatch.
 
-#[allow(unused_imports)]
-use super::*;
+use std::collections::HashMap;
+use std::path::Path;
+use std::process::{Command, Stdio};
+
+use anyhow::{Context, Result};
+
+use super::{
+    SlurmTime, Sweep, SweepError, ATTEMPT_MARK, LOG_FILE, SIGNAL_LEAD_S, SLURM_OUTPUT_DIR,
+};
 
 /// How a sweep is submitted to Slurm.
 #[derive(Debug, Clone, Default)]

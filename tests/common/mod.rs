@@ -4,11 +4,12 @@
 #![allow(dead_code)] // each test crate uses its own part of this module
 
 use std::path::Path;
+use std::process::Output;
 use std::sync::atomic::AtomicBool;
 
 use burn::backend::{Autodiff, NdArray};
 use pixel_perfect::config::TrainingConfig;
-use pixel_perfect::metrics::EpisodeRecord;
+use pixel_perfect::metrics::{read_metrics, EpisodeRecord};
 use pixel_perfect::progress::ProgressBoard;
 use pixel_perfect::run_dir::StartMode;
 use pixel_perfect::train::{train, StopRequest, TrainingSummary};
@@ -156,4 +157,40 @@ pub fn without_wall_clock(rows: Vec<EpisodeRecord>) -> Vec<EpisodeRecord> {
             ..r
         })
         .collect()
+}
+
+/// A run's metrics.csv without wall clock (empty when it has none).
+pub fn metrics(run: &Path) -> Vec<EpisodeRecord> {
+    without_wall_clock(read_metrics(&run.join("metrics.csv")).unwrap_or_default())
+}
+
+/// The episodes a run's metrics.csv holds (0 when it has none).
+pub fn episodes_done(run: &Path) -> usize {
+    read_metrics(&run.join("metrics.csv")).map_or(0, |r| r.len())
+}
+
+/// The episode of a run's newest checkpoint; 0 when it has none.
+pub fn newest_checkpoint(run: &Path) -> u64 {
+    checkpoint_names(run)
+        .iter()
+        .filter_map(|name| name.strip_prefix("episode-")?.parse().ok())
+        .max()
+        .unwrap_or(0)
+}
+
+/// A failure a user caused: non-zero exit, a message with each of `wanted`, no panic or
+/// backtrace.
+pub fn assert_user_error(output: &Output, wanted: &[&str]) {
+    let text = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        !output.status.success(),
+        "expected failure, got success: {text}"
+    );
+    assert!(
+        !text.contains("panicked") && !text.contains("stack backtrace"),
+        "{text}"
+    );
+    for w in wanted {
+        assert!(text.contains(w), "expected {w:?} in: {text}");
+    }
 }
