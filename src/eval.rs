@@ -1,4 +1,5 @@
-//! Evaluation: how often a trained policy wins whole games of Pong.
+//! Evaluation: how often a trained policy wins whole games of Pong, and its mean score over
+//! them (points for minus points against, the field's measure of Pong).
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
@@ -71,7 +72,7 @@ impl GameRules {
 }
 
 /// What `eval` reports.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Evaluation {
     /// The rules the games were played under.
     #[serde(flatten)]
@@ -87,6 +88,12 @@ pub struct Evaluation {
     pub win_rate_high: f64,
     pub mean_points_for: f64,
     pub mean_points_against: f64,
+    /// Points for minus points against, averaged over the games: the score Pong is reported
+    /// by, in [-21, 21].
+    pub mean_score: f64,
+    /// 95% Student-t interval of the mean score (see [`mean_score`]).
+    pub mean_score_low: f64,
+    pub mean_score_high: f64,
     /// Emulator frames played.
     pub frames: u64,
 }
@@ -104,6 +111,101 @@ pub fn wilson_interval(successes: u64, n: u64) -> (f64, f64) {
     let centre = (p + z2 / (2.0 * n)) / denominator;
     let half = Z * (p * (1.0 - p) / n + z2 / (4.0 * n * n)).sqrt() / denominator;
     ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+/// The most a side can lead by at the end of a game: a game ends when one side reaches 21.
+pub const MAX_SCORE: f64 = 21.0;
+
+/// The mean of the games' scores and its 95% confidence interval.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MeanScore {
+    pub mean: f64,
+    pub low: f64,
+    pub high: f64,
+}
+
+/// The mean of `scores` (each a game's points for minus points against) and its 95% Student-t
+/// interval: mean +- t(0.975, n - 1) s / sqrt(n), s the sample standard deviation, clamped to
+/// the possible scores [-21, 21]. The t interval is the usual one for a mean of bounded values
+/// at the tens of games evaluated here, where the bootstrap's intervals are too narrow. With
+/// one game (or none) the spread is unknown and the interval is every possible score; when
+/// every game has the same score it is that score alone, as the t interval (and a bootstrap)
+/// makes it. The sums are of whole points, so the result does not depend on the games' order.
+pub fn mean_score(scores: &[i64]) -> MeanScore {
+    let n = scores.len() as i128;
+    let sum: i128 = scores.iter().map(|&s| s as i128).sum();
+    let mean = if n == 0 { 0.0 } else { sum as f64 / n as f64 };
+    if n < 2 {
+        return MeanScore {
+            mean,
+            low: -MAX_SCORE,
+            high: MAX_SCORE,
+        };
+    }
+    let squares: i128 = scores.iter().map(|&s| (s as i128) * (s as i128)).sum();
+    // n (n - 1) s^2 = n sum(x^2) - sum(x)^2, exactly, in whole numbers.
+    let variance = (n * squares - sum * sum) as f64 / (n * (n - 1)) as f64;
+    let half = student_t_975(n as u64 - 1) * (variance / n as f64).sqrt();
+    MeanScore {
+        mean,
+        low: (mean - half).max(-MAX_SCORE),
+        high: (mean + half).min(MAX_SCORE),
+    }
+}
+
+/// The 97.5% quantile of Student's t distribution with `df` (at least 1) degrees of freedom:
+/// the t at which P(|T| < t) = 0.95, found by bisection on the exact distribution function.
+pub fn student_t_975(df: u64) -> f64 {
+    const Z: f64 = 1.959_963_984_540_054;
+    if df > 100_000 {
+        // Two terms of the expansion in 1 / df (Cornish-Fisher): within 1e-11 of the exact
+        // value here, where the sums below would take df / 2 terms per step.
+        let df = df as f64;
+        return Z
+            + (Z.powi(3) + Z) / (4.0 * df)
+            + (5.0 * Z.powi(5) + 16.0 * Z.powi(3) + 3.0 * Z) / (96.0 * df * df);
+    }
+    let df = df.max(1);
+    // In theta = atan(t / sqrt(df)), P(|T| < t) rises from 0 at theta = 0 to 1 at pi / 2.
+    let (mut low, mut high) = (0.0, std::f64::consts::FRAC_PI_2);
+    for _ in 0..100 {
+        let middle = 0.5 * (low + high);
+        if t_central_probability(middle, df) < 0.95 {
+            low = middle;
+        } else {
+            high = middle;
+        }
+    }
+    (df as f64).sqrt() * (0.5 * (low + high)).tan()
+}
+
+/// P(|T| < sqrt(df) tan(theta)) for Student's t with `df` degrees of freedom, by Abramowitz
+/// and Stegun's sums 26.7.3 (df odd) and 26.7.4 (df even).
+fn t_central_probability(theta: f64, df: u64) -> f64 {
+    let (sin, cos) = theta.sin_cos();
+    let cos2 = cos * cos;
+    if df % 2 == 1 {
+        // (2 / pi) (theta + sin cos (1 + 2/3 cos^2 + 2.4/3.5 cos^4 + ... to cos^(df-3))).
+        let series = if df == 1 {
+            0.0
+        } else {
+            sin * cos * cosine_series(cos2, (df - 3) / 2, |k| (2 * k) as f64 / (2 * k + 1) as f64)
+        };
+        std::f64::consts::FRAC_2_PI * (theta + series)
+    } else {
+        // sin (1 + 1/2 cos^2 + 1.3/2.4 cos^4 + ... to cos^(df-2)).
+        sin * cosine_series(cos2, (df - 2) / 2, |k| (2 * k - 1) as f64 / (2 * k) as f64)
+    }
+}
+
+/// 1 + the `terms` terms after it, each the one before times `cos2` and `ratio(k)`.
+fn cosine_series(cos2: f64, terms: u64, ratio: fn(u64) -> f64) -> f64 {
+    let (mut term, mut sum) = (1.0, 1.0);
+    for k in 1..=terms {
+        term *= cos2 * ratio(k);
+        sum += term;
+    }
+    sum
 }
 
 /// The action set a policy with `num_actions` outputs plays with.
@@ -187,6 +289,11 @@ pub fn evaluate(
     let losses = outcomes.iter().filter(|o| o.1 >= 21).count() as u64;
     let n = games.max(1) as f64;
     let (low, high) = wilson_interval(wins, games);
+    let scores: Vec<i64> = outcomes
+        .iter()
+        .map(|o| i64::from(o.0) - i64::from(o.1))
+        .collect();
+    let score = mean_score(&scores);
     Ok(Evaluation {
         rules,
         games,
@@ -197,6 +304,9 @@ pub fn evaluate(
         win_rate_high: high,
         mean_points_for: outcomes.iter().map(|o| o.0 as f64).sum::<f64>() / n,
         mean_points_against: outcomes.iter().map(|o| o.1 as f64).sum::<f64>() / n,
+        mean_score: score.mean,
+        mean_score_low: score.low,
+        mean_score_high: score.high,
         frames: outcomes.iter().map(|o| o.2).sum(),
     })
 }
@@ -218,5 +328,79 @@ mod tests {
         assert!(low == 0.0 && (high - 0.2775).abs() < 1e-3, "{high}");
         let (low, high) = wilson_interval(10, 10);
         assert!((low - 0.7225).abs() < 1e-3 && (high - 1.0).abs() < 1e-12);
+    }
+
+    fn close(a: f64, b: f64, tolerance: f64) -> bool {
+        (a - b).abs() < tolerance
+    }
+
+    #[test]
+    fn student_t_quantiles_match_the_tables() {
+        // t(0.975, df) from the tables; df = 2 also in closed form: P(|T| < t) = t / sqrt(2 +
+        // t^2) = 0.95 gives t^2 = 2 x 0.9025 / 0.0975.
+        assert!(close(student_t_975(2), (1.805f64 / 0.0975).sqrt(), 1e-9));
+        for (df, t) in [
+            (1, 12.7062),
+            (3, 3.1824),
+            (4, 2.7764),
+            (9, 2.2622),
+            (10, 2.2281),
+            (29, 2.0452),
+            (99, 1.9842),
+            (1000, 1.9623),
+        ] {
+            assert!(
+                close(student_t_975(df), t, 1e-4),
+                "df {df}: {}",
+                student_t_975(df)
+            );
+        }
+        // The expansion beyond 100,000 degrees of freedom meets the exact sums.
+        assert!(close(student_t_975(100_000), student_t_975(100_001), 1e-9));
+        assert!(student_t_975(100_001) > 1.959_963_98);
+    }
+
+    #[test]
+    fn mean_score_interval_by_hand() {
+        // 3, 5, 7: mean 5, sample variance (4 + 0 + 4) / 2 = 4, standard error 2 / sqrt(3) =
+        // 1.1547; t(0.975, 2) = 4.3027: 5 -+ 4.9683.
+        let s = mean_score(&[3, 5, 7]);
+        assert!(close(s.mean, 5.0, 1e-12), "{s:?}");
+        assert!(
+            close(s.low, 0.0317, 1e-4) && close(s.high, 9.9683, 1e-4),
+            "{s:?}"
+        );
+        // Ten games, -21 five times and -19 five times: mean -20, s^2 = 10 / 9, standard
+        // error 1/3; t(0.975, 9) = 2.2622: -20 -+ 0.7541. The order does not matter.
+        let mut scores = vec![-21; 5];
+        scores.extend([-19; 5]);
+        let s = mean_score(&scores);
+        assert!(close(s.mean, -20.0, 1e-12), "{s:?}");
+        assert!(
+            close(s.low, -20.7541, 1e-4) && close(s.high, -19.2459, 1e-4),
+            "{s:?}"
+        );
+        scores.reverse();
+        assert_eq!(mean_score(&scores), s);
+    }
+
+    #[test]
+    fn mean_score_interval_at_its_edges() {
+        // Every game the same score: no spread, the interval is that score.
+        let s = mean_score(&[-21, -21, -21]);
+        assert_eq!((s.mean, s.low, s.high), (-21.0, -21.0, -21.0));
+        // One game: the spread is unknown, every score is possible.
+        let s = mean_score(&[6]);
+        assert_eq!((s.mean, s.low, s.high), (6.0, -21.0, 21.0));
+        assert_eq!(mean_score(&[]).low, -21.0);
+        // 21 and -21: mean 0, standard error 21, t(0.975, 1) = 12.7: clamped to the scores.
+        let s = mean_score(&[21, -21]);
+        assert_eq!((s.mean, s.low, s.high), (0.0, -21.0, 21.0));
+        // Clamped on one side only: 21, 21, 18: mean 20, s^2 = (1 + 1 + 4) / 2 = 3, standard
+        // error sqrt(3) / sqrt(3) = 1, half width 4.3027: 15.6973 to 21 (not 24.3027).
+        let s = mean_score(&[21, 21, 18]);
+        assert!(close(s.mean, 20.0, 1e-12));
+        assert!(close(s.low, 15.6973, 1e-4), "{s:?}");
+        assert_eq!(s.high, 21.0);
     }
 }

@@ -27,10 +27,10 @@ enum Command {
     Status(status::Args),
     /// Train one agent from flags, or from an experiment file's agent with flags on top.
     Train(train::Args),
-    /// Measure how often a trained agent wins whole games.
+    /// Measure how often a trained agent wins whole games, and its mean score over them.
     Eval(eval::Args),
     /// Regenerate the paper's results from runs: Table I, the curves, the weight images, the
-    /// win rates, in report/report.md beside them.
+    /// win rates and scores, in report/report.md beside them.
     Report(report::Args),
     /// Record a GIF of a trained agent playing.
     Record(record::Args),

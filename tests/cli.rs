@@ -104,6 +104,22 @@ fn a_short_experiment_writes_a_run_that_eval_loads_and_plays() {
         (Some(0), Some(2))
     );
     assert_eq!(result["win_rate"], 0.0);
+    assert!(result["mean_score"].as_f64().unwrap() <= -1.0, "{result}");
+    // The text says the same of the same games.
+    let text = pixel_perfect(
+        dir.path(),
+        &["eval", "--model", "artifacts/tiny/short", "--games", "2"],
+    );
+    assert!(text.status.success(), "{}", stderr(&text));
+    let number = |field: &str| result[field].as_f64().unwrap();
+    let score_line = format!(
+        "mean score     {:+.1} (95% CI {:+.1} to {:+.1}, Student-t over the games)",
+        number("mean_score"),
+        number("mean_score_low"),
+        number("mean_score_high")
+    );
+    let text = String::from_utf8_lossy(&text.stdout);
+    assert!(text.contains(&score_line), "{score_line}\n{text}");
 
     // The run is there now: starting it again is refused, --resume accepts it.
     let again = pixel_perfect(dir.path(), &["experiment", "tiny.toml"]);
@@ -153,6 +169,16 @@ fn assert_consistent_evaluation(result: &serde_json::Value) {
     assert!(
         number("win_rate_low") <= number("win_rate")
             && number("win_rate") <= number("win_rate_high"),
+        "{result}"
+    );
+    // The score is the points for minus against, a mean of whole points within [-21, 21],
+    // inside its interval.
+    let score = number("mean_score");
+    let points = number("mean_points_for") - number("mean_points_against");
+    assert!((score - points).abs() < 1e-9, "{result}");
+    let (low, high) = (number("mean_score_low"), number("mean_score_high"));
+    assert!(
+        (-21.0..=score).contains(&low) && (score..=21.0).contains(&high),
         "{result}"
     );
     // Sums of whole points: 21 in each game the side won, at most 20 in the others.

@@ -1,4 +1,4 @@
-//! `eval --model PATH`: how often a trained agent wins whole games.
+//! `eval --model PATH`: how often a trained agent wins whole games, and its mean score.
 
 use std::path::PathBuf;
 
@@ -65,6 +65,10 @@ pub fn run(args: Args) -> Result<()> {
         100.0 * result.win_rate,
         100.0 * result.win_rate_low,
         100.0 * result.win_rate_high
+    );
+    println!(
+        "mean score     {:+.1} (95% CI {:+.1} to {:+.1}, Student-t over the games)",
+        result.mean_score, result.mean_score_low, result.mean_score_high
     );
     println!(
         "mean points    {:.2} for, {:.2} against",
