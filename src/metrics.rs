@@ -41,6 +41,7 @@ impl CsvRow for EpisodeRecord {
 
 /// One evaluation during training, a row of `evaluations.csv`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(from = "StoredEvaluation")]
 pub struct EvaluationRecord {
     /// Episodes trained when it was made.
     pub episode: u64,
@@ -54,6 +55,57 @@ pub struct EvaluationRecord {
     pub win_rate: f64,
     pub mean_points_for: f64,
     pub mean_points_against: f64,
+    /// Points for minus points against, averaged over the games.
+    pub mean_score: f64,
+    /// Its 95% Student-t interval ([`crate::eval::mean_score`]); empty in the rows of files
+    /// written before the interval was recorded.
+    pub mean_score_low: Option<f64>,
+    pub mean_score_high: Option<f64>,
+}
+
+/// A row of `evaluations.csv` as read: files written before the score was recorded lack its
+/// three columns, and their rows get the score from the mean points (the interval needs the
+/// games' own scores, which were not kept).
+#[derive(Deserialize)]
+struct StoredEvaluation {
+    episode: u64,
+    total_frames: u64,
+    wall_clock_s: f64,
+    actions: String,
+    games: u64,
+    wins: u64,
+    losses: u64,
+    win_rate: f64,
+    mean_points_for: f64,
+    mean_points_against: f64,
+    #[serde(default)]
+    mean_score: Option<f64>,
+    #[serde(default)]
+    mean_score_low: Option<f64>,
+    #[serde(default)]
+    mean_score_high: Option<f64>,
+}
+
+impl From<StoredEvaluation> for EvaluationRecord {
+    fn from(row: StoredEvaluation) -> Self {
+        Self {
+            mean_score: row
+                .mean_score
+                .unwrap_or(row.mean_points_for - row.mean_points_against),
+            episode: row.episode,
+            total_frames: row.total_frames,
+            wall_clock_s: row.wall_clock_s,
+            actions: row.actions,
+            games: row.games,
+            wins: row.wins,
+            losses: row.losses,
+            win_rate: row.win_rate,
+            mean_points_for: row.mean_points_for,
+            mean_points_against: row.mean_points_against,
+            mean_score_low: row.mean_score_low,
+            mean_score_high: row.mean_score_high,
+        }
+    }
 }
 
 impl CsvRow for EvaluationRecord {
@@ -68,6 +120,9 @@ impl CsvRow for EvaluationRecord {
         "win_rate",
         "mean_points_for",
         "mean_points_against",
+        "mean_score",
+        "mean_score_low",
+        "mean_score_high",
     ];
     fn episode(&self) -> u64 {
         self.episode
@@ -197,3 +252,88 @@ const HEADER: [&str; 10] = [
     "computer_points",
     "wall_clock_s",
 ];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `evaluations.csv` as runs wrote it before the score was recorded.
+    const OLDER_EVALUATIONS: &str = "episode,total_frames,wall_clock_s,actions,games,wins,losses,win_rate,mean_points_for,mean_points_against
+10,4000,1.5,sampled,4,1,3,0.25,12.5,20.25
+10,4000,1.5,greedy,4,0,4,0.0,3.0,21.0
+20,8000,3.0,sampled,4,2,2,0.5,18.0,17.5
+";
+
+    fn evaluation(episode: u64) -> EvaluationRecord {
+        EvaluationRecord {
+            episode,
+            total_frames: 400 * episode,
+            wall_clock_s: 0.15 * episode as f64,
+            actions: "sampled".into(),
+            games: 2,
+            wins: 1,
+            losses: 1,
+            win_rate: 0.5,
+            mean_points_for: 20.5,
+            mean_points_against: 15.0,
+            mean_score: 5.5,
+            mean_score_low: Some(-8.5),
+            mean_score_high: Some(19.5),
+        }
+    }
+
+    #[test]
+    fn older_evaluations_are_read_with_their_score_and_resumed_with_the_new_columns() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("evaluations.csv");
+        std::fs::write(&path, OLDER_EVALUATIONS).unwrap();
+        let rows: Vec<EvaluationRecord> = read_rows(&path).unwrap();
+        assert_eq!(rows.len(), 3);
+        // The score from the mean points; no interval, the games' scores were not kept.
+        let scores: Vec<f64> = rows.iter().map(|r| r.mean_score).collect();
+        assert_eq!(scores, [12.5 - 20.25, -18.0, 0.5]);
+        assert!(rows
+            .iter()
+            .all(|r| r.mean_score_low.is_none() && r.mean_score_high.is_none()));
+
+        // Resumed at episode 15: the older rows up to it are kept, with their score written
+        // out, under the new header, and a new row has every column.
+        let mut log = CsvLog::<EvaluationRecord>::open(&path, 15).unwrap();
+        log.append(&evaluation(20)).unwrap();
+        log.sync().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], EvaluationRecord::HEADER.join(","), "{text}");
+        assert_eq!(
+            lines[1], "10,4000,1.5,sampled,4,1,3,0.25,12.5,20.25,-7.75,,",
+            "{text}"
+        );
+        assert_eq!(lines.len(), 4, "{text}");
+        let rows: Vec<EvaluationRecord> = read_rows(&path).unwrap();
+        assert_eq!(rows[0].mean_score, -7.75);
+        assert_eq!(rows[1].mean_score, -18.0);
+        assert_eq!(rows[2], evaluation(20));
+    }
+
+    #[test]
+    fn a_new_evaluations_file_has_the_score_and_its_interval() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("evaluations.csv");
+        let mut log = CsvLog::<EvaluationRecord>::open(&path, 0).unwrap();
+        log.append(&evaluation(5)).unwrap();
+        log.sync().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(
+            text.starts_with(
+                "episode,total_frames,wall_clock_s,actions,games,wins,losses,win_rate,\
+                 mean_points_for,mean_points_against,mean_score,mean_score_low,mean_score_high\n"
+            ),
+            "{text}"
+        );
+        assert!(text.ends_with(",20.5,15.0,5.5,-8.5,19.5\n"), "{text}");
+        assert_eq!(
+            read_rows::<EvaluationRecord>(&path).unwrap(),
+            [evaluation(5)]
+        );
+    }
+}

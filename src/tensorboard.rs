@@ -297,12 +297,11 @@ impl RunEvents {
     /// The points of an evaluation's row of `evaluations.csv`.
     pub fn evaluation(&mut self, row: &EvaluationRecord) -> Result<()> {
         let wall = self.start + row.wall_clock_s;
-        let score = row.mean_points_for - row.mean_points_against;
         let tag = |what: &str| format!("eval/{}/{what}", row.actions);
         self.writer
             .scalar(wall, row.episode, &tag("win_rate"), row.win_rate as f32)?;
         self.writer
-            .scalar(wall, row.episode, &tag("score"), score as f32)
+            .scalar(wall, row.episode, &tag("score"), row.mean_score as f32)
     }
 
     fn frame_rate(&mut self, episode: u64, rate: f64, wall_clock_s: f64) -> Result<()> {

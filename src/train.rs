@@ -218,6 +218,9 @@ fn evaluate_during_training<B: AutodiffBackend>(
             win_rate: e.win_rate,
             mean_points_for: e.mean_points_for,
             mean_points_against: e.mean_points_against,
+            mean_score: e.mean_score,
+            mean_score_low: Some(e.mean_score_low),
+            mean_score_high: Some(e.mean_score_high),
         };
         log.append(&record)?;
         events.evaluation(&record)?;

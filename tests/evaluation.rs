@@ -1,5 +1,6 @@
 //! Evaluation plays the games a seed names, whatever the threads, under the rules the agent was
-//! trained with; and what extending a batched run does.
+//! trained with, and scores them; a run whose evaluations were written before the score was
+//! recorded resumes; and what extending a batched run does.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -7,6 +8,7 @@ use std::process::{Command, Output};
 use burn::backend::NdArray;
 use model::PolicyConfig;
 use pixel_perfect::eval::{evaluate, GameRules};
+use pixel_perfect::metrics::{read_rows, EvaluationRecord};
 use pixel_perfect::rollout::ActionChoice;
 
 const BIN: &str = env!("CARGO_BIN_EXE_pixel-perfect");
@@ -49,6 +51,16 @@ fn the_same_seed_gives_the_same_games_on_any_number_of_threads() {
     let one = games(1);
     assert_eq!(one.games, 3);
     assert!(one.frames > 3 * 1000, "whole games were played: {one:?}");
+    // An untrained agent loses by some points; the score is the points for minus against,
+    // inside its interval.
+    let points = one.mean_points_for - one.mean_points_against;
+    assert!((one.mean_score - points).abs() < 1e-9, "{one:?}");
+    assert!(one.mean_score <= -1.0, "{one:?}");
+    let (low, high) = (one.mean_score_low, one.mean_score_high);
+    assert!(
+        (-21.0..=one.mean_score).contains(&low) && (one.mean_score..=21.0).contains(&high),
+        "{one:?}"
+    );
     assert_eq!(games(2), one);
     assert_eq!(games(3), one);
     // Another seed plays other games (so the equality above says something).
@@ -149,4 +161,72 @@ fn extending_a_run_that_ended_on_a_partial_batch_says_it_is_a_run_of_its_own() {
     let whole = tempfile::tempdir().unwrap();
     train_batched(whole.path(), "4", false);
     assert!(!train_batched(whole.path(), "6", true).contains("warning"));
+}
+
+#[test]
+fn a_run_whose_evaluations_have_no_score_columns_resumes_and_adds_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let train = |episodes: &str, resume: bool| {
+        let mut args = vec![
+            "train",
+            "--episodes",
+            episodes,
+            "--max-steps",
+            "20",
+            "--hidden-size",
+            "8",
+            "--eval-every",
+            "1",
+            "--eval-games",
+            "2",
+            "--out",
+            "run",
+        ];
+        if resume {
+            args.push("--resume");
+        }
+        pixel_perfect(d, &args);
+    };
+    train("1", false);
+    // evaluations.csv as runs wrote it before the score was recorded: its first ten columns.
+    let path = d.join("run/evaluations.csv");
+    let older: String = std::fs::read_to_string(&path)
+        .unwrap()
+        .lines()
+        .map(|line| line.split(',').take(10).collect::<Vec<_>>().join(",") + "\n")
+        .collect();
+    assert!(older.starts_with("episode,") && older.contains(",mean_points_against\n"));
+    std::fs::write(&path, &older).unwrap();
+
+    train("2", true);
+    let rows: Vec<EvaluationRecord> = read_rows(&path).unwrap();
+    let episodes: Vec<(u64, &str)> = rows
+        .iter()
+        .map(|r| (r.episode, r.actions.as_str()))
+        .collect();
+    assert_eq!(
+        episodes,
+        [(1, "sampled"), (1, "greedy"), (2, "sampled"), (2, "greedy")]
+    );
+    for r in &rows {
+        let points = r.mean_points_for - r.mean_points_against;
+        assert!((r.mean_score - points).abs() < 1e-9, "{r:?}");
+        assert!(r.mean_score < 0.0, "an untrained agent loses: {r:?}");
+    }
+    // The older rows kept their score but have no interval; the new ones have both.
+    let text = std::fs::read_to_string(&path).unwrap();
+    let header = text.lines().next().unwrap();
+    assert!(
+        header.ends_with(",mean_points_against,mean_score,mean_score_low,mean_score_high"),
+        "{text}"
+    );
+    assert!(
+        rows[..2].iter().all(|r| r.mean_score_low.is_none()),
+        "{text}"
+    );
+    for r in &rows[2..] {
+        let (low, high) = (r.mean_score_low.unwrap(), r.mean_score_high.unwrap());
+        assert!((low..=high).contains(&r.mean_score), "{r:?}");
+    }
 }

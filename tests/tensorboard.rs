@@ -133,12 +133,19 @@ fn assert_evaluation_points(dir: &Path, tags: &BTreeMap<String, Vec<Point>>) {
     for actions in ["sampled", "greedy"] {
         let rows: Vec<&EvaluationRecord> = rows.iter().filter(|r| r.actions == actions).collect();
         assert!(!rows.is_empty());
+        for r in &rows {
+            // The score logged is the row's: points for minus against, within its interval.
+            let score = r.mean_points_for - r.mean_points_against;
+            assert!((r.mean_score - score).abs() < 1e-9, "{r:?}");
+            let (low, high) = (r.mean_score_low.unwrap(), r.mean_score_high.unwrap());
+            assert!((low..=high).contains(&r.mean_score), "{r:?}");
+        }
         for (what, value) in [
             (
                 "win_rate",
                 (|r: &EvaluationRecord| r.win_rate) as fn(&_) -> f64,
             ),
-            ("score", |r| r.mean_points_for - r.mean_points_against),
+            ("score", |r| r.mean_score),
         ] {
             let tag = format!("eval/{actions}/{what}");
             let points = tags.get(&tag).unwrap_or_else(|| panic!("no {tag}"));
