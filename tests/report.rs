@@ -1,5 +1,6 @@
 //! `report` and `record` on a small run made by hand: the statistics against hand-computed
-//! values, and every image and GIF decodes at its expected size.
+//! values, the win rates and scores as evaluated (and evaluated again when saved by an older
+//! version), and every image and GIF decodes at its expected size.
 
 use std::path::Path;
 use std::process::Command;
@@ -90,31 +91,150 @@ fn the_report_has_hand_computed_statistics_and_images_of_the_right_sizes() {
         2 * 2 * 2,
         "two units, raw and change, per agent"
     );
-    // The win-rate table: 2 games each, training time and frames from the metrics.
-    assert!(md.contains("| agent1 | 2 | "), "{md}");
+    // The win-rate table: 2 games each, the win rate and score of the evaluation saved,
+    // training time and frames from the metrics.
+    for agent in ["agent1", "agent2"] {
+        let saved = saved_evaluation(&root.join(agent));
+        assert_eq!(saved["games"], 2);
+        let row = format!(
+            "| {agent} | 2 | {} | {} | {:.2} / {:.2} | 0 h 00 min | 4 | 1600 |",
+            win_rate_with_interval(&saved),
+            score_with_interval(&saved),
+            number(&saved, "mean_points_for"),
+            number(&saved, "mean_points_against"),
+        );
+        assert!(md.contains(&row), "{row}\n{md}");
+    }
     assert!(
         md.contains("| 0 h 00 min | 4 | 1600 | 12 h 29 min | ~28% | 79861221 |"),
         "{md}"
     );
-    assert!(
-        root.join("agent1/eval.json").is_file(),
-        "the evaluation is saved"
+}
+
+/// The evaluation saved beside a run, checked to hold together: its score is the points for
+/// minus against (an untrained agent loses, so it is below 0), within its interval.
+fn saved_evaluation(run: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(run.join("eval.json")).expect("the evaluation is saved");
+    let saved: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let score = number(&saved, "mean_score");
+    let points = number(&saved, "mean_points_for") - number(&saved, "mean_points_against");
+    assert!((score - points).abs() < 1e-9 && score < 0.0, "{saved}");
+    let (low, high) = (
+        number(&saved, "mean_score_low"),
+        number(&saved, "mean_score_high"),
     );
+    assert!(
+        (-21.0..=score).contains(&low) && (score..=21.0).contains(&high),
+        "{saved}"
+    );
+    saved
+}
+
+fn number(value: &serde_json::Value, key: &str) -> f64 {
+    value[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no {key} in {value}"))
+}
+
+/// The win rate as the report writes it, such as `52.0% (40.0-64.0%)`.
+fn win_rate_with_interval(e: &serde_json::Value) -> String {
+    let percent = |key| 100.0 * number(e, key);
+    format!(
+        "{:.1}% ({:.1}-{:.1}%)",
+        percent("win_rate"),
+        percent("win_rate_low"),
+        percent("win_rate_high")
+    )
+}
+
+/// The score as the report writes it, such as `+6.20 (+4.90 to +7.50)`.
+fn score_with_interval(e: &serde_json::Value) -> String {
+    format!(
+        "{:+.2} ({:+.2} to {:+.2})",
+        number(e, "mean_score"),
+        number(e, "mean_score_low"),
+        number(e, "mean_score_high")
+    )
+}
+
+#[test]
+fn an_evaluation_saved_before_the_score_was_recorded_is_made_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("agent1");
+    make_run(&run, 1);
+    // eval.json as the report saved it before: of this model, these rules and options, but
+    // without the score (and claiming a win, which an untrained agent does not make).
+    let modified = std::fs::metadata(run.join("model.mpk"))
+        .unwrap()
+        .modified()
+        .unwrap()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs();
+    let older = serde_json::json!({
+        "model_modified_s": modified, "frameskip": 4, "sticky_action_probability": 0.25,
+        "games": 1, "seed": 0, "wins": 1, "losses": 0, "win_rate": 1.0,
+        "win_rate_low": 0.21, "win_rate_high": 1.0,
+        "mean_points_for": 21.0, "mean_points_against": 3.0,
+    });
+    std::fs::write(run.join("eval.json"), older.to_string()).unwrap();
+    let options = ReportOptions {
+        games: 1,
+        seed: 0,
+        threads: 1,
+        fresh_eval: false,
+    };
+    let out = write_report(run.to_str().unwrap(), &options).unwrap();
+    let saved = saved_evaluation(&run);
+    assert_eq!(
+        (saved["games"].as_u64(), saved["wins"].as_u64()),
+        (Some(1), Some(0))
+    );
+    assert!(saved["frames"].as_u64().unwrap() > 1000, "{saved}");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert_eq!(saved["win_rate"], 0.0);
+    let row = format!(
+        "| agent1 | 1 | {} | {} |",
+        win_rate_with_interval(&saved),
+        score_with_interval(&saved),
+    );
+    assert!(md.contains(&row), "{row}\n{md}");
 }
 
 /// A run of `episodes` episodes, one every `seconds_each` of training, episode i scoring i and
-/// ending at 100,000 i frames; and its evaluations (seconds, "sampled"/"greedy", win rate).
-fn write_timed_run(dir: &Path, episodes: u64, seconds_each: f64, evaluations: &[(f64, &str, f64)]) {
-    std::fs::create_dir_all(dir).unwrap();
-    let mut metrics = String::from("episode,steps,episode_frames,total_frames,total_reward,mean_reward_per_step,loss,agent_points,computer_points,wall_clock_s\n");
-    for i in 1..=episodes {
-        metrics += &format!(
-            "{i},100,400,{},{i}.0,0.1,1.0,21,0,{}\n",
-            100_000 * i,
-            seconds_each * i as f64
+/// ending at 100,000 i frames; and its evaluations (seconds, "sampled"/"greedy", win rate,
+/// score), each of 10 games, the score's interval from 3 below it to 2 above.
+fn write_timed_run(
+    dir: &Path,
+    episodes: u64,
+    seconds_each: f64,
+    evaluations: &[(f64, &str, f64, f64)],
+) {
+    write_timed_metrics(dir, episodes, seconds_each);
+    let mut evals = String::from("episode,total_frames,wall_clock_s,actions,games,wins,losses,win_rate,mean_points_for,mean_points_against,mean_score,mean_score_low,mean_score_high\n");
+    for (t, actions, rate, score) in evaluations {
+        let wins = (rate * 10.0).round();
+        evals += &format!(
+            "1,1,{t},{actions},10,{wins},{},{rate},{},{},{score},{},{}\n",
+            10.0 - wins,
+            10.5 + score / 2.0,
+            10.5 - score / 2.0,
+            score - 3.0,
+            score + 2.0,
         );
     }
-    std::fs::write(dir.join("metrics.csv"), metrics).unwrap();
+    std::fs::write(dir.join("evaluations.csv"), evals).unwrap();
+}
+
+/// As [`write_timed_run`], with `evaluations.csv` as runs wrote it before the score was
+/// recorded: 20 points for and 19 against in every evaluation.
+fn write_older_timed_run(
+    dir: &Path,
+    episodes: u64,
+    seconds_each: f64,
+    evaluations: &[(f64, &str, f64)],
+) {
+    write_timed_metrics(dir, episodes, seconds_each);
     let mut evals = String::from("episode,total_frames,wall_clock_s,actions,games,wins,losses,win_rate,mean_points_for,mean_points_against\n");
     for (t, actions, rate) in evaluations {
         let wins = (rate * 10.0).round();
@@ -126,6 +246,19 @@ fn write_timed_run(dir: &Path, episodes: u64, seconds_each: f64, evaluations: &[
     std::fs::write(dir.join("evaluations.csv"), evals).unwrap();
 }
 
+fn write_timed_metrics(dir: &Path, episodes: u64, seconds_each: f64) {
+    std::fs::create_dir_all(dir).unwrap();
+    let mut metrics = String::from("episode,steps,episode_frames,total_frames,total_reward,mean_reward_per_step,loss,agent_points,computer_points,wall_clock_s\n");
+    for i in 1..=episodes {
+        metrics += &format!(
+            "{i},100,400,{},{i}.0,0.1,1.0,21,0,{}\n",
+            100_000 * i,
+            seconds_each * i as f64
+        );
+    }
+    std::fs::write(dir.join("metrics.csv"), metrics).unwrap();
+}
+
 #[test]
 fn the_progress_table_reads_every_run_at_the_same_training_times() {
     let dir = tempfile::tempdir().unwrap();
@@ -135,12 +268,13 @@ fn the_progress_table_reads_every_run_at_the_same_training_times() {
         200,
         3.5,
         &[
-            (250.0, "sampled", 0.2),
-            (250.0, "greedy", 0.5),
-            (550.0, "sampled", 0.6),
+            (250.0, "sampled", 0.2, -4.0),
+            (250.0, "greedy", 0.5, 1.5),
+            (550.0, "sampled", 0.6, 3.5),
         ],
     );
     write_timed_run(&root.join("quick"), 50, 2.0, &[]);
+    write_older_timed_run(&root.join("older"), 100, 3.5, &[(200.0, "sampled", 0.3)]);
     let options = ReportOptions {
         games: 2,
         seed: 0,
@@ -152,16 +286,26 @@ fn the_progress_table_reads_every_run_at_the_same_training_times() {
     // After 300 s: episodes 1-85 (3.5 s each), mean of 1..85 = 43, frames 8.5 M, the 250 s
     // evaluation. After 600 s: episodes 1-171, the last 100 are 72..171 (mean 121.5).
     assert!(
-        md.contains("| 0 h 05 min | slow | 85 | 8.5 M | 43.00 | 20% (10) |"),
+        md.contains("| 0 h 05 min | slow | 85 | 8.5 M | 43.00 | 20% (10) | -4.00 |"),
         "{md}"
     );
     assert!(
-        md.contains("| 0 h 10 min | slow | 171 | 17.1 M | 121.50 | 60% (10) |"),
+        md.contains("| 0 h 10 min | slow | 171 | 17.1 M | 121.50 | 60% (10) | +3.50 |"),
+        "{md}"
+    );
+    // `older`'s evaluation has no score column: its score is 20 - 19 points. It stopped at
+    // 350 s, more than a minute before 10 minutes.
+    assert!(
+        md.contains("| 0 h 05 min | older | 85 | 8.5 M | 43.00 | 30% (10) | +1.00 |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| 0 h 10 min | older | - | - | - | - | - |"),
         "{md}"
     );
     // `quick` stopped at 100 s: nothing to read at 5 or 10 minutes.
     assert!(
-        md.contains("| 0 h 05 min | quick | - | - | - | - |"),
+        md.contains("| 0 h 05 min | quick | - | - | - | - | - |"),
         "{md}"
     );
     assert!(!md.contains("0 h 15 min"), "{md}");
@@ -170,6 +314,8 @@ fn the_progress_table_reads_every_run_at_the_same_training_times() {
         "total_reward_by_frames",
         "win_rate_by_time",
         "win_rate_by_frames",
+        "score_by_time",
+        "score_by_frames",
     ] {
         assert_eq!(png_size(&out.join(format!("{curve}.png"))), (1000, 600));
         assert!(
@@ -179,6 +325,17 @@ fn the_progress_table_reads_every_run_at_the_same_training_times() {
     }
     let svg = std::fs::read_to_string(out.join("win_rate_by_time.svg")).unwrap();
     assert!(svg.contains("slow (sampled)") && svg.contains("slow (greedy)"));
+    // The score's curves: a band under each of `slow`'s (its rows have intervals), none under
+    // `older`'s (its rows have none).
+    let svg = std::fs::read_to_string(out.join("score_by_time.svg")).unwrap();
+    for name in ["slow (sampled)", "slow (greedy)", "older (sampled)"] {
+        assert!(svg.contains(name), "{name}");
+    }
+    assert_eq!(
+        svg.matches("<polygon").count(),
+        2,
+        "a band per curve of slow"
+    );
 }
 
 #[test]

@@ -1,6 +1,7 @@
 //! `report` on a sweep made by hand (`<agent>/seed-<S>/`, runs without training, each with an
 //! evaluation saved so that no game is played): Table I per seed and pooled, the win rates and
-//! scores across seeds, where the curves' grids end, and the images' sizes.
+//! scores per seed and across seeds, the curves of the reward and of the score during training
+//! (where their grids end and their values), and the images' sizes.
 
 use std::path::Path;
 use std::process::Command;
@@ -13,13 +14,16 @@ use pixel_perfect::eval::GameRules;
 
 /// A seed's run: episode i scores `rewards[i - 1]` (its loss ten times that), ends at
 /// i * `seconds` of training and i * `frames` emulator frames; a model and an evaluation of
-/// 10 games with `wins` won and these mean points.
+/// 10 games with `wins` won and these mean points, the score's interval from 1.5 below to 2.5
+/// above; and the evaluations during training at (seconds, frames) scoring this much with
+/// sampled actions (and 21 with greedy ones, which the curves leave out).
 struct Seed {
     rewards: &'static [f64],
     seconds: f64,
     frames: u64,
     wins: u64,
     points: (f64, f64),
+    evaluations: &'static [(f64, u64, f64)],
 }
 
 fn make_seed(dir: &Path, seed: u64, s: &Seed) {
@@ -53,6 +57,7 @@ fn make_seed(dir: &Path, seed: u64, s: &Seed) {
     let (rules, _) = GameRules::of_model(dir).unwrap().unwrap();
     let mut saved = serde_json::to_value(rules).unwrap();
     let rate = s.wins as f64 / 10.0;
+    let score = s.points.0 - s.points.1;
     for (key, value) in [
         ("model_modified_s", serde_json::json!(modified)),
         ("games", 10.into()),
@@ -64,14 +69,39 @@ fn make_seed(dir: &Path, seed: u64, s: &Seed) {
         ("win_rate_high", ((rate + 1.0) / 2.0).into()),
         ("mean_points_for", s.points.0.into()),
         ("mean_points_against", s.points.1.into()),
+        ("mean_score", score.into()),
+        ("mean_score_low", (score - 1.5).into()),
+        ("mean_score_high", (score + 2.5).into()),
+        ("frames", 30_000.into()),
     ] {
         saved[key] = value;
     }
     std::fs::write(dir.join("eval.json"), saved.to_string()).unwrap();
+    write_evaluations(dir, s.evaluations);
 }
 
-/// agent1: three seeds of different lengths in episodes, time and frames; agent2: five seeds,
-/// whose win rates' IQM (0.6) differs from their mean (0.56); a seed not started yet.
+/// `evaluations.csv` of the sampled evaluations (seconds, frames, score), each followed by a
+/// greedy one scoring 21.
+fn write_evaluations(dir: &Path, evaluations: &[(f64, u64, f64)]) {
+    if evaluations.is_empty() {
+        return;
+    }
+    let mut csv = String::from("episode,total_frames,wall_clock_s,actions,games,wins,losses,win_rate,mean_points_for,mean_points_against,mean_score,mean_score_low,mean_score_high\n");
+    for (i, (seconds, frames, score)) in (1u64..).zip(evaluations) {
+        let (points_for, against) = (10.5 + score / 2.0, 10.5 - score / 2.0);
+        csv += &format!(
+            "{i},{frames},{seconds},sampled,10,0,10,0.0,{points_for},{against},{score},{},{}\n",
+            score - 3.0,
+            score + 3.0
+        );
+        csv += &format!("{i},{frames},{seconds},greedy,10,10,0,1.0,21.0,0.0,21.0,21.0,21.0\n");
+    }
+    std::fs::write(dir.join("evaluations.csv"), csv).unwrap();
+}
+
+/// agent1: three seeds of different lengths in episodes, time and frames, each with two
+/// evaluations during training; agent2: five seeds, whose win rates' IQM (0.6) differs from
+/// their mean (0.56), without evaluations during training; a seed not started yet.
 fn make_sweep(root: &Path) {
     let agent1 = [
         (
@@ -81,8 +111,17 @@ fn make_sweep(root: &Path) {
             1_000_000,
             1,
             (5.0, 21.0),
+            &[(30.0, 1_000_000, -10.0), (90.0, 3_000_000, -6.0)][..],
         ),
-        (2, &[-20.0, -18.0][..], 90.0, 1_500_000, 2, (10.0, 21.0)),
+        (
+            2,
+            &[-20.0, -18.0][..],
+            90.0,
+            1_500_000,
+            2,
+            (10.0, 21.0),
+            &[(60.0, 500_000, -8.0), (120.0, 1_500_000, -2.0)][..],
+        ),
         (
             3,
             &[-21.0, -21.0, -21.0][..],
@@ -90,15 +129,17 @@ fn make_sweep(root: &Path) {
             600_000,
             6,
             (21.0, 15.0),
+            &[(30.0, 600_000, -4.0), (150.0, 1_200_000, 4.0)][..],
         ),
     ];
-    for (seed, rewards, seconds, frames, wins, points) in agent1 {
+    for (seed, rewards, seconds, frames, wins, points, evaluations) in agent1 {
         let s = Seed {
             rewards,
             seconds,
             frames,
             wins,
             points,
+            evaluations,
         };
         make_seed(&root.join(format!("agent1/seed-{seed}")), seed, &s);
     }
@@ -109,6 +150,7 @@ fn make_sweep(root: &Path) {
             frames: 1_000_000,
             wins,
             points: (wins as f64, 21.0),
+            evaluations: &[],
         };
         make_seed(&root.join(format!("agent2/seed-{seed}")), seed, &s);
     }
@@ -188,6 +230,7 @@ fn a_sweep_is_reported_per_seed_and_across_seeds() {
     }
 
     curves(&out);
+    score_curves(&md, &out);
 
     // Made again, the report is the same: the bootstrap is seeded. The sweep's folder given
     // as a path reads the same sweep.
@@ -227,8 +270,8 @@ fn table_i(md: &str) {
 fn win_rates(md: &str, out: &Path) {
     for row in [
         "| agent1 | 3 | 30.0% (10.0-60.0%) | 30.0% (10.0-60.0%) | -7.00 (-16.00 to +6.00) | -7.00 (-16.00 to +6.00) | ~28% |",
-        "| agent1 | 3 | 10 | 60.0% (30.0-80.0%) | 21.00 / 15.00 | +6.00 | 0 h 03 min | 3 | 1800000 |",
-        "| agent2 | 10 | 10 | 100.0% (50.0-100.0%) | 10.00 / 21.00 | -11.00 |",
+        "| agent1 | 3 | 10 | 60.0% (30.0-80.0%) | +6.00 (+4.50 to +8.50) | 21.00 / 15.00 | 0 h 03 min | 3 | 1800000 |",
+        "| agent2 | 10 | 10 | 100.0% (50.0-100.0%) | -11.00 (-12.50 to -8.50) | 10.00 / 21.00 |",
     ] {
         assert!(md.contains(row), "{row}\n{md}");
     }
@@ -244,6 +287,12 @@ fn win_rates(md: &str, out: &Path) {
     let (w, s) = (&agent2["win_rate"], &agent2["score"]);
     assert!(close(&w["mean"], 0.56) && close(&w["iqm"], 0.6), "{w}");
     assert!(close(&s["mean"], -15.4) && close(&s["iqm"], -15.0), "{s}");
+    // Each seed's score with its interval over the games, as evaluated.
+    let seed10 = &agent2["seeds"][4];
+    assert_eq!(seed10["seed"], 10);
+    for (key, want) in [("score", -11.0), ("score_low", -12.5), ("score_high", -8.5)] {
+        assert!(close(&seed10[key], want), "{key}: {seed10}");
+    }
     for (stat, ci, within) in [
         ("mean", "mean_ci", (0.0, 1.0)),
         ("iqm", "iqm_ci", (0.0, 1.0)),
@@ -294,4 +343,59 @@ fn curves(out: &Path) {
         }
     }
     assert_eq!(curve["seeds"], 3);
+}
+
+/// agent1's sampled evaluations against training time: seed-1 scores -10 and -6 at 0.5 and
+/// 1.5 min, seed-2 -8 and -2 at 1 and 2 min, seed-3 -4 and +4 at 0.5 and 2.5 min. The grid
+/// runs from 1 min (seed-2's first) to 1.5 min (seed-1's last): at 1 min the seeds are at -8,
+/// -8 and -4 + 0.5 / 2 x 8 = -2 (mean -6); at 1.5 min at -6, -8 + 0.5 x 6 = -5 and 0 (mean
+/// -11/3). With three seeds the band runs from the lowest seed to the highest (see
+/// `curves`). Against frames seed-3 evaluates last first, at 1.2 M. agent2 made no
+/// evaluation during training: no curve.
+fn score_curves(md: &str, out: &Path) {
+    for line in [
+        "Score against training time: the grid ends at 1.5 min for agent1 (where seed-1 ends), nowhere for agent2 (a seed made no evaluation, or their evaluations do not overlap).",
+        "Score against emulator frames: the grid ends at 1.20 M frames for agent1 (where seed-3 ends), nowhere for agent2",
+    ] {
+        assert!(md.contains(line), "{line}\n{md}");
+    }
+    for curve in ["score_by_time", "score_by_frames"] {
+        assert_eq!(png_size(&out.join(format!("{curve}.png"))), (1000, 600));
+        let svg = std::fs::read_to_string(out.join(format!("{curve}.svg"))).unwrap();
+        assert!(
+            svg.contains("agent1 (3 seeds)") && !svg.contains("agent2 (5 seeds)"),
+            "{curve}"
+        );
+        assert!(svg.contains("<polygon"), "a band is drawn");
+        assert!(
+            md.contains(&format!("({curve}.png) ([SVG]({curve}.svg))")),
+            "{md}"
+        );
+    }
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("sweep_curves.json")).unwrap())
+            .unwrap();
+    let figures = saved.as_array().unwrap();
+    let curve = figures
+        .iter()
+        .find(|c| c["figure"] == "score_by_time" && c["agent"] == "agent1")
+        .unwrap();
+    assert!(!figures
+        .iter()
+        .any(|c| c["figure"] == "score_by_time" && c["agent"] == "agent2"));
+    let at = |key: &str, i: usize| curve[key][i].as_f64().unwrap();
+    let n = curve["x"].as_array().unwrap().len();
+    assert_eq!(n, 500);
+    for (i, x, mean, low, high) in [
+        (0, 1.0, -6.0, -8.0, -2.0),
+        (n - 1, 1.5, -11.0 / 3.0, -6.0, 0.0),
+    ] {
+        for (key, want) in [("x", x), ("mean", mean), ("low", low), ("high", high)] {
+            assert!(
+                (at(key, i) - want).abs() < 1e-9,
+                "{key}[{i}] = {}, not {want}",
+                at(key, i)
+            );
+        }
+    }
 }

@@ -9,7 +9,7 @@ use super::cores;
 pub struct Args {
     /// An experiment name (its runs under artifacts/), a folder of runs, or a run directory.
     target: String,
-    /// Games per agent for the win rate (evaluated once per model and saved).
+    /// Games per agent for the win rate and score (evaluated once per model and saved).
     #[arg(long, default_value_t = 100)]
     games: u64,
     /// Seed of the evaluation games.

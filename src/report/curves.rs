@@ -1,5 +1,5 @@
 //! The curves: total reward and loss per episode (the paper's Figures 2, 4 and 5), and the win
-//! rate of the evaluations made during training, as PNG and SVG.
+//! rate and mean score of the evaluations made during training, as PNG and SVG.
 
 use crate::files::write_through;
 use std::fmt::Write as _;
@@ -96,9 +96,9 @@ pub(super) fn write_learning_curves(md: &mut String, runs: &[AgentRun], out: &Pa
     Ok(())
 }
 
-/// The win rate of the evaluations made during training against training time and emulator
-/// frames, if any run made evaluations.
-pub(super) fn write_training_win_rates(
+/// The win rate and the mean score of the evaluations made during training against training
+/// time and emulator frames, if any run made evaluations.
+pub(super) fn write_training_evaluations(
     md: &mut String,
     runs: &[AgentRun],
     out: &Path,
@@ -106,38 +106,56 @@ pub(super) fn write_training_win_rates(
     if runs.iter().all(|r| r.evaluations.is_empty()) {
         return Ok(());
     }
-    let title = format!(
-        "Win rate of the evaluations during training ({})",
-        agent_names(runs)
-    );
-    plot(
-        &out.join("win_rate_by_time"),
-        &title,
-        ("training time (minutes)", "games won (%)"),
-        &win_rates(runs, |e| e.wall_clock_s / 60.0),
-    )?;
-    plot(
-        &out.join("win_rate_by_frames"),
-        &title,
-        ("emulator frames (millions)", "games won (%)"),
-        &win_rates(runs, |e| e.total_frames as f64 / 1e6),
-    )?;
-    writeln!(md, "## Win rate during training\n")?;
+    let agents = agent_names(runs);
+    let win_rate_title = format!("Win rate of the evaluations during training ({agents})");
+    let score_title = format!("Mean score of the evaluations during training ({agents})");
+    const SCORE_AXIS: &str = "mean score (points for - points against)";
+    type X = fn(&EvaluationRecord) -> f64;
+    let by_time = ("training time (minutes)", time_of as X);
+    let by_frames = ("emulator frames (millions)", frames_of as X);
+    for (file, (x_label, x)) in [
+        ("win_rate_by_time", by_time),
+        ("win_rate_by_frames", by_frames),
+    ] {
+        let labels = (x_label, "games won (%)");
+        plot(
+            &out.join(file),
+            &win_rate_title,
+            labels,
+            &win_rates(runs, x),
+        )?;
+    }
+    for (file, (x_label, x)) in [("score_by_time", by_time), ("score_by_frames", by_frames)] {
+        let (series, bands) = scores(runs, x);
+        let labels = (x_label, SCORE_AXIS);
+        plot_with_bands(&out.join(file), &score_title, labels, &series, &bands)?;
+    }
+    writeln!(md, "## Win rate and score during training\n")?;
     writeln!(
         md,
         "The evaluations made while training (`eval_every`), each of a few whole games with \
          actions sampled from the policy (as the paper evaluates) and with the most likely \
-         action (greedy).\n"
+         action (greedy). The score is the mean over the games of points for minus points \
+         against; its band is the 95% Student-t interval over the games (none for rows of \
+         `evaluations.csv` written before the interval was recorded).\n"
     )?;
-    writeln!(
-        md,
-        "![win rate against training time](win_rate_by_time.png) ([SVG](win_rate_by_time.svg))\n"
-    )?;
-    writeln!(
-        md,
-        "![win rate against emulator frames](win_rate_by_frames.png) ([SVG](win_rate_by_frames.svg))\n"
-    )?;
+    for (file, what) in [
+        ("win_rate_by_time", "win rate against training time"),
+        ("win_rate_by_frames", "win rate against emulator frames"),
+        ("score_by_time", "score against training time"),
+        ("score_by_frames", "score against emulator frames"),
+    ] {
+        writeln!(md, "![{what}]({file}.png) ([SVG]({file}.svg))\n")?;
+    }
     Ok(())
+}
+
+fn time_of(e: &EvaluationRecord) -> f64 {
+    e.wall_clock_s / 60.0
+}
+
+fn frames_of(e: &EvaluationRecord) -> f64 {
+    e.total_frames as f64 / 1e6
 }
 
 fn agent_names(runs: &[AgentRun]) -> String {
@@ -164,24 +182,53 @@ fn smoothed(
         .collect()
 }
 
-/// A curve per run and way of choosing actions that was evaluated: the win rate in percent
-/// against `x`.
-fn win_rates(runs: &[AgentRun], x: fn(&EvaluationRecord) -> f64) -> Series {
-    let mut series = Vec::new();
+/// The evaluations of each run and way of choosing actions that has any: a legend name and
+/// its rows.
+fn evaluated(runs: &[AgentRun]) -> Vec<(String, Vec<&EvaluationRecord>)> {
+    let mut kinds = Vec::new();
     for run in runs {
         for actions in ["sampled", "greedy"] {
-            let points: Vec<(f64, f64)> = run
+            let rows: Vec<&EvaluationRecord> = run
                 .evaluations
                 .iter()
                 .filter(|e| e.actions == actions)
-                .map(|e| (x(e), 100.0 * e.win_rate))
                 .collect();
-            if !points.is_empty() {
-                series.push((format!("{} ({actions})", run.name), points));
+            if !rows.is_empty() {
+                kinds.push((format!("{} ({actions})", run.name), rows));
             }
         }
     }
-    series
+    kinds
+}
+
+/// A curve per run and way of choosing actions that was evaluated: the win rate in percent
+/// against `x`.
+fn win_rates(runs: &[AgentRun], x: fn(&EvaluationRecord) -> f64) -> Series {
+    evaluated(runs)
+        .into_iter()
+        .map(|(name, rows)| {
+            let points: Vec<(f64, f64)> = rows.iter().map(|e| (x(e), 100.0 * e.win_rate)).collect();
+            (name, points)
+        })
+        .collect()
+}
+
+/// A curve per run and way of choosing actions that was evaluated: the mean score against
+/// `x`, over the band of its intervals (empty where a row has none, so that no band is drawn
+/// with gaps).
+fn scores(runs: &[AgentRun], x: fn(&EvaluationRecord) -> f64) -> (Series, Vec<Band>) {
+    evaluated(runs)
+        .into_iter()
+        .map(|(name, rows)| {
+            let points: Vec<(f64, f64)> = rows.iter().map(|e| (x(e), e.mean_score)).collect();
+            let band = rows
+                .iter()
+                .map(|e| Some((x(e), e.mean_score_low?, e.mean_score_high?)))
+                .collect::<Option<Band>>()
+                .unwrap_or_default();
+            ((name, points), band)
+        })
+        .unzip()
 }
 
 /// Writes `stem.png` and `stem.svg` of the smoothed curves.
@@ -275,6 +322,9 @@ where
         .axis_desc_style(("sans-serif", 18))
         .draw()?;
     for (i, band) in bands.iter().enumerate() {
+        if band.is_empty() {
+            continue;
+        }
         let colour = COLOURS[i % COLOURS.len()];
         // The high edge forwards, then the low edge back.
         let outline = band.iter().map(|&(x, _, high)| (x, high));

@@ -55,7 +55,8 @@ fn progress_minutes(longest_s: f64) -> Vec<f64> {
 }
 
 /// How far each run had got after the same training times: episodes, frames, the mean total
-/// reward of the last 100 episodes before then, and the latest evaluation before then.
+/// reward of the last 100 episodes before then, and the latest evaluation before then (win
+/// rate and score).
 pub(super) fn write_progress_table(md: &mut String, runs: &[AgentRun]) -> Result<()> {
     let longest = runs
         .iter()
@@ -70,14 +71,15 @@ pub(super) fn write_progress_table(md: &mut String, runs: &[AgentRun]) -> Result
     writeln!(
         md,
         "Each run as it stood after the same training time: episodes and emulator frames so \
-         far, the mean total reward of the last 100 episodes, and the win rate of the latest \
-         evaluation during training (sampled actions; games in brackets).\n"
+         far, the mean total reward of the last 100 episodes, and the win rate (games in \
+         brackets) and mean score of the latest evaluation during training (sampled \
+         actions).\n"
     )?;
     writeln!(
         md,
-        "| time | agent | episodes | frames | total reward (last 100) | win rate (latest eval) |"
+        "| time | agent | episodes | frames | total reward (last 100) | win rate (latest eval) | score (latest eval) |"
     )?;
-    writeln!(md, "|---|---|---|---|---|---|")?;
+    writeln!(md, "|---|---|---|---|---|---|---|")?;
     for &m in &minutes {
         for run in runs {
             write_progress_row(md, run, m * 60.0)?;
@@ -93,7 +95,7 @@ fn write_progress_row(md: &mut String, run: &AgentRun, t: f64) -> Result<()> {
     let stopped = done == run.metrics.len() && run.metrics[done - 1].wall_clock_s < t - 60.0;
     if done == 0 || stopped {
         // Not started yet, or stopped more than a minute before this time.
-        writeln!(md, "| {} | {} | - | - | - | - |", hours(t), run.name)?;
+        writeln!(md, "| {} | {} | - | - | - | - | - |", hours(t), run.name)?;
         return Ok(());
     }
     let last = &run.metrics[done - 1];
@@ -103,8 +105,13 @@ fn write_progress_row(md: &mut String, run: &AgentRun, t: f64) -> Result<()> {
         .evaluations
         .iter()
         .rfind(|e| e.actions == "sampled" && e.wall_clock_s <= t)
-        .map_or("-".to_string(), |e| {
-            format!("{:.0}% ({})", 100.0 * e.win_rate, e.games)
+        .map_or("- | -".to_string(), |e| {
+            format!(
+                "{:.0}% ({}) | {:+.2}",
+                100.0 * e.win_rate,
+                e.games,
+                e.mean_score
+            )
         });
     writeln!(
         md,

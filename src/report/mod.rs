@@ -68,7 +68,7 @@ fn write_runs_report(
     markdown::write_header(&mut md, root)?;
     statistics::write_table_i(&mut md, runs, out)?;
     curves::write_learning_curves(&mut md, runs, out)?;
-    curves::write_training_win_rates(&mut md, runs, out)?;
+    curves::write_training_evaluations(&mut md, runs, out)?;
     markdown::write_progress_table(&mut md, runs)?;
 
     // Figure 3 and the win rates need the models.
@@ -127,16 +127,22 @@ mod tests {
             .unwrap();
         let saved = SavedEvaluation {
             model_modified_s: model_modified_s(dir),
-            rules: crate::eval::GameRules::default(),
-            games: 1,
             seed: 0,
-            wins: 0,
-            losses: 1,
-            win_rate: 0.0,
-            win_rate_low: 0.0,
-            win_rate_high: 0.79,
-            mean_points_for: 0.0,
-            mean_points_against: 21.0,
+            evaluation: crate::eval::Evaluation {
+                rules: crate::eval::GameRules::default(),
+                games: 1,
+                wins: 0,
+                losses: 1,
+                win_rate: 0.0,
+                win_rate_low: 0.0,
+                win_rate_high: 0.79,
+                mean_points_for: 0.0,
+                mean_points_against: 21.0,
+                mean_score: -21.0,
+                mean_score_low: -21.0,
+                mean_score_high: 21.0,
+                frames: 3000,
+            },
         };
         std::fs::write(
             dir.join("eval.json"),

@@ -16,7 +16,9 @@ use super::seeds::{
     bootstrap_interval, iqm, mean, resample_indices, Interval, BOOTSTRAP_SEED, RESAMPLES,
 };
 use super::statistics::{metric_values, paper_columns, summarize, Summary, METRICS};
-use super::win_rates::{paper_win_rate, win_rate, SavedEvaluation};
+use super::win_rates::{
+    paper_win_rate, score_with_interval, win_rate, win_rate_with_interval, SavedEvaluation,
+};
 use super::{sweep_curves, ReportOptions};
 use crate::backend::{self, Compute};
 use crate::files::write_atomically;
@@ -64,8 +66,11 @@ struct SeedResult {
     seed: u64,
     games: u64,
     win_rate: f64,
-    /// Mean points for minus mean points against.
+    /// Mean points for minus points against over the games.
     score: f64,
+    /// The score's 95% Student-t interval over the games.
+    score_low: f64,
+    score_high: f64,
 }
 
 /// An agent's final evaluations, per seed and across them.
@@ -236,8 +241,8 @@ fn write_win_rates(
     writeln!(
         md,
         "Each seed's model over {} whole games with actions sampled from the policy, as the \
-         paper evaluated (95% Wilson interval); the score is the mean of points for minus \
-         points against. {}\n",
+         paper evaluated (95% Wilson interval); the score is the mean over the games of points \
+         for minus points against (95% Student-t interval over the games). {}\n",
         options.games,
         method()
     )?;
@@ -269,7 +274,7 @@ fn write_win_rates(
         )?;
     }
     writeln!(md, "\nPer seed:\n")?;
-    writeln!(md, "| agent | seed | games | win rate (95% CI) | points for / against | score | training time | episodes | emulator frames |")?;
+    writeln!(md, "| agent | seed | games | win rate (95% CI) | score (95% CI) | points for / against | training time | episodes | emulator frames |")?;
     writeln!(md, "|---|---|---|---|---|---|---|---|---|")?;
     md.push_str(&per_seed);
     let sweep = SweepResult {
@@ -286,11 +291,13 @@ fn write_win_rates(
 fn agent_result(agent: &str, evaluated: &[(u64, &AgentRun, SavedEvaluation)]) -> AgentResult {
     let seeds: Vec<SeedResult> = evaluated
         .iter()
-        .map(|(seed, _, e)| SeedResult {
+        .map(|(seed, _, saved)| SeedResult {
             seed: *seed,
-            games: e.games,
-            win_rate: e.win_rate,
-            score: e.mean_points_for - e.mean_points_against,
+            games: saved.evaluation.games,
+            win_rate: saved.evaluation.win_rate,
+            score: saved.evaluation.mean_score,
+            score_low: saved.evaluation.mean_score_low,
+            score_high: saved.evaluation.mean_score_high,
         })
         .collect();
     let win_rates: Vec<f64> = seeds.iter().map(|s| s.win_rate).collect();
@@ -309,19 +316,18 @@ fn write_seed_row(
     agent: &str,
     seed: u64,
     run: &AgentRun,
-    e: &SavedEvaluation,
+    saved: &SavedEvaluation,
 ) -> Result<()> {
+    let e = &saved.evaluation;
     let last = run.metrics.last().expect("a run has an episode");
     writeln!(
         md,
-        "| {agent} | {seed} | {} | {:.1}% ({:.1}-{:.1}%) | {:.2} / {:.2} | {:+.2} | {} | {} | {} |",
+        "| {agent} | {seed} | {} | {} | {} | {:.2} / {:.2} | {} | {} | {} |",
         e.games,
-        100.0 * e.win_rate,
-        100.0 * e.win_rate_low,
-        100.0 * e.win_rate_high,
+        win_rate_with_interval(e),
+        score_with_interval(e),
         e.mean_points_for,
         e.mean_points_against,
-        e.mean_points_for - e.mean_points_against,
         hours(last.wall_clock_s),
         last.episode,
         last.total_frames,

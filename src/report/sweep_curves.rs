@@ -1,6 +1,7 @@
 //! A sweep's learning curves: per agent, the mean over its seeds of the total reward (smoothed
 //! as the single runs' curves are) with a 95% bootstrap band, against episodes, training time
-//! and emulator frames.
+//! and emulator frames; and likewise of the mean score of the evaluations during training,
+//! against training time and frames.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -15,7 +16,7 @@ use super::seeds::{
 };
 use super::statistics::smooth;
 use crate::files::write_atomically;
-use crate::metrics::EpisodeRecord;
+use crate::metrics::{EpisodeRecord, EvaluationRecord};
 
 /// The file of the curves' numbers (grid, mean and band of every figure and agent).
 pub(super) const CURVES_FILE: &str = "sweep_curves.json";
@@ -26,14 +27,19 @@ pub(super) const GRID_POINTS: usize = 500;
 const SMOOTHING: usize = 100;
 
 /// An x axis: the file's stem, the axis label, what the figure shows, the x of an episode and
-/// how an x is written.
+/// how an x is written; and the file of the score's figure on it with the x of an evaluation
+/// (none against episodes, as for a single run).
 struct Axis {
     file: &'static str,
     label: &'static str,
     what: &'static str,
     x: fn(&EpisodeRecord) -> f64,
     show: fn(f64) -> String,
+    score: Option<(&'static str, EvaluationX)>,
 }
+
+/// The x of an evaluation during training on an axis.
+type EvaluationX = fn(&EvaluationRecord) -> f64;
 
 const AXES: [Axis; 3] = [
     Axis {
@@ -42,6 +48,7 @@ const AXES: [Axis; 3] = [
         what: "Against episodes",
         x: |m| m.episode as f64,
         show: |x| format!("episode {x:.0}"),
+        score: None,
     },
     Axis {
         file: "total_reward_by_time",
@@ -49,6 +56,9 @@ const AXES: [Axis; 3] = [
         what: "Against training time",
         x: |m| m.wall_clock_s / 60.0,
         show: |x| format!("{x:.1} min"),
+        score: Some(("score_by_time", |e: &EvaluationRecord| {
+            e.wall_clock_s / 60.0
+        })),
     },
     Axis {
         file: "total_reward_by_frames",
@@ -56,6 +66,9 @@ const AXES: [Axis; 3] = [
         what: "Against emulator frames",
         x: |m| m.total_frames as f64 / 1e6,
         show: |x| format!("{x:.2} M frames"),
+        score: Some(("score_by_frames", |e: &EvaluationRecord| {
+            e.total_frames as f64 / 1e6
+        })),
     },
 ];
 
@@ -66,6 +79,17 @@ struct AgentCurve {
     band: Band,
     shortest_seed: u64,
     end: f64,
+}
+
+/// One figure across seeds: its file, what it shows (in the report's words), its y label, and
+/// why an agent may have no curve in it.
+struct Figure<'a> {
+    file: &'static str,
+    axis: &'a Axis,
+    what: String,
+    quantity: &'static str,
+    y_label: &'static str,
+    no_curve: &'static str,
 }
 
 /// Writes the curves of every agent across its seeds, and says where each grid ends.
@@ -88,10 +112,67 @@ pub(super) fn write_curves(md: &mut String, agents: &[SweepAgent], out: &Path) -
     );
     let mut saved = Vec::new();
     for axis in &AXES {
-        write_axis(md, axis, agents, (&title, out), &mut saved)?;
+        let figure = Figure {
+            file: axis.file,
+            axis,
+            what: axis.what.to_string(),
+            quantity: "total reward",
+            y_label: "total reward (agent points - computer points)",
+            no_curve: "its seeds do not overlap",
+        };
+        let curves = agents.iter().map(|a| reward_curve(a, axis.x)).collect();
+        write_figure(md, &figure, agents, curves, (&title, out), &mut saved)?;
     }
+    write_score_curves(md, agents, out, &mut saved)?;
     let path = out.join(CURVES_FILE);
     write_atomically(&path, serde_json::to_string(&saved)?.as_bytes())
+}
+
+/// The mean score of the evaluations during training (sampled actions) across seeds, against
+/// training time and emulator frames, if any seed made evaluations.
+fn write_score_curves<'a>(
+    md: &mut String,
+    agents: &'a [SweepAgent],
+    out: &Path,
+    saved: &mut Vec<SavedCurve<'a>>,
+) -> Result<()> {
+    let evaluated = |run: &AgentRun| run.evaluations.iter().any(|e| e.actions == "sampled");
+    if !agents
+        .iter()
+        .any(|a| a.seeds.iter().any(|(_, r)| evaluated(r)))
+    {
+        return Ok(());
+    }
+    writeln!(md, "## Score during training across seeds\n")?;
+    writeln!(
+        md,
+        "Each seed's evaluations during training (`eval_every`, actions sampled from the \
+         policy) give its mean score, points for minus points against, at each evaluation; \
+         these are interpolated linearly onto {GRID_POINTS} points, from the latest of the \
+         seeds' first evaluations to the earliest of their last ones. The line is the mean over \
+         the seeds, the band its 95% percentile bootstrap interval, as for the reward.\n"
+    )?;
+    let names: Vec<&str> = agents.iter().map(|a| a.name.as_str()).collect();
+    let title = format!(
+        "Mean score of the evaluations during training, mean over seeds ({})",
+        names.join(", ")
+    );
+    for axis in &AXES {
+        let Some((file, x)) = axis.score else {
+            continue;
+        };
+        let figure = Figure {
+            file,
+            axis,
+            what: format!("Score {}", axis.what.to_lowercase()),
+            quantity: "score",
+            y_label: "mean score (points for - points against)",
+            no_curve: "a seed made no evaluation, or their evaluations do not overlap",
+        };
+        let curves = agents.iter().map(|a| score_curve(a, x)).collect();
+        write_figure(md, &figure, agents, curves, (&title, out), saved)?;
+    }
+    Ok(())
 }
 
 /// One figure's curves as `sweep_curves.json` holds them.
@@ -106,35 +187,33 @@ struct SavedCurve<'a> {
     high: Vec<f64>,
 }
 
-/// The figure of every agent's curve against `axis`, titled `title`, into `out`; the curves
-/// are added to `saved`.
-fn write_axis<'a>(
+/// The figure of every agent's curve (`curves`, in the order of `agents`), titled `title`,
+/// into `out`; the curves are added to `saved`.
+fn write_figure<'a>(
     md: &mut String,
-    axis: &Axis,
+    figure: &Figure,
     agents: &'a [SweepAgent],
+    curves: Vec<Option<AgentCurve>>,
     (title, out): (&str, &Path),
     saved: &mut Vec<SavedCurve<'a>>,
 ) -> Result<()> {
     let mut series: Series = Vec::new();
     let mut bands = Vec::new();
     let mut ends = Vec::new();
-    for agent in agents {
-        let Some(curve) = agent_curve(agent, axis.x) else {
-            ends.push(format!(
-                "nowhere for {} (its seeds do not overlap)",
-                agent.name
-            ));
+    for (agent, curve) in agents.iter().zip(curves) {
+        let Some(curve) = curve else {
+            ends.push(format!("nowhere for {} ({})", agent.name, figure.no_curve));
             continue;
         };
         let seeds = agent.seeds.len();
         ends.push(format!(
             "at {} for {} (where seed-{} ends)",
-            (axis.show)(curve.end),
+            (figure.axis.show)(curve.end),
             agent.name,
             curve.shortest_seed
         ));
         saved.push(SavedCurve {
-            figure: axis.file,
+            figure: figure.file,
             agent: &agent.name,
             seeds,
             x: curve.line.iter().map(|p| p.0).collect(),
@@ -145,17 +224,18 @@ fn write_axis<'a>(
         series.push((format!("{} ({seeds} seeds)", agent.name), curve.line));
         bands.push(curve.band);
     }
-    writeln!(md, "{}: the grid ends {}.\n", axis.what, ends.join(", "))?;
+    writeln!(md, "{}: the grid ends {}.\n", figure.what, ends.join(", "))?;
     if series.is_empty() {
         return Ok(());
     }
-    let labels = (axis.label, "total reward (agent points - computer points)");
-    plot_with_bands(&out.join(axis.file), title, labels, &series, &bands)?;
+    let labels = (figure.axis.label, figure.y_label);
+    plot_with_bands(&out.join(figure.file), title, labels, &series, &bands)?;
     writeln!(
         md,
-        "![total reward across seeds, {}]({file}.png) ([SVG]({file}.svg))\n",
-        axis.what.to_lowercase(),
-        file = axis.file
+        "![{} across seeds, {}]({file}.png) ([SVG]({file}.svg))\n",
+        figure.quantity,
+        figure.axis.what.to_lowercase(),
+        file = figure.file
     )?;
     Ok(())
 }
@@ -170,13 +250,37 @@ fn smoothed_reward(run: &AgentRun, x: fn(&EpisodeRecord) -> f64) -> Vec<(f64, f6
         .collect()
 }
 
-/// `agent`'s mean curve over its seeds against `x`, or None if its seeds do not overlap.
-fn agent_curve(agent: &SweepAgent, x: fn(&EpisodeRecord) -> f64) -> Option<AgentCurve> {
-    let curves: Vec<Vec<(f64, f64)>> = agent
+/// `agent`'s mean total reward over its seeds against `x`, or None if its seeds do not
+/// overlap.
+fn reward_curve(agent: &SweepAgent, x: fn(&EpisodeRecord) -> f64) -> Option<AgentCurve> {
+    let curves = agent
         .seeds
         .iter()
         .map(|(_, run)| smoothed_reward(run, x))
         .collect();
+    mean_curve(agent, curves)
+}
+
+/// `agent`'s mean score over its seeds' evaluations (sampled actions) against `x`, or None
+/// if a seed made none or their evaluations do not overlap.
+fn score_curve(agent: &SweepAgent, x: EvaluationX) -> Option<AgentCurve> {
+    let curves = agent
+        .seeds
+        .iter()
+        .map(|(_, run)| {
+            run.evaluations
+                .iter()
+                .filter(|e| e.actions == "sampled")
+                .map(|e| (x(e), e.mean_score))
+                .collect()
+        })
+        .collect();
+    mean_curve(agent, curves)
+}
+
+/// The mean over `agent`'s seeds of their `curves` (one per seed, in its order), on the grid
+/// where all of them have values, with its bootstrap band; None if they do not overlap.
+fn mean_curve(agent: &SweepAgent, curves: Vec<Vec<(f64, f64)>>) -> Option<AgentCurve> {
     let slices: Vec<&[(f64, f64)]> = curves.iter().map(Vec::as_slice).collect();
     let grid = common_grid(&slices, GRID_POINTS)?;
     let at_grid = curves

@@ -1,6 +1,6 @@
-//! The win rates: each run's model evaluated over whole games (saved beside the run as
-//! `eval.json`, and evaluated again only when the model or the options change), and the table
-//! of win rate, training time, episodes and frames beside the paper's agents.
+//! The win rates and scores: each run's model evaluated over whole games (saved beside the run
+//! as `eval.json`, and evaluated again only when the model or the options change), and the
+//! table of win rate, mean score, training time, episodes and frames beside the paper's agents.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -36,22 +36,15 @@ pub(super) fn paper_win_rate(agent: &str) -> Option<&'static str> {
         .map(|(_, _, w, _)| *w)
 }
 
-/// The evaluation saved beside a run, if it is of the run's current model.
+/// The evaluation saved beside a run, if it is of the run's current model: what `eval --json`
+/// prints, with what it was made of. A file lacking a field (written before the mean score
+/// was recorded) is not read, and the model is evaluated again.
 #[derive(Serialize, Deserialize)]
 pub(super) struct SavedEvaluation {
     pub model_modified_s: u64,
-    /// The rules the games were played under (the run's own).
-    #[serde(flatten)]
-    pub rules: GameRules,
-    pub games: u64,
     pub seed: u64,
-    pub wins: u64,
-    pub losses: u64,
-    pub win_rate: f64,
-    pub win_rate_low: f64,
-    pub win_rate_high: f64,
-    pub mean_points_for: f64,
-    pub mean_points_against: f64,
+    #[serde(flatten)]
+    pub evaluation: Evaluation,
 }
 
 /// When the model in `dir` was last written, in seconds since the epoch (0 if unknown).
@@ -79,8 +72,8 @@ pub(super) fn win_rate(
             .and_then(|s| serde_json::from_str::<SavedEvaluation>(&s).ok())
         {
             if saved.model_modified_s == modified
-                && saved.rules == rules
-                && saved.games == options.games
+                && saved.evaluation.rules == rules
+                && saved.evaluation.games == options.games
                 && saved.seed == options.seed
             {
                 return Ok(saved);
@@ -91,7 +84,7 @@ pub(super) fn win_rate(
         "report: evaluating {} over {} games",
         run.name, options.games
     );
-    let e: Evaluation = evaluate(
+    let evaluation = evaluate(
         policy,
         rules,
         options.games,
@@ -101,36 +94,31 @@ pub(super) fn win_rate(
     )?;
     let saved = SavedEvaluation {
         model_modified_s: modified,
-        rules,
-        games: e.games,
         seed: options.seed,
-        wins: e.wins,
-        losses: e.losses,
-        win_rate: e.win_rate,
-        win_rate_low: e.win_rate_low,
-        win_rate_high: e.win_rate_high,
-        mean_points_for: e.mean_points_for,
-        mean_points_against: e.mean_points_against,
+        evaluation,
     };
     write_atomically(&path, serde_json::to_string_pretty(&saved)?.as_bytes())?;
     Ok(saved)
 }
 
-/// The table of each evaluated run's win rate, training time, episodes and frames, beside the
-/// paper's agent of the same name.
+/// The table of each evaluated run's win rate, mean score, training time, episodes and
+/// frames, beside the paper's agent of the same name.
 pub(super) fn write_win_rate_table(
     md: &mut String,
     rows: &[(&AgentRun, SavedEvaluation)],
 ) -> Result<()> {
-    writeln!(md, "## Win rate, training time, episodes, frames\n")?;
+    writeln!(md, "## Win rate, score, training time, episodes, frames\n")?;
     writeln!(
         md,
         "Win rate over whole games with actions sampled from the policy, as the paper evaluated, \
-         with its 95% Wilson interval.\n"
+         with its 95% Wilson interval; the score is the mean over the games of points for minus \
+         points against (from -21 to +21, as Pong is reported in the field), with its 95% \
+         Student-t interval.\n"
     )?;
-    writeln!(md, "| agent | games | win rate (95% CI) | points for / against | training time | episodes | emulator frames | paper: time | win rate | frames |")?;
-    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|")?;
-    for (run, e) in rows {
+    writeln!(md, "| agent | games | win rate (95% CI) | score (95% CI) | points for / against | training time | episodes | emulator frames | paper: time | win rate | frames |")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|")?;
+    for (run, saved) in rows {
+        let e = &saved.evaluation;
         let last = run.metrics.last().expect("a run has an episode");
         let paper = PAPER_AGENTS
             .iter()
@@ -140,12 +128,11 @@ pub(super) fn write_win_rate_table(
             });
         writeln!(
             md,
-            "| {} | {} | {:.1}% ({:.1}-{:.1}%) | {:.2} / {:.2} | {} | {} | {} {paper} |",
+            "| {} | {} | {} | {} | {:.2} / {:.2} | {} | {} | {} {paper} |",
             run.name,
             e.games,
-            100.0 * e.win_rate,
-            100.0 * e.win_rate_low,
-            100.0 * e.win_rate_high,
+            win_rate_with_interval(e),
+            score_with_interval(e),
             e.mean_points_for,
             e.mean_points_against,
             hours(last.wall_clock_s),
@@ -154,4 +141,22 @@ pub(super) fn write_win_rate_table(
         )?;
     }
     Ok(())
+}
+
+/// The win rate and its interval in percent, such as `52.0% (40.0-64.0%)`.
+pub(super) fn win_rate_with_interval(e: &Evaluation) -> String {
+    format!(
+        "{:.1}% ({:.1}-{:.1}%)",
+        100.0 * e.win_rate,
+        100.0 * e.win_rate_low,
+        100.0 * e.win_rate_high
+    )
+}
+
+/// The mean score and its interval, such as `+6.20 (+4.90 to +7.50)`.
+pub(super) fn score_with_interval(e: &Evaluation) -> String {
+    format!(
+        "{:+.2} ({:+.2} to {:+.2})",
+        e.mean_score, e.mean_score_low, e.mean_score_high
+    )
 }
