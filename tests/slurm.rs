@@ -410,10 +410,9 @@ fn a_slurm_sweep(cluster: Cluster) {
     let dir = work.path();
     std::fs::write(dir.join("tiny.toml"), EXPERIMENT).unwrap();
     let _explain = OnFailure(|| eprintln!("{}", explain(&dir.join("sweep"), &cluster)));
-    let submitted = pixel_perfect(
-        dir,
-        &conf,
-        &[
+    // The sweep submitted with --slurm and `extra`.
+    let submit = |extra: &[&str]| {
+        let mut args = vec![
             "sweep",
             "tiny.toml",
             "--seeds",
@@ -421,10 +420,11 @@ fn a_slurm_sweep(cluster: Cluster) {
             "--out",
             "sweep",
             "--slurm",
-            "--time",
-            "00:10:00",
-        ],
-    );
+        ];
+        args.extend(extra);
+        pixel_perfect(dir, &conf, &args)
+    };
+    let submitted = submit(&["--time", "00:10:00"]);
     let stderr = String::from_utf8_lossy(&submitted.stderr);
     assert!(submitted.status.success(), "{stderr}");
     let job = String::from_utf8_lossy(&submitted.stdout)
@@ -542,20 +542,7 @@ fn a_slurm_sweep(cluster: Cluster) {
     );
 
     // Resubmitted, the sweep's array has only the unfinished run.
-    let again = pixel_perfect(
-        dir,
-        &conf,
-        &[
-            "sweep",
-            "tiny.toml",
-            "--seeds",
-            "0-1",
-            "--out",
-            "sweep",
-            "--slurm",
-            "--resume",
-        ],
-    );
+    let again = submit(&["--resume"]);
     assert!(
         again.status.success(),
         "{}",

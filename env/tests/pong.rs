@@ -193,6 +193,19 @@ fn impossible_settings_are_refused() {
     }
 }
 
+/// Pong without sticky actions, keeping the raw frames, reset with seed 1: the start the two
+/// real-frame preprocessing tests work by hand.
+fn seed_1_with_frames() -> (Pong, Observation) {
+    let config = PongConfig {
+        sticky_action_probability: 0.0,
+        keep_frame: true,
+        ..PongConfig::default()
+    };
+    let mut pong = Pong::new(config).unwrap();
+    let (first, _) = pong.reset(Some(1)).unwrap();
+    (pong, first)
+}
+
 /// Hand-worked from the screen: after a reset with seed 1 and no sticky actions, the agent's
 /// paddle (screen columns 140-143, 16 rows) is the only object on the playfield: 8 preprocessed
 /// rows x 2 columns at columns 70-71. After 30 steps up, the agent's paddle is cut by the top of
@@ -201,13 +214,7 @@ fn impossible_settings_are_refused() {
 /// kept column 22: inputs (68, 11) and (69, 11).
 #[test]
 fn preprocessing_of_real_frames() {
-    let config = PongConfig {
-        sticky_action_probability: 0.0,
-        keep_frame: true,
-        ..PongConfig::default()
-    };
-    let mut pong = Pong::new(config).unwrap();
-    let (first, _) = pong.reset(Some(1)).unwrap();
+    let (mut pong, first) = seed_1_with_frames();
     let at = |row: u32, col: u32| row * 80 + col;
     let agent_paddle: Vec<u32> = (31..=38).flat_map(|r| [at(r, 70), at(r, 71)]).collect();
     assert!(agent_paddle.iter().all(|i| first.active().contains(i)));
@@ -247,13 +254,7 @@ fn preprocessing_of_real_frames() {
 #[test]
 fn atari_preprocessing_of_real_frames() {
     use pong_env::atari::{grayscale, resize_84, FrameStack, ATARI_INPUT_SIZE, ATARI_SIDE};
-    let config = PongConfig {
-        sticky_action_probability: 0.0,
-        keep_frame: true,
-        ..PongConfig::default()
-    };
-    let mut pong = Pong::new(config).unwrap();
-    let (first, _) = pong.reset(Some(1)).unwrap();
+    let (mut pong, first) = seed_1_with_frames();
     let image = |obs: &Observation| resize_84(&grayscale(obs.frame().unwrap()), 210, 160);
     let at = |row: usize, col: usize| row * ATARI_SIDE + col;
     let start = image(&first);
