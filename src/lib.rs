@@ -18,6 +18,7 @@ pub mod config;
 pub mod eval;
 pub mod experiment;
 pub mod files;
+pub mod gae;
 pub mod metrics;
 pub mod progress;
 pub mod record;
