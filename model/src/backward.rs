@@ -72,10 +72,10 @@ pub const MAX_ACTIONS: usize = 18;
 /// A gradient of the policy's parameters, laid out as in [`PolicySnapshot`] (empty by default).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct PolicyGradient {
-    hidden_weight: Vec<f32>,
-    hidden_bias: Vec<f32>,
-    output_weight: Vec<f32>,
-    output_bias: Vec<f32>,
+    pub(crate) hidden_weight: Vec<f32>,
+    pub(crate) hidden_bias: Vec<f32>,
+    pub(crate) output_weight: Vec<f32>,
+    pub(crate) output_bias: Vec<f32>,
     scratch: Vec<f32>,
 }
 
@@ -92,7 +92,7 @@ impl PolicyGradient {
     }
 
     /// The four parameter buffers, in the order of [`Self::values`].
-    fn parts(&self) -> [&[f32]; 4] {
+    pub(crate) fn parts(&self) -> [&[f32]; 4] {
         [
             &self.hidden_weight,
             &self.hidden_bias,
@@ -101,7 +101,7 @@ impl PolicyGradient {
         ]
     }
 
-    fn parts_mut(&mut self) -> [&mut [f32]; 4] {
+    pub(crate) fn parts_mut(&mut self) -> [&mut [f32]; 4] {
         [
             &mut self.hidden_weight,
             &mut self.hidden_bias,
@@ -149,6 +149,17 @@ impl PolicyGradient {
 
     /// The gradient as Burn's optimizers take it, keyed by `policy`'s parameter ids.
     pub fn to_params<B: AutodiffBackend>(&self, policy: &Policy<B>) -> GradientsParams {
+        let mut params = GradientsParams::new();
+        self.register_into(policy, &mut params);
+        params
+    }
+
+    /// Registers the gradient into `params`, keyed by `policy`'s parameter ids.
+    pub(crate) fn register_into<B: AutodiffBackend>(
+        &self,
+        policy: &Policy<B>,
+        params: &mut GradientsParams,
+    ) {
         let device = policy.hidden.weight.device();
         let [inputs, hidden] = policy.hidden.weight.dims();
         let [_, actions] = policy.output.weight.dims();
@@ -158,7 +169,6 @@ impl PolicyGradient {
         let tensor1 = |v: &Vec<f32>| {
             Tensor::<B::InnerBackend, 1>::from_data(TensorData::new(v.clone(), [v.len()]), &device)
         };
-        let mut params = GradientsParams::new();
         params.register(
             policy.hidden.weight.id,
             tensor2(&self.hidden_weight, [inputs, hidden]),
@@ -173,6 +183,5 @@ impl PolicyGradient {
         if let Some(b) = &policy.output.bias {
             params.register(b.id, tensor1(&self.output_bias));
         }
-        params
     }
 }

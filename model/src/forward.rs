@@ -23,7 +23,7 @@ pub struct PolicySnapshot {
     pub(crate) output_bias: Vec<f32>,
 }
 
-fn values<B: Backend, const D: usize>(tensor: Tensor<B, D>) -> Vec<f32> {
+pub(crate) fn values<B: Backend, const D: usize>(tensor: Tensor<B, D>) -> Vec<f32> {
     // `* 1.0` makes a tensor that owns its buffer, which `into_data` can hand over whole; the
     // parameter's own tensor is shared with the module, and reading it out goes element by
     // element (about 15 times slower on ndarray for the 1.28 M first-layer weights).

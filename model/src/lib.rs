@@ -12,7 +12,12 @@
 //! layers ([`PolicySnapshot::accumulate_gradient`], `backward.rs`), and Burn's optimizer
 //! applies it to this module. Burn's autodiff through [`Policy`] is the reference the tests
 //! hold both to, to float rounding.
+//!
+//! For actor-critic training (A2C, PPO) the policy gets a value head beside it, [`ActorCritic`]
+//! (`actor_critic.rs`), with the written-out gradient of PPO's loss; the policy's own record is
+//! unchanged, so a policy trained either way loads and plays alike.
 
+mod actor_critic;
 mod backward;
 mod forward;
 mod record;
@@ -25,6 +30,10 @@ use burn::tensor::activation::{log_softmax, relu, softmax};
 use burn::tensor::IndexingUpdateOp;
 use rand::{Rng, SeedableRng};
 
+pub use actor_critic::{
+    Activations, ActorCritic, ActorCriticConfig, ActorCriticGradient, ActorCriticSnapshot, PpoLoss,
+    PpoSample, PpoTerms, Value, ValueGradient, ValueSnapshot,
+};
 pub use backward::{PolicyGradient, MAX_ACTIONS};
 pub use forward::{PolicySnapshot, Scratch};
 pub use record::{record_stem, PolicyError};

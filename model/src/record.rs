@@ -44,12 +44,12 @@ pub enum PolicyError {
 /// Records are made in memory and written by this crate, so that a write error (a full disk)
 /// reaches the user as the operating system's own message. The bytes are those Burn's
 /// `NamedMpkFileRecorder` writes.
-fn recorder() -> NamedMpkBytesRecorder<FullPrecisionSettings> {
+pub(crate) fn recorder() -> NamedMpkBytesRecorder<FullPrecisionSettings> {
     NamedMpkBytesRecorder::new()
 }
 
 /// Writes `bytes` to `path` through a temporary name in the same folder, synced and renamed.
-fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), PolicyError> {
+pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), PolicyError> {
     use std::io::Write;
     let name = path.file_name().unwrap_or_default().to_string_lossy();
     let tmp = path.with_file_name(format!(".{name}.partial"));

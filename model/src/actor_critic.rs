@@ -1,0 +1,688 @@
+//! The policy with a learned state value V(s) beside it, for actor-critic training (A2C and
+//! PPO): the [`Value`] head reads either its own hidden layer, Linear(inputs -> hidden), ReLU,
+//! or the policy's hidden units, and ends in Linear(hidden -> 1).
+//!
+//! As for the policy alone, training runs no Burn forward or backward per step: the weights are
+//! copied out ([`ActorCriticSnapshot`]), whose forward pass touches only the first-layer rows
+//! of the active inputs, and the gradient of PPO's loss (the clipped surrogate, the value loss
+//! with optional clipping, the entropy bonus, CleanRL's `ppo_atari.py`) is backpropagation
+//! written out ([`ActorCriticSnapshot::accumulate_ppo_gradient`]). Burn's autodiff through
+//! [`ActorCritic::forward`] on dense inputs is the reference the tests hold it to.
+
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::nn::Linear;
+use burn::optim::GradientsParams;
+use burn::prelude::*;
+use burn::record::Recorder;
+use burn::tensor::activation::relu;
+use burn::tensor::backend::AutodiffBackend;
+use rand::SeedableRng;
+
+use crate::backward::{PolicyGradient, MAX_ACTIONS};
+use crate::forward::values;
+use crate::record::{recorder, write_atomically};
+use crate::reductions::{all_finite, sum_of_squares};
+use crate::{uniform_linear, Policy, PolicyConfig, PolicyError, PolicySnapshot};
+
+/// Mixed into the run's seed for the value's initialisation, so that the policy part of an
+/// actor-critic is the policy [`PolicyConfig::init`] gives for the same seed.
+const VALUE_SEED: u64 = 0x7661_6c75_6568_6561;
+
+/// Sizes of a policy with a value head.
+#[derive(Config, Debug, PartialEq, Eq)]
+pub struct ActorCriticConfig {
+    pub policy: PolicyConfig,
+    /// Hidden units of the value's own first layer; none: the value reads the policy's hidden
+    /// units (a layer shared by both).
+    #[config(default = "None")]
+    pub value_hidden_size: Option<usize>,
+}
+
+impl ActorCriticConfig {
+    /// The policy as [`PolicyConfig::init`] makes it from `seed`, and a value head initialised
+    /// likewise (PyTorch's `Linear` default) from a seed derived from it.
+    pub fn init<B: Backend>(&self, seed: u64, device: &B::Device) -> ActorCritic<B> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ VALUE_SEED);
+        let input_size = self.policy.input_size;
+        let hidden = self
+            .value_hidden_size
+            .map(|h| uniform_linear(input_size, h, &mut rng, device));
+        let fan_in = self.value_hidden_size.unwrap_or(self.policy.hidden_size);
+        ActorCritic {
+            policy: self.policy.init(seed, device),
+            value: Value {
+                hidden,
+                output: uniform_linear(fan_in, 1, &mut rng, device),
+            },
+        }
+    }
+
+    /// Refuses sizes a network cannot have.
+    pub fn validate(&self) -> Result<(), PolicyError> {
+        self.policy.validate()?;
+        if self.value_hidden_size == Some(0) {
+            return Err(PolicyError::InvalidConfig(
+                "the value's own hidden layer must have at least one unit".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The value head: V(s) = w . h(s) + b, with h the value's own hidden layer or the policy's.
+#[derive(Module, Debug)]
+pub struct Value<B: Backend> {
+    /// Its own first layer, `[input_size, hidden]`; none reads the policy's hidden units.
+    pub hidden: Option<Linear<B>>,
+    /// Hidden units to V(s), `[hidden, 1]`.
+    pub output: Linear<B>,
+}
+
+/// The policy and its value head, trained together (they may share the policy's hidden layer).
+#[derive(Module, Debug)]
+pub struct ActorCritic<B: Backend> {
+    pub policy: Policy<B>,
+    pub value: Value<B>,
+}
+
+impl<B: Backend> ActorCritic<B> {
+    /// The sizes of this network.
+    pub fn config(&self) -> ActorCriticConfig {
+        ActorCriticConfig {
+            policy: self.policy.config(),
+            value_hidden_size: self.value.hidden.as_ref().map(|l| l.weight.dims()[1]),
+        }
+    }
+
+    /// Action logits `[batch, actions]` and values `[batch, 1]` of dense observations
+    /// `[batch, input_size]`.
+    pub fn forward(&self, observations: Tensor<B, 2>) -> (Tensor<B, 2>, Tensor<B, 2>) {
+        let hidden = relu(self.policy.hidden.forward(observations.clone()));
+        let logits = self.policy.output.forward(hidden.clone());
+        let value_hidden = match &self.value.hidden {
+            Some(layer) => relu(layer.forward(observations)),
+            None => hidden,
+        };
+        (logits, self.value.output.forward(value_hidden))
+    }
+
+    /// Copies the parameters out, for per-step sampling and the written-out gradient.
+    pub fn snapshot(&self) -> ActorCriticSnapshot {
+        ActorCriticSnapshot {
+            policy: self.policy.snapshot(),
+            value: self.value.snapshot(),
+        }
+    }
+}
+
+fn bias_values<B: Backend>(bias: &Option<burn::module::Param<Tensor<B, 1>>>, n: usize) -> Vec<f32> {
+    match bias {
+        Some(b) => values(b.val()),
+        None => vec![0.0; n],
+    }
+}
+
+impl<B: Backend> Value<B> {
+    /// Copies the parameters out.
+    pub fn snapshot(&self) -> ValueSnapshot {
+        let (hidden_size, hidden_weight, hidden_bias) = match &self.hidden {
+            Some(layer) => {
+                let [_, h] = layer.weight.dims();
+                (h, values(layer.weight.val()), bias_values(&layer.bias, h))
+            }
+            None => (0, Vec::new(), Vec::new()),
+        };
+        ValueSnapshot {
+            hidden_size,
+            hidden_weight,
+            hidden_bias,
+            output_weight: values(self.output.weight.val()),
+            output_bias: bias_values(&self.output.bias, 1),
+        }
+    }
+
+    /// The shapes of its parameters, to check a loaded record against.
+    fn shapes(&self) -> Vec<Vec<usize>> {
+        let mut shapes = Vec::new();
+        let mut linear = |l: &Linear<B>| {
+            shapes.push(l.weight.dims().to_vec());
+            shapes.push(
+                l.bias
+                    .as_ref()
+                    .map(|b| b.dims().to_vec())
+                    .unwrap_or_default(),
+            );
+        };
+        if let Some(l) = &self.hidden {
+            linear(l);
+        }
+        linear(&self.output);
+        shapes
+    }
+
+    /// Saves the value head as `path` (a `.mpk` record, Burn's named MessagePack), written
+    /// under a temporary name and renamed.
+    pub fn save(&self, path: &Path) -> Result<PathBuf, PolicyError> {
+        let bytes = recorder()
+            .record(self.clone().into_record(), ())
+            .map_err(|e| PolicyError::Write {
+                path: path.to_path_buf(),
+                source: std::io::Error::other(e.to_string()),
+            })?;
+        write_atomically(path, &bytes)?;
+        Ok(path.to_path_buf())
+    }
+
+    /// Loads the record at `path` into a value head of `like`'s sizes (whose values it
+    /// replaces), refusing a record of other sizes.
+    pub fn load_like(like: Self, path: &Path, device: &B::Device) -> Result<Self, PolicyError> {
+        let corrupt = |reason: String| PolicyError::Corrupt {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let bytes = std::fs::read(path).map_err(|e| corrupt(e.to_string()))?;
+        let record = recorder()
+            .load(bytes, device)
+            .map_err(|e| corrupt(e.to_string()))?;
+        let expected = like.shapes();
+        let loaded = like.load_record(record);
+        let found = loaded.shapes();
+        if found != expected {
+            return Err(PolicyError::SizeMismatch {
+                path: path.to_path_buf(),
+                expected: format!("a value head of shapes {expected:?}"),
+                found: format!("{found:?}"),
+            });
+        }
+        Ok(loaded)
+    }
+}
+
+/// A read-only copy of a [`Value`]'s parameters. `Send + Sync`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ValueSnapshot {
+    /// Units of its own hidden layer; 0 when it reads the policy's.
+    hidden_size: usize,
+    /// `[input_size, hidden_size]`, a row per input (empty when shared).
+    hidden_weight: Vec<f32>,
+    hidden_bias: Vec<f32>,
+    /// One weight per hidden unit it reads.
+    output_weight: Vec<f32>,
+    /// One value.
+    output_bias: Vec<f32>,
+}
+
+/// A read-only copy of an [`ActorCritic`]'s parameters on the CPU. `Send + Sync`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActorCriticSnapshot {
+    pub policy: PolicySnapshot,
+    pub value: ValueSnapshot,
+}
+
+/// What one forward pass of an [`ActorCriticSnapshot`] leaves behind; reused from step to step.
+#[derive(Debug, Clone, Default)]
+pub struct Activations {
+    /// The policy's hidden units, after the ReLU.
+    pub hidden: Vec<f32>,
+    /// The value's own hidden units, after the ReLU (empty when it reads the policy's).
+    pub value_hidden: Vec<f32>,
+    /// log pi(. | s).
+    pub log_probabilities: Vec<f32>,
+    /// pi(. | s).
+    pub probabilities: Vec<f32>,
+}
+
+/// The first layer of a sparse observation into `out`: the bias plus the weight rows of the
+/// active inputs, then the ReLU (keeping NaN, so that a NaN weight reaches the loss check).
+fn first_layer(weight: &[f32], bias: &[f32], active: &[u32], out: &mut [f32]) {
+    let h = bias.len();
+    out.copy_from_slice(bias);
+    for &i in active {
+        let row = &weight[i as usize * h..(i as usize + 1) * h];
+        for (acc, w) in out.iter_mut().zip(row) {
+            *acc += w;
+        }
+    }
+    for x in out.iter_mut() {
+        if !(*x > 0.0 || x.is_nan()) {
+            *x = 0.0;
+        }
+    }
+}
+
+/// Adds the first layer's gradient: `d_hidden` (at the pre-activations) to the bias and to the
+/// weight rows of the active inputs.
+fn add_first_layer(weight: &mut [f32], bias: &mut [f32], active: &[u32], d_hidden: &[f32]) {
+    let h = bias.len();
+    for (b, d) in bias.iter_mut().zip(d_hidden) {
+        *b += d;
+    }
+    for &i in active {
+        let row = &mut weight[i as usize * h..(i as usize + 1) * h];
+        for (g, d) in row.iter_mut().zip(d_hidden) {
+            *g += d;
+        }
+    }
+}
+
+fn log_softmax_in_place(logits: &mut [f32]) {
+    let max = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+    let sum: f32 = logits.iter().map(|l| (l - max).exp()).sum();
+    let log_sum = max + sum.ln();
+    for l in logits.iter_mut() {
+        *l -= log_sum;
+    }
+}
+
+impl ActorCriticSnapshot {
+    /// Whether every parameter is a finite number.
+    pub fn is_finite(&self) -> bool {
+        let v = &self.value;
+        self.policy.is_finite()
+            && [
+                &v.hidden_weight,
+                &v.hidden_bias,
+                &v.output_weight,
+                &v.output_bias,
+            ]
+            .iter()
+            .all(|p| all_finite(p))
+    }
+
+    /// The forward pass of one observation given by its active inputs: pi(. | s) and its
+    /// logarithm into `out`, with the hidden activations; returns V(s).
+    pub fn forward(&self, active: &[u32], out: &mut Activations) -> f32 {
+        let p = &self.policy;
+        let (h, a) = (p.hidden_size, p.num_actions);
+        out.hidden.resize(h, 0.0);
+        out.log_probabilities.resize(a, 0.0);
+        out.probabilities.resize(a, 0.0);
+        first_layer(&p.hidden_weight, &p.hidden_bias, active, &mut out.hidden);
+        let logits = &mut out.log_probabilities;
+        logits.copy_from_slice(&p.output_bias);
+        for (j, &x) in out.hidden.iter().enumerate() {
+            if x != 0.0 {
+                let row = &p.output_weight[j * a..(j + 1) * a];
+                for (l, w) in logits.iter_mut().zip(row) {
+                    *l += x * w;
+                }
+            }
+        }
+        log_softmax_in_place(logits);
+        for (prob, l) in out
+            .probabilities
+            .iter_mut()
+            .zip(out.log_probabilities.iter())
+        {
+            *prob = l.exp();
+        }
+        let v = &self.value;
+        let reads: &[f32] = if v.hidden_size > 0 {
+            out.value_hidden.resize(v.hidden_size, 0.0);
+            first_layer(
+                &v.hidden_weight,
+                &v.hidden_bias,
+                active,
+                &mut out.value_hidden,
+            );
+            &out.value_hidden
+        } else {
+            &out.hidden
+        };
+        v.output_bias[0]
+            + reads
+                .iter()
+                .zip(&v.output_weight)
+                .map(|(x, w)| x * w)
+                .sum::<f32>()
+    }
+
+    /// Adds to `gradient` the gradient of `weight` times the PPO loss of one sample under the
+    /// current parameters (a minibatch's mean: `weight` = 1 / its size), and returns the
+    /// sample's loss terms times `weight`:
+    ///
+    /// - the surrogate: max(-A ratio, -A clip(ratio, 1 - eps, 1 + eps)), ratio = pi(a|s) /
+    ///   pi_old(a|s); without clipping (A2C) -A ratio;
+    /// - the value loss: 0.5 max((V - R)^2, (V_old + clip(V - V_old, -c, c) - R)^2), or 0.5
+    ///   (V - R)^2 without clipping;
+    /// - the entropy H = -sum_k pi_k log pi_k, subtracted with its coefficient.
+    ///
+    /// Each term's gradient at the logits or the value, backpropagated through the layers
+    /// written out: d/dlog pi(a) of the surrogate is -A ratio unless the clipped term is the
+    /// larger (then 0), and d log pi(a) / dz_k = onehot_k - pi_k; dH/dz_k = -pi_k (log pi_k +
+    /// H); d/dV of the value loss is V - R unless the clipped term is the larger (then 0).
+    pub fn accumulate_ppo_gradient(
+        &self,
+        gradient: &mut ActorCriticGradient,
+        sample: &PpoSample,
+        loss: &PpoLoss,
+        weight: f32,
+    ) -> PpoTerms {
+        let mut activations = std::mem::take(&mut gradient.activations);
+        let value = self.forward(sample.active, &mut activations);
+        let log_p = &activations.log_probabilities;
+        let p = &activations.probabilities;
+
+        // The surrogate and its derivative with respect to log pi(a | s).
+        let log_ratio = log_p[sample.action] - sample.old_log_probability;
+        let ratio = log_ratio.exp();
+        let advantage = sample.advantage;
+        let unclipped = -advantage * ratio;
+        let (policy_loss, d_log_p, clipped) = match loss.clip {
+            Some(eps) => {
+                let clipped = -advantage * ratio.clamp(1.0 - eps, 1.0 + eps);
+                let outside = if (ratio - 1.0).abs() > eps { 1.0 } else { 0.0 };
+                if unclipped >= clipped {
+                    (unclipped, -advantage * ratio, outside)
+                } else {
+                    (clipped, 0.0, outside)
+                }
+            }
+            None => (unclipped, -advantage * ratio, 0.0),
+        };
+
+        // The entropy.
+        let entropy: f32 = -p.iter().zip(log_p).map(|(p, l)| p * l).sum::<f32>();
+
+        // The value loss and its derivative with respect to V(s).
+        let error = value - sample.target;
+        let squared = error * error;
+        let (value_loss, d_value) = match loss.value_clip {
+            Some(c) => {
+                let clipped_value = sample.old_value + (value - sample.old_value).clamp(-c, c);
+                let clipped_error = clipped_value - sample.target;
+                let clipped_squared = clipped_error * clipped_error;
+                if squared >= clipped_squared {
+                    (0.5 * squared, error)
+                } else {
+                    (0.5 * clipped_squared, 0.0)
+                }
+            }
+            None => (0.5 * squared, error),
+        };
+
+        // d(weight * loss) at the logits and at V.
+        let a = self.policy.num_actions;
+        let mut d_logits = [0.0f32; MAX_ACTIONS];
+        let d_logits = &mut d_logits[..a];
+        for (k, d) in d_logits.iter_mut().enumerate() {
+            let onehot = if k == sample.action { 1.0 } else { 0.0 };
+            *d = weight
+                * (d_log_p * (onehot - p[k])
+                    + loss.entropy_coefficient * p[k] * (log_p[k] + entropy));
+        }
+        let d_value = weight * loss.value_coefficient * d_value;
+        self.backward(gradient, sample.active, &activations, d_logits, d_value);
+        gradient.activations = activations;
+
+        let total =
+            policy_loss - loss.entropy_coefficient * entropy + loss.value_coefficient * value_loss;
+        PpoTerms {
+            policy_loss: weight * policy_loss,
+            value_loss: weight * value_loss,
+            entropy: weight * entropy,
+            approx_kl: weight * ((ratio - 1.0) - log_ratio),
+            clipped: weight * clipped,
+            loss: weight * total,
+        }
+    }
+
+    /// Backpropagation from the loss's derivatives at the logits and at V, through both heads
+    /// and their first layers (the policy's taking the value's share when it is shared).
+    fn backward(
+        &self,
+        gradient: &mut ActorCriticGradient,
+        active: &[u32],
+        activations: &Activations,
+        d_logits: &[f32],
+        d_value: f32,
+    ) {
+        let p = &self.policy;
+        let v = &self.value;
+        let (h, a) = (p.hidden_size, p.num_actions);
+        let shared = v.hidden_size == 0;
+        let g = &mut gradient.policy;
+        for (b, d) in g.output_bias.iter_mut().zip(d_logits) {
+            *b += d;
+        }
+        let d_hidden = &mut gradient.d_hidden;
+        d_hidden.resize(h, 0.0);
+        for j in 0..h {
+            let x = activations.hidden[j];
+            if x > 0.0 {
+                let w_row = &p.output_weight[j * a..(j + 1) * a];
+                let g_row = &mut g.output_weight[j * a..(j + 1) * a];
+                let mut back = 0.0;
+                for k in 0..a {
+                    g_row[k] += x * d_logits[k];
+                    back += w_row[k] * d_logits[k];
+                }
+                if shared {
+                    back += v.output_weight[j] * d_value;
+                }
+                d_hidden[j] = back;
+            } else {
+                d_hidden[j] = 0.0;
+            }
+        }
+        add_first_layer(&mut g.hidden_weight, &mut g.hidden_bias, active, d_hidden);
+
+        let gv = &mut gradient.value;
+        gv.output_bias[0] += d_value;
+        let reads = if shared {
+            &activations.hidden
+        } else {
+            &activations.value_hidden
+        };
+        for (g, x) in gv.output_weight.iter_mut().zip(reads) {
+            *g += x * d_value;
+        }
+        if !shared {
+            let d_value_hidden = &mut gradient.d_value_hidden;
+            d_value_hidden.resize(v.hidden_size, 0.0);
+            for (j, d) in d_value_hidden.iter_mut().enumerate() {
+                *d = if activations.value_hidden[j] > 0.0 {
+                    v.output_weight[j] * d_value
+                } else {
+                    0.0
+                };
+            }
+            add_first_layer(
+                &mut gv.hidden_weight,
+                &mut gv.hidden_bias,
+                active,
+                d_value_hidden,
+            );
+        }
+    }
+}
+
+/// The settings of PPO's loss, L = L_surrogate - c_entropy H + c_value L_value, each a mean
+/// over the minibatch.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PpoLoss {
+    /// epsilon of the clipped surrogate; none: the plain surrogate -A ratio (A2C).
+    pub clip: Option<f32>,
+    /// The most V may move from its rollout value in the value loss; none: no clipping.
+    pub value_clip: Option<f32>,
+    pub value_coefficient: f32,
+    pub entropy_coefficient: f32,
+}
+
+/// One step of a rollout, as the loss sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct PpoSample<'a> {
+    /// s, as its active inputs.
+    pub active: &'a [u32],
+    /// a, an index into the action set.
+    pub action: usize,
+    /// log pi_old(a | s), from the rollout.
+    pub old_log_probability: f32,
+    /// V_old(s), from the rollout.
+    pub old_value: f32,
+    /// The advantage (normalised with its minibatch, or not).
+    pub advantage: f32,
+    /// The value target R = A + V_old (with the advantage before normalisation).
+    pub target: f32,
+}
+
+/// The loss terms of a sample times its weight, or their sums over a minibatch (its means).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PpoTerms {
+    /// The surrogate's loss (clipped or not).
+    pub policy_loss: f32,
+    /// The value loss, 0.5 (V - R)^2 (clipped or not).
+    pub value_loss: f32,
+    /// The policy's entropy H.
+    pub entropy: f32,
+    /// (ratio - 1) - log ratio, an estimate of KL(pi_old || pi).
+    pub approx_kl: f32,
+    /// 1 where |ratio - 1| > epsilon.
+    pub clipped: f32,
+    /// The total: policy_loss - c_entropy entropy + c_value value_loss.
+    pub loss: f32,
+}
+
+impl std::ops::AddAssign for PpoTerms {
+    fn add_assign(&mut self, other: Self) {
+        self.policy_loss += other.policy_loss;
+        self.value_loss += other.value_loss;
+        self.entropy += other.entropy;
+        self.approx_kl += other.approx_kl;
+        self.clipped += other.clipped;
+        self.loss += other.loss;
+    }
+}
+
+/// A gradient of a value head's parameters, laid out as in [`ValueSnapshot`].
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ValueGradient {
+    hidden_weight: Vec<f32>,
+    hidden_bias: Vec<f32>,
+    output_weight: Vec<f32>,
+    output_bias: Vec<f32>,
+}
+
+/// A gradient of an [`ActorCritic`]'s parameters, with the buffers the written-out
+/// backpropagation reuses.
+#[derive(Debug, Clone, Default)]
+pub struct ActorCriticGradient {
+    pub policy: PolicyGradient,
+    pub value: ValueGradient,
+    activations: Activations,
+    d_hidden: Vec<f32>,
+    d_value_hidden: Vec<f32>,
+}
+
+impl ActorCriticGradient {
+    /// A zero gradient for a network of `snapshot`'s sizes.
+    pub fn zeros_like(snapshot: &ActorCriticSnapshot) -> Self {
+        let v = &snapshot.value;
+        Self {
+            policy: PolicyGradient::zeros_like(&snapshot.policy),
+            value: ValueGradient {
+                hidden_weight: vec![0.0; v.hidden_weight.len()],
+                hidden_bias: vec![0.0; v.hidden_bias.len()],
+                output_weight: vec![0.0; v.output_weight.len()],
+                output_bias: vec![0.0; v.output_bias.len()],
+            },
+            ..Self::default()
+        }
+    }
+
+    fn value_parts(&self) -> [&[f32]; 4] {
+        let v = &self.value;
+        [
+            &v.hidden_weight,
+            &v.hidden_bias,
+            &v.output_weight,
+            &v.output_bias,
+        ]
+    }
+
+    /// Every value: the policy's (as [`PolicyGradient::values`]), then the value head's
+    /// (its own first layer's weight and bias, if any, then its output weight and bias).
+    pub fn values(&self) -> impl Iterator<Item = f32> + '_ {
+        self.policy
+            .values()
+            .chain(self.value_parts().into_iter().flatten().copied())
+    }
+
+    /// Sets every value to zero, keeping the buffers.
+    pub fn clear(&mut self) {
+        self.policy.clear();
+        let v = &mut self.value;
+        for part in [
+            &mut v.hidden_weight,
+            &mut v.hidden_bias,
+            &mut v.output_weight,
+            &mut v.output_bias,
+        ] {
+            part.fill(0.0);
+        }
+    }
+
+    /// The L2 norm over every parameter of both heads (NaN or infinite if any value is).
+    pub fn norm(&self) -> f64 {
+        self.policy
+            .parts()
+            .into_iter()
+            .chain(self.value_parts())
+            .map(sum_of_squares)
+            .sum::<f64>()
+            .sqrt()
+    }
+
+    /// Multiplies every value by `factor`.
+    pub fn scale(&mut self, factor: f32) {
+        self.policy.scale(factor);
+        let v = &mut self.value;
+        for part in [
+            &mut v.hidden_weight,
+            &mut v.hidden_bias,
+            &mut v.output_weight,
+            &mut v.output_bias,
+        ] {
+            for x in part.iter_mut() {
+                *x *= factor;
+            }
+        }
+    }
+
+    /// The gradient as Burn's optimizers take it, keyed by `model`'s parameter ids.
+    pub fn to_params<B: AutodiffBackend>(&self, model: &ActorCritic<B>) -> GradientsParams {
+        let mut params = GradientsParams::new();
+        self.policy.register_into(&model.policy, &mut params);
+        let device = model.value.output.weight.device();
+        let tensor2 = |v: &[f32], shape: [usize; 2]| {
+            Tensor::<B::InnerBackend, 2>::from_data(TensorData::new(v.to_vec(), shape), &device)
+        };
+        let tensor1 = |v: &[f32]| {
+            Tensor::<B::InnerBackend, 1>::from_data(TensorData::new(v.to_vec(), [v.len()]), &device)
+        };
+        let v = &self.value;
+        if let Some(layer) = &model.value.hidden {
+            params.register(
+                layer.weight.id,
+                tensor2(&v.hidden_weight, layer.weight.dims()),
+            );
+            if let Some(b) = &layer.bias {
+                params.register(b.id, tensor1(&v.hidden_bias));
+            }
+        }
+        let output = &model.value.output;
+        params.register(
+            output.weight.id,
+            tensor2(&v.output_weight, output.weight.dims()),
+        );
+        if let Some(b) = &output.bias {
+            params.register(b.id, tensor1(&v.output_bias));
+        }
+        params
+    }
+}
+
+#[cfg(test)]
+mod tests;
