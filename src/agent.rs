@@ -1,6 +1,7 @@
 //! The agent being trained: the policy, its optimizer with its state, and a copy of its
 //! weights for sampling. An algorithm writes the gradient of its loss; the agent checks it,
-//! clips it and takes the optimizer's step.
+//! clips it and takes the optimizer's step. [`ActorCriticAgent`] does the same for the policy
+//! with a value head (A2C, PPO).
 
 use std::sync::Arc;
 
@@ -9,7 +10,9 @@ use burn::optim::adaptor::OptimizerAdaptor;
 use burn::optim::{Adam, AdamConfig, GradientsParams, Optimizer, RmsProp, RmsPropConfig};
 use burn::record::{FullPrecisionSettings, NamedMpkBytesRecorder, Recorder};
 use burn::tensor::backend::AutodiffBackend;
-use model::{Policy, PolicyGradient, PolicySnapshot};
+use model::{
+    ActorCritic, ActorCriticGradient, ActorCriticSnapshot, Policy, PolicyGradient, PolicySnapshot,
+};
 
 use crate::config::{OptimizerKind, ADAM_BETAS, ADAM_EPSILON, RMSPROP_DECAY, RMSPROP_EPSILON};
 
@@ -22,17 +25,18 @@ pub enum NotFinite {
     Parameters,
 }
 
-/// The optimizer of an agent, with its state.
-pub enum AgentOptimizer<B: AutodiffBackend> {
-    Adam(OptimizerAdaptor<Adam, Policy<B>, B>),
-    RmsProp(OptimizerAdaptor<RmsProp, Policy<B>, B>),
+/// The optimizer of an agent, with its state: of the policy alone, or of another module (the
+/// policy with its value head).
+pub enum AgentOptimizer<B: AutodiffBackend, M: AutodiffModule<B> = Policy<B>> {
+    Adam(OptimizerAdaptor<Adam, M, B>),
+    RmsProp(OptimizerAdaptor<RmsProp, M, B>),
 }
 
 fn state_recorder() -> NamedMpkBytesRecorder<FullPrecisionSettings> {
     NamedMpkBytesRecorder::new()
 }
 
-impl<B: AutodiffBackend> AgentOptimizer<B> {
+impl<B: AutodiffBackend, M: AutodiffModule<B>> AgentOptimizer<B, M> {
     pub fn new(kind: OptimizerKind) -> Self {
         match kind {
             OptimizerKind::Adam => Self::Adam(
@@ -52,12 +56,7 @@ impl<B: AutodiffBackend> AgentOptimizer<B> {
         }
     }
 
-    fn step(
-        &mut self,
-        learning_rate: f64,
-        policy: Policy<B>,
-        gradients: GradientsParams,
-    ) -> Policy<B> {
+    fn step(&mut self, learning_rate: f64, policy: M, gradients: GradientsParams) -> M {
         match self {
             Self::Adam(o) => o.step(learning_rate, policy, gradients),
             Self::RmsProp(o) => o.step(learning_rate, policy, gradients),
@@ -212,5 +211,109 @@ impl<B: AutodiffBackend> Agent<B> {
     /// The current policy without autodiff, for evaluation and saving.
     pub fn inference_policy(&self) -> Policy<B::InnerBackend> {
         self.policy().valid()
+    }
+}
+
+/// The policy and its value head being trained together (A2C, PPO), their optimizer, and a
+/// copy of their weights for sampling. As [`Agent`], but the learning rate is given with each
+/// step (it is annealed) and the gradient is of both heads.
+pub struct ActorCriticAgent<B: AutodiffBackend> {
+    /// Always `Some` but during an optimizer step.
+    model: Option<ActorCritic<B>>,
+    optimizer: AgentOptimizer<B, ActorCritic<B>>,
+    kind: OptimizerKind,
+    /// Always the weights of `model`, shared with the emulators' threads.
+    snapshot: Arc<ActorCriticSnapshot>,
+    /// The step's gradient, reused.
+    gradient: ActorCriticGradient,
+    max_grad_norm: Option<f64>,
+}
+
+impl<B: AutodiffBackend> ActorCriticAgent<B> {
+    pub fn new(model: ActorCritic<B>, kind: OptimizerKind, max_grad_norm: Option<f64>) -> Self {
+        let snapshot = model.snapshot();
+        Self {
+            gradient: ActorCriticGradient::zeros_like(&snapshot),
+            snapshot: Arc::new(snapshot),
+            model: Some(model),
+            optimizer: AgentOptimizer::new(kind),
+            kind,
+            max_grad_norm,
+        }
+    }
+
+    pub fn model(&self) -> &ActorCritic<B> {
+        self.model
+            .as_ref()
+            .expect("the model is back after each step")
+    }
+
+    /// The current weights, to share with the emulators' threads.
+    pub fn shared_snapshot(&self) -> &Arc<ActorCriticSnapshot> {
+        &self.snapshot
+    }
+
+    /// The optimizer's state, as saved in checkpoints.
+    pub fn optimizer_state(&self) -> anyhow::Result<Vec<u8>> {
+        self.optimizer.state_bytes()
+    }
+
+    /// Replaces the model and the optimizer's state with saved ones.
+    pub fn restore(
+        &mut self,
+        model: ActorCritic<B>,
+        optimizer_state: Vec<u8>,
+        device: &B::Device,
+    ) -> anyhow::Result<()> {
+        let blank = std::mem::replace(&mut self.optimizer, AgentOptimizer::new(self.kind));
+        self.optimizer = blank.with_state_bytes(optimizer_state, device)?;
+        self.snapshot = Arc::new(model.snapshot());
+        self.model = Some(model);
+        Ok(())
+    }
+
+    /// One optimizer step with `learning_rate` along the gradient that `gradient_of` writes
+    /// from the current weights into a zeroed buffer, returning what it returns (the loss
+    /// terms, whose total loss is checked) and the gradient's norm before clipping. The global
+    /// norm over both heads is clipped to `max_grad_norm`. A loss, gradient or resulting
+    /// parameter that is not a finite number is an error.
+    pub fn step_with<T>(
+        &mut self,
+        learning_rate: f64,
+        gradient_of: impl FnOnce(&ActorCriticSnapshot, &mut ActorCriticGradient) -> (f32, T),
+    ) -> Result<(T, f64), NotFinite> {
+        let mut gradient = std::mem::take(&mut self.gradient);
+        gradient.clear();
+        let (loss, out) = gradient_of(&self.snapshot, &mut gradient);
+        let norm = gradient.norm();
+        let result = if !loss.is_finite() || !norm.is_finite() {
+            Err(NotFinite::Gradient { loss })
+        } else {
+            if let Some(max) = self.max_grad_norm {
+                if norm > max {
+                    gradient.scale((max / norm) as f32);
+                }
+            }
+            let model = self
+                .model
+                .take()
+                .expect("the model is back after each step");
+            let params = gradient.to_params(&model);
+            let model = self.optimizer.step(learning_rate, model, params);
+            self.snapshot = Arc::new(model.snapshot());
+            self.model = Some(model);
+            if self.snapshot.is_finite() {
+                Ok(())
+            } else {
+                Err(NotFinite::Parameters)
+            }
+        };
+        self.gradient = gradient;
+        result.map(|()| (out, norm))
+    }
+
+    /// The current policy without autodiff, for evaluation and saving.
+    pub fn inference_policy(&self) -> Policy<B::InnerBackend> {
+        self.model().policy.valid()
     }
 }

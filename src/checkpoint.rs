@@ -1,8 +1,9 @@
 //! Checkpoints: everything needed to continue a run exactly where it stopped.
 //!
-//! A checkpoint is a folder `checkpoints/episode-NNNNNNNN/` holding the policy, Adam's state
-//! and the run's counters. It is written under a temporary name and renamed when complete, so
-//! a crash leaves either the whole checkpoint or none of it. The action sampling and the
+//! A checkpoint is a folder `checkpoints/episode-NNNNNNNN/` holding the policy (with A2C and
+//! PPO its value head too), the optimizer's state and the run's counters. It is written under
+//! a temporary name and renamed when complete, so a crash leaves either the whole checkpoint
+//! or none of it. The action sampling and the
 //! emulator are re-seeded every episode from the run's seed and the episode number, so the
 //! counters are the random generators' state. A checkpoint found damaged on resume is set aside
 //! as `damaged-episode-NNNNNNNN/`, out of the count of the last two kept.
@@ -10,11 +11,13 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
+use burn::module::AutodiffModule;
 use burn::tensor::backend::AutodiffBackend;
-use model::Policy;
+use burn::tensor::Device;
+use model::{ActorCritic, Policy, Value};
 use serde::{Deserialize, Serialize};
 
-use crate::agent::Agent;
+use crate::agent::{ActorCriticAgent, Agent};
 use crate::files::{checksum, write_atomically};
 
 const KEEP: usize = 2;
@@ -31,6 +34,101 @@ pub struct Counters {
     pub total_frames: u64,
     /// Training time so far, in seconds.
     pub elapsed_s: f64,
+    /// A2C and PPO: updates made (REINFORCE's are its episodes, and this stays 0).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub updates: u64,
+    /// A2C and PPO: where each emulator is in its episodes, to go on from exactly there.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub emulators: Vec<EmulatorState>,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
+}
+
+/// Where an emulator of A2C or PPO stands between two updates: its episode in progress is
+/// replayed from its seed and these actions on resume.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct EmulatorState {
+    /// Episodes it has begun, the one in progress included.
+    pub started: u64,
+    /// The actions of the episode in progress so far.
+    pub actions: Vec<u8>,
+}
+
+/// What a checkpoint holds beside the counters: a learner's parameters and optimizer state.
+pub trait Checkpointed {
+    type Backend: AutodiffBackend;
+    /// Writes the learner's files into `dir`; returns their names.
+    fn write_files(&self, dir: &Path) -> Result<Vec<&'static str>>;
+    /// Reads back what [`Checkpointed::write_files`] wrote in `dir`, replacing its state.
+    fn read_files(&mut self, dir: &Path, device: &Device<Self::Backend>) -> Result<()>;
+    /// The policy without autodiff, saved beside the checkpoints as the run's model.
+    fn policy_to_save(&self) -> Policy<<Self::Backend as AutodiffBackend>::InnerBackend>;
+}
+
+/// The device of a learner's backend.
+pub type DeviceOf<A> = Device<<A as Checkpointed>::Backend>;
+
+fn read_optimizer_state(dir: &Path) -> Result<(PathBuf, Vec<u8>)> {
+    let path = dir.join("optimizer.mpk");
+    let bytes =
+        std::fs::read(&path).with_context(|| format!("{} is unreadable", path.display()))?;
+    Ok((path, bytes))
+}
+
+/// REINFORCE's: the policy and the optimizer's state.
+impl<B: AutodiffBackend> Checkpointed for Agent<B> {
+    type Backend = B;
+
+    fn write_files(&self, dir: &Path) -> Result<Vec<&'static str>> {
+        self.inference_policy().save(&dir.join("model"))?;
+        write_atomically(&dir.join("optimizer.mpk"), &self.optimizer_state()?)?;
+        Ok(FILES.to_vec())
+    }
+
+    fn read_files(&mut self, dir: &Path, device: &B::Device) -> Result<()> {
+        let policy =
+            Policy::<B>::load_with_config(&dir.join("model.mpk"), &self.policy().config(), device)?;
+        let (path, bytes) = read_optimizer_state(dir)?;
+        self.restore(policy, bytes, device)
+            .with_context(|| format!("{} is unreadable", path.display()))
+    }
+
+    fn policy_to_save(&self) -> Policy<B::InnerBackend> {
+        self.inference_policy()
+    }
+}
+
+/// A2C's and PPO's: the policy, its value head and the optimizer's state of both.
+impl<B: AutodiffBackend> Checkpointed for ActorCriticAgent<B> {
+    type Backend = B;
+
+    fn write_files(&self, dir: &Path) -> Result<Vec<&'static str>> {
+        self.inference_policy().save(&dir.join("model"))?;
+        self.model().value.valid().save(&dir.join("value.mpk"))?;
+        write_atomically(&dir.join("optimizer.mpk"), &self.optimizer_state()?)?;
+        Ok(vec![
+            "model.mpk",
+            "model.json",
+            "value.mpk",
+            "optimizer.mpk",
+        ])
+    }
+
+    fn read_files(&mut self, dir: &Path, device: &B::Device) -> Result<()> {
+        let model = self.model();
+        let policy =
+            Policy::<B>::load_with_config(&dir.join("model.mpk"), &model.policy.config(), device)?;
+        let value = Value::load_like(model.value.clone(), &dir.join("value.mpk"), device)?;
+        let (path, bytes) = read_optimizer_state(dir)?;
+        self.restore(ActorCritic { policy, value }, bytes, device)
+            .with_context(|| format!("{} is unreadable", path.display()))
+    }
+
+    fn policy_to_save(&self) -> Policy<B::InnerBackend> {
+        self.inference_policy()
+    }
 }
 
 /// What `counters.json` holds: the counters and the CRC-32 of each file of the checkpoint.
@@ -59,11 +157,7 @@ fn checkpoint_dirs(root: &Path) -> Vec<(u64, PathBuf)> {
 
 /// Writes a checkpoint of `agent` and `counters` under `root`, then drops all but the last two
 /// (damaged ones set aside by [`load_latest`] are not among them).
-pub fn save<B: AutodiffBackend>(
-    root: &Path,
-    agent: &Agent<B>,
-    counters: &Counters,
-) -> Result<PathBuf> {
+pub fn save<A: Checkpointed>(root: &Path, agent: &A, counters: &Counters) -> Result<PathBuf> {
     std::fs::create_dir_all(root)
         .with_context(|| format!("could not create {}", root.display()))?;
     let name = format!("{PREFIX}{:08}", counters.episodes);
@@ -74,10 +168,9 @@ pub fn save<B: AutodiffBackend>(
     }
     std::fs::create_dir(&partial)
         .with_context(|| format!("could not create {}", partial.display()))?;
-    agent.inference_policy().save(&partial.join("model"))?;
-    write_atomically(&partial.join("optimizer.mpk"), &agent.optimizer_state()?)?;
+    let files = agent.write_files(&partial)?;
     // The manifest goes last: a checkpoint is complete when it is there.
-    let checksums = FILES
+    let checksums = files
         .iter()
         .map(|f| Ok((f.to_string(), checksum(&partial.join(f))?)))
         .collect::<Result<Vec<_>>>()?;
@@ -114,10 +207,10 @@ fn sync_dir(dir: &Path) {
 /// it must have), and returns its counters; `None` when there is no checkpoint. A damaged
 /// newest checkpoint is set aside (renamed `damaged-episode-NNNNNNNN`), reported on stderr
 /// with its new name, and the one before it used. When none reads back, all are left in place.
-pub fn load_latest<B: AutodiffBackend>(
+pub fn load_latest<A: Checkpointed>(
     root: &Path,
-    agent: &mut Agent<B>,
-    device: &B::Device,
+    agent: &mut A,
+    device: &DeviceOf<A>,
 ) -> Result<Option<Counters>> {
     let dirs = checkpoint_dirs(root);
     if dirs.is_empty() {
@@ -173,11 +266,7 @@ fn set_aside(root: &Path, dir: &Path, episode: u64) -> Result<PathBuf> {
     Ok(aside)
 }
 
-fn load<B: AutodiffBackend>(
-    dir: &Path,
-    agent: &mut Agent<B>,
-    device: &B::Device,
-) -> Result<Counters> {
+fn load<A: Checkpointed>(dir: &Path, agent: &mut A, device: &DeviceOf<A>) -> Result<Counters> {
     let counters_path = dir.join("counters.json");
     // Checkpoints of earlier versions hold the bare counters, without checksums.
     let manifest: Manifest = std::fs::read_to_string(&counters_path)
@@ -202,16 +291,8 @@ fn load<B: AutodiffBackend>(
             );
         }
     }
-    let counters = manifest.counters;
-    let policy =
-        Policy::<B>::load_with_config(&dir.join("model.mpk"), &agent.policy().config(), device)?;
-    let optimizer_path = dir.join("optimizer.mpk");
-    let bytes = std::fs::read(&optimizer_path)
-        .with_context(|| format!("{} is unreadable", optimizer_path.display()))?;
-    agent
-        .restore(policy, bytes, device)
-        .with_context(|| format!("{} is unreadable", optimizer_path.display()))?;
-    Ok(counters)
+    agent.read_files(dir, device)?;
+    Ok(manifest.counters)
 }
 
 #[cfg(test)]

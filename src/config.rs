@@ -36,6 +36,32 @@ pub enum OptimizerKind {
     Rmsprop,
 }
 
+/// The algorithm that trains the policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Algorithm {
+    /// REINFORCE, the paper's Algorithm 1: one update per episode (or per
+    /// `trajectories_per_update` episodes) from its reward-to-go.
+    #[default]
+    Reinforce,
+    /// Advantage actor-critic: PPO's loop with one epoch, one minibatch and no clipping.
+    A2c,
+    /// Proximal policy optimisation (CleanRL's `ppo_atari.py`): rollouts of `rollout_steps` on
+    /// `num_envs` emulators, GAE, `update_epochs` x `minibatches` steps on the clipped loss.
+    Ppo,
+}
+
+/// Where the learned value V(s) of A2C and PPO reads its features.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum ValueHead {
+    /// The policy's hidden layer, trained by both losses (CleanRL's shared trunk).
+    #[default]
+    Shared,
+    /// A hidden layer of its own, `value_hidden_size` units.
+    Separate,
+}
+
 /// Adam's settings, the paper's (PyTorch's defaults).
 pub const ADAM_BETAS: (f32, f32) = (0.9, 0.999);
 pub const ADAM_EPSILON: f32 = 1e-8;
@@ -149,6 +175,44 @@ settings! {
     /// Games of each such evaluation.
     #[arg(value_name = "N")]
     eval_games: u64 = 10,
+    /// The algorithm: reinforce (the paper's), a2c or ppo (a policy with a learned value).
+    algorithm: Algorithm = "Algorithm::Reinforce",
+    /// Emulator frames to train for at most (all episodes' frames); none: `episodes` alone.
+    #[arg(value_name = "N")]
+    max_frames: Option<u64> = "None",
+    /// a2c/ppo: emulators playing at once, spread over every core.
+    #[arg(value_name = "N")]
+    num_envs: usize = 8,
+    /// a2c/ppo: steps each emulator plays per update (the rollout's horizon T).
+    #[arg(value_name = "T")]
+    rollout_steps: usize = 128,
+    /// a2c/ppo: lambda of the generalised advantage estimate.
+    gae_lambda: f64 = 0.95,
+    /// ppo: passes over each rollout.
+    #[arg(value_name = "K")]
+    update_epochs: usize = 4,
+    /// ppo: minibatches each pass is split into (an optimizer step each).
+    #[arg(value_name = "M")]
+    minibatches: usize = 4,
+    /// ppo: epsilon of the clipped surrogate (and of the value clipping).
+    clip_coef: f64 = 0.1,
+    /// ppo: clip the value's change from its rollout value in the value loss.
+    #[arg(num_args = 0..=1, default_missing_value = "true", value_name = "BOOL")]
+    clip_value_loss: bool = true,
+    /// a2c/ppo: coefficient of the value loss.
+    value_coef: f64 = 0.5,
+    /// a2c/ppo: coefficient of the entropy bonus.
+    entropy_coef: f64 = 0.01,
+    /// a2c/ppo: anneal the learning rate linearly to 0 over the run (episodes or max_frames).
+    #[arg(num_args = 0..=1, default_missing_value = "true", value_name = "BOOL")]
+    anneal_lr: bool = true,
+    /// ppo: end an update's epochs early once the approximate KL passes this.
+    #[arg(value_name = "KL")]
+    target_kl: Option<f64> = "None",
+    /// a2c/ppo: the value reads the policy's hidden layer (shared) or one of its own.
+    value_head: ValueHead = "ValueHead::Shared",
+    /// a2c/ppo: hidden units of the value's own layer (value_head = separate).
+    value_hidden_size: usize = 200,
 }
 
 /// How a value given for a field sets it.
@@ -177,7 +241,9 @@ plain_settings!(
     bool,
     Baseline,
     OptimizerKind,
-    ObservationKind
+    ObservationKind,
+    Algorithm,
+    ValueHead
 );
 
 impl<U: Clone> Setting for Option<U> {
@@ -222,6 +288,11 @@ fn parse_step_cap(s: &str) -> Result<OrNone<u64>, String> {
 pub const MAX_HIDDEN_SIZE: usize = 4096;
 /// The most emulator frames a step may take (ALE's Pong-v5 takes 4).
 pub const MAX_FRAMESKIP: u32 = 64;
+/// The most emulators A2C and PPO may play at once.
+pub const MAX_ENVS: usize = 256;
+/// The most steps one rollout of A2C or PPO may hold (num_envs x rollout_steps): their
+/// observations and values are kept for the update.
+pub const MAX_ROLLOUT: usize = 1 << 20;
 
 /// Hyperparameters that training cannot run with, each named with what it accepts.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -334,7 +405,124 @@ impl TrainingConfig {
             self.eval_games >= 1,
             "eval_games = 0: must be at least 1".into(),
         );
+        self.actor_critic_problems(&mut check);
         problems
+    }
+
+    /// The checks of the settings of A2C and PPO (made whatever the algorithm, so that a file
+    /// is refused as soon as it is wrong).
+    fn actor_critic_problems(&self, check: &mut impl FnMut(bool, String)) {
+        check(
+            self.max_frames != Some(0),
+            "max_frames = 0: must be at least 1 (leave it out for no limit)".into(),
+        );
+        check(
+            (1..=MAX_ENVS).contains(&self.num_envs),
+            format!(
+                "num_envs = {}: must be within 1..={MAX_ENVS}",
+                self.num_envs
+            ),
+        );
+        check(
+            self.rollout_steps >= 1,
+            "rollout_steps = 0: must be at least 1".into(),
+        );
+        // A problem of several fields is named by the first of them given another value than
+        // its default (the one most likely to be wrong).
+        let defaults = TrainingConfig::new();
+        let rollout_field = if self.num_envs != defaults.num_envs {
+            "num_envs"
+        } else {
+            "rollout_steps"
+        };
+        let steps = self.num_envs.saturating_mul(self.rollout_steps);
+        check(
+            steps <= MAX_ROLLOUT,
+            format!(
+                "{rollout_field}: num_envs x rollout_steps = {} x {} must be at most \
+                 {MAX_ROLLOUT} steps",
+                self.num_envs, self.rollout_steps
+            ),
+        );
+        check(
+            (0.0..=1.0).contains(&self.gae_lambda),
+            format!("gae_lambda = {}: must be within [0, 1]", self.gae_lambda),
+        );
+        check(
+            (1..=1000).contains(&self.update_epochs),
+            format!(
+                "update_epochs = {}: must be within 1..=1000",
+                self.update_epochs
+            ),
+        );
+        let minibatches_field = if self.minibatches != defaults.minibatches {
+            "minibatches"
+        } else {
+            rollout_field
+        };
+        check(
+            self.minibatches >= 1 && self.minibatches <= steps,
+            format!(
+                "{minibatches_field}: minibatches = {} must be within 1..=num_envs x \
+                 rollout_steps ({steps})",
+                self.minibatches
+            ),
+        );
+        check(
+            self.clip_coef > 0.0 && self.clip_coef.is_finite(),
+            format!("clip_coef = {}: must be a positive number", self.clip_coef),
+        );
+        for (name, value) in [
+            ("value_coef", self.value_coef),
+            ("entropy_coef", self.entropy_coef),
+        ] {
+            check(
+                value >= 0.0 && value.is_finite(),
+                format!("{name} = {value}: must be a number at least 0"),
+            );
+        }
+        check(
+            self.target_kl.is_none_or(|kl| kl > 0.0 && kl.is_finite()),
+            "target_kl: must be a positive number (leave it out for no early stop)".into(),
+        );
+        check(
+            (1..=MAX_HIDDEN_SIZE).contains(&self.value_hidden_size),
+            format!(
+                "value_hidden_size = {}: must be within 1..={MAX_HIDDEN_SIZE}",
+                self.value_hidden_size
+            ),
+        );
+        if self.algorithm != Algorithm::Reinforce {
+            let name = match self.algorithm {
+                Algorithm::A2c => "a2c",
+                _ => "ppo",
+            };
+            check(
+                self.baseline == Baseline::None,
+                format!("baseline with algorithm = {name}: the learned value is its baseline"),
+            );
+            check(
+                !self.restart_return_at_point,
+                format!(
+                    "restart_return_at_point with algorithm = {name}: its returns come from GAE"
+                ),
+            );
+            check(
+                self.trajectories_per_update == 1,
+                format!(
+                    "trajectories_per_update with algorithm = {name}: it plays num_envs \
+                     emulators instead"
+                ),
+            );
+        }
+    }
+
+    /// The value head's own hidden units: none when it shares the policy's.
+    pub fn value_hidden(&self) -> Option<usize> {
+        match self.value_head {
+            ValueHead::Shared => None,
+            ValueHead::Separate => Some(self.value_hidden_size),
+        }
     }
 
     /// The Pong environment this config trains in.

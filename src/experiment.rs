@@ -24,6 +24,7 @@ const BUILT_IN: &[(&str, &str)] = &[
     ("exp2", include_str!("../experiments/exp2.toml")),
     ("agent4", include_str!("../experiments/agent4.toml")),
     ("fast", include_str!("../experiments/fast.toml")),
+    ("ppo", include_str!("../experiments/ppo.toml")),
     (
         "fast-variants",
         include_str!("../experiments/fast-variants.toml"),

@@ -5,6 +5,8 @@
 //! - [`reinforce`]: the algorithm, one iteration of Algorithm 1 (sampling, reward-to-go,
 //!   baseline, loss, update), read top to bottom; [`agent`] holds the policy and its
 //!   optimizer; [`rollout`] plays episodes with a policy, for training and evaluation alike.
+//! - [`ppo`]: A2C and PPO with a learned value, read top to bottom as CleanRL's `ppo_atari.py`
+//!   (rollouts on N emulators, [`gae`], epochs of minibatches), on the same sparse path.
 //! - [`train`]: the loop of iterations with a resumable run's bookkeeping, in a [`run_dir`]
 //!   ([`checkpoint`], [`metrics`], [`files`]); [`run`] trains several agents at once.
 //! - [`eval`], [`report`], [`record`] and [`bench`]: what the commands of the binary do with
@@ -20,6 +22,7 @@ pub mod experiment;
 pub mod files;
 pub mod gae;
 pub mod metrics;
+pub mod ppo;
 pub mod progress;
 pub mod record;
 pub mod reinforce;

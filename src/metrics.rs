@@ -74,6 +74,57 @@ impl CsvRow for EvaluationRecord {
     }
 }
 
+/// One update of A2C or PPO, a row of `updates.csv`. The losses, the entropy and the
+/// approximate KL are those of the update's last minibatch, the clip fraction the mean over
+/// all its minibatches (as CleanRL logs them).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct UpdateRecord {
+    /// 1-based update number.
+    pub update: u64,
+    /// Episodes completed by the end of its rollout.
+    pub episodes: u64,
+    /// Emulator frames of those episodes.
+    pub total_frames: u64,
+    pub wall_clock_s: f64,
+    /// The learning rate of its steps (annealed).
+    pub learning_rate: f64,
+    pub policy_loss: f32,
+    pub value_loss: f32,
+    pub entropy: f32,
+    /// Mean over the minibatch of (ratio - 1) - log ratio.
+    pub approx_kl: f32,
+    /// Fraction of the steps whose ratio left [1 - clip, 1 + clip].
+    pub clip_fraction: f32,
+    /// 1 - Var(returns - values) / Var(returns) over the rollout (NaN when the returns do not
+    /// vary).
+    pub explained_variance: f32,
+    /// Epochs made (fewer than `update_epochs` when the KL target stopped them).
+    pub epochs: u64,
+    /// The gradient's norm before clipping, at the last minibatch.
+    pub grad_norm: f64,
+}
+
+impl CsvRow for UpdateRecord {
+    const HEADER: &'static [&'static str] = &[
+        "update",
+        "episodes",
+        "total_frames",
+        "wall_clock_s",
+        "learning_rate",
+        "policy_loss",
+        "value_loss",
+        "entropy",
+        "approx_kl",
+        "clip_fraction",
+        "explained_variance",
+        "epochs",
+        "grad_norm",
+    ];
+    fn episode(&self) -> u64 {
+        self.update
+    }
+}
+
 /// Reads the complete, valid rows of a metrics file. A torn or garbled row and everything
 /// after it are ignored, as a crash mid-write can leave one at the end.
 pub fn read_metrics(path: &Path) -> Result<Vec<EpisodeRecord>> {

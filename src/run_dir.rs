@@ -4,10 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use burn::tensor::backend::AutodiffBackend;
 
-use crate::agent::Agent;
-use crate::checkpoint::{self, Counters};
+use crate::checkpoint::{self, Checkpointed, Counters, DeviceOf};
 use crate::config::TrainingConfig;
 use crate::files::{write_atomically, RunLock};
 use crate::metrics::{CsvLog, EvaluationRecord, MetricsWriter};
@@ -17,6 +15,8 @@ pub const CONFIG_FILE: &str = "config.json";
 pub const METRICS_FILE: &str = "metrics.csv";
 pub const CHECKPOINTS_DIR: &str = "checkpoints";
 pub const EVALUATIONS_FILE: &str = "evaluations.csv";
+/// A2C and PPO: one row per update.
+pub const UPDATES_FILE: &str = "updates.csv";
 /// The latest trained policy (`model.mpk` + `model.json`), what `eval` loads from a run directory.
 pub const MODEL_STEM: &str = "model";
 
@@ -61,6 +61,11 @@ impl RunDir {
         self.path.join(EVALUATIONS_FILE)
     }
 
+    /// A2C and PPO: one row per update.
+    pub fn updates(&self) -> PathBuf {
+        self.path.join(UPDATES_FILE)
+    }
+
     /// The folder of the run's checkpoints.
     pub fn checkpoints(&self) -> PathBuf {
         self.path.join(CHECKPOINTS_DIR)
@@ -72,11 +77,12 @@ impl RunDir {
     }
 
     /// Files a run writes in its directory.
-    fn files(&self) -> [PathBuf; 6] {
+    fn files(&self) -> [PathBuf; 7] {
         [
             self.config(),
             self.metrics(),
             self.evaluations(),
+            self.updates(),
             self.checkpoints(),
             self.path.join(format!("{MODEL_STEM}.mpk")),
             self.path.join(format!("{MODEL_STEM}.json")),
@@ -113,13 +119,13 @@ impl RunDir {
 
     /// Makes the directory ready for `config` under `mode`; returns the agent and counters to
     /// start from: `fresh` from nothing, or restored from the last checkpoint.
-    pub fn prepare<B: AutodiffBackend>(
+    pub fn prepare<A: Checkpointed>(
         &self,
         config: &TrainingConfig,
         mode: StartMode,
-        fresh: Agent<B>,
-        device: &B::Device,
-    ) -> Result<(Agent<B>, Counters)> {
+        fresh: A,
+        device: &DeviceOf<A>,
+    ) -> Result<(A, Counters)> {
         match mode {
             StartMode::New => Self::refuse_taken([self])?,
             StartMode::Force => self.clear()?,
@@ -142,12 +148,13 @@ impl RunDir {
         self.start(config, fresh)
     }
 
-    /// Refuses to resume a run under other hyperparameters: only the number of episodes may
-    /// change, anything else would make a different run.
+    /// Refuses to resume a run under other hyperparameters: only its length (`episodes`,
+    /// `max_frames`) may change, anything else would make a different run.
     fn check_same_run(&self, config: &TrainingConfig) -> Result<()> {
         let saved = TrainingConfig::read(&self.config())?;
         let comparable = TrainingConfig {
             episodes: config.episodes,
+            max_frames: config.max_frames,
             ..saved.clone()
         };
         if &comparable != config {
@@ -178,11 +185,7 @@ impl RunDir {
         Ok(())
     }
 
-    fn start<B: AutodiffBackend>(
-        &self,
-        config: &TrainingConfig,
-        fresh: Agent<B>,
-    ) -> Result<(Agent<B>, Counters)> {
+    fn start<A>(&self, config: &TrainingConfig, fresh: A) -> Result<(A, Counters)> {
         std::fs::create_dir_all(&self.path).with_context(|| {
             format!("could not create the run directory {}", self.path.display())
         })?;
@@ -201,13 +204,9 @@ impl RunDir {
     }
 
     /// Writes a checkpoint of `agent` and `counters`, and the latest policy beside it.
-    pub fn save_checkpoint<B: AutodiffBackend>(
-        &self,
-        agent: &Agent<B>,
-        counters: &Counters,
-    ) -> Result<()> {
+    pub fn save_checkpoint<A: Checkpointed>(&self, agent: &A, counters: &Counters) -> Result<()> {
         checkpoint::save(&self.checkpoints(), agent, counters)?;
-        agent.inference_policy().save(&self.model())?;
+        agent.policy_to_save().save(&self.model())?;
         Ok(())
     }
 }

@@ -8,12 +8,12 @@ use std::time::Instant;
 
 use anyhow::{anyhow, Result};
 use burn::tensor::backend::AutodiffBackend;
-use model::PolicyConfig;
+use model::{PolicyConfig, PolicySnapshot};
 use pong_env::{EnvError, Environment};
 
 use crate::agent::{Agent, NotFinite};
-use crate::checkpoint::Counters;
-use crate::config::TrainingConfig;
+use crate::checkpoint::{Checkpointed, Counters};
+use crate::config::{Algorithm, TrainingConfig};
 use crate::eval::{evaluate, GameRules};
 use crate::metrics::{CsvLog, EpisodeRecord, EvaluationRecord, MetricsWriter};
 use crate::progress::AgentProgress;
@@ -64,6 +64,9 @@ pub fn train<B: AutodiffBackend, E: Environment>(
     stop: &dyn StopRequest,
     device: &B::Device,
 ) -> Result<TrainingSummary> {
+    if config.algorithm != Algorithm::Reinforce {
+        return crate::ppo::train::<B, E>(config, make_env, out, mode, progress, stop, device);
+    }
     let mut env = make_env()?;
     let policy_config = PolicyConfig::new()
         .with_input_size(env.observation_size())
@@ -99,7 +102,7 @@ pub fn train<B: AutodiffBackend, E: Environment>(
         let mut checkpointed = counters.episodes;
         // The stop request is read once per iteration, here: whatever moment it arrives at,
         // the loop ends with the checkpoint after it.
-        while counters.episodes < config.episodes && !stop.requested() {
+        while !length_reached(config, &counters) && !stop.requested() {
             let first = counters.episodes;
             let n = (config.episodes - first).min(config.trajectories_per_update as u64) as usize;
             let played = reinforce::iteration(config, &mut env, &workers, &mut agent, first, n)
@@ -134,7 +137,14 @@ pub fn train<B: AutodiffBackend, E: Environment>(
             let crossed = |every: u64| counters.episodes / every > first / every;
             if let (Some(every), Some(log)) = (config.eval_every, evaluations.as_mut()) {
                 if crossed(every) {
-                    evaluate_during_training(&agent, config, &counters, log, &mut events)?;
+                    evaluate_during_training(
+                        agent.snapshot(),
+                        config,
+                        &counters,
+                        config.trajectories_per_update,
+                        log,
+                        &mut events,
+                    )?;
                 }
             }
             if crossed(config.checkpoint_every) {
@@ -148,19 +158,27 @@ pub fn train<B: AutodiffBackend, E: Environment>(
             save_checkpoint(&run, &mut metrics, evaluations.as_mut(), &agent, &counters)?;
         }
         Ok(TrainingSummary {
-            stopped: counters.episodes < config.episodes,
+            stopped: !length_reached(config, &counters),
             counters: counters.clone(),
             recent_reward: progress.mean_recent_reward(),
         })
     })
 }
 
+/// Whether the run has played its length: `episodes`, or `max_frames` when given.
+pub(crate) fn length_reached(config: &TrainingConfig, counters: &Counters) -> bool {
+    counters.episodes >= config.episodes
+        || config
+            .max_frames
+            .is_some_and(|frames| counters.total_frames >= frames)
+}
+
 /// Makes the logs durable, then writes the checkpoint, so that no checkpoint is ahead of them.
-fn save_checkpoint<B: AutodiffBackend>(
+pub(crate) fn save_checkpoint<A: Checkpointed>(
     run: &RunDir,
     metrics: &mut MetricsWriter,
     evaluations: Option<&mut CsvLog<EvaluationRecord>>,
-    agent: &Agent<B>,
+    agent: &A,
     counters: &Counters,
 ) -> Result<()> {
     metrics.sync()?;
@@ -186,11 +204,13 @@ fn episode_record(counters: &Counters, trajectory: &Trajectory, loss: f32) -> Ep
     }
 }
 
-/// A few games with the current policy, sampled and greedy, appended to `evaluations.csv`.
-fn evaluate_during_training<B: AutodiffBackend>(
-    agent: &Agent<B>,
+/// A few games with the current policy, sampled and greedy, on `threads` threads, appended to
+/// `evaluations.csv`.
+pub(crate) fn evaluate_during_training(
+    policy: &PolicySnapshot,
     config: &TrainingConfig,
     counters: &Counters,
+    threads: usize,
     log: &mut CsvLog<EvaluationRecord>,
     events: &mut RunEvents,
 ) -> Result<()> {
@@ -200,12 +220,12 @@ fn evaluate_during_training<B: AutodiffBackend>(
     ] {
         let seed = config.seed ^ counters.episodes.rotate_left(32);
         let e = evaluate(
-            agent.snapshot(),
+            policy,
             GameRules::of(config),
             config.eval_games,
             seed,
             choice,
-            config.trajectories_per_update,
+            threads,
         )?;
         let record = EvaluationRecord {
             episode: counters.episodes,

@@ -38,7 +38,12 @@ fn value() -> impl Strategy<Value = String> {
             "frame",
             "difference",
             "adam",
-            "rmsprop"
+            "rmsprop",
+            "reinforce",
+            "a2c",
+            "ppo",
+            "shared",
+            "separate"
         ])
         .prop_map(|s| format!("{s:?}")),
         any::<bool>().prop_map(|b| b.to_string()),
@@ -90,8 +95,9 @@ fn check_accepted(text: &str) {
     }
 }
 
-/// A JSON value for each field of the config, of the field's own kind: any number of its
-/// type (small ones often), any boolean, any of the names its flag accepts, or unset.
+/// A JSON value for each field of the config, of the field's own kind: its default (three
+/// times in four), or any number of its type (small ones often), any boolean, any of the names
+/// its flag accepts, or unset.
 fn any_config() -> impl Strategy<Value = Value> {
     let defaults = serde_json::to_value(TrainingConfig::new()).unwrap();
     let flags = Settings::augment_args(clap::Command::new("train"));
@@ -120,7 +126,11 @@ fn any_config() -> impl Strategy<Value = Value> {
                 // Optional: unset, or a number of either kind.
                 _ => prop_oneof![Just(Value::Null), number(), real()].boxed(),
             };
-            values.prop_map(move |v| (field.clone(), v)).boxed()
+            // Most fields keep their default in each case: with the config's many fields, a
+            // case that changed all of them would almost never be one training accepts.
+            prop_oneof![3 => Just(default.clone()), 1 => values]
+                .prop_map(move |v| (field.clone(), v))
+                .boxed()
         })
         .collect();
     strategies.prop_map(|fields| Value::Object(fields.into_iter().collect()))

@@ -1,0 +1,414 @@
+//! A2C and PPO (Schulman et al. 2017) on the sparse path, read top to bottom as CleanRL's
+//! `ppo_atari.py`: for each update, a rollout of `rollout_steps` steps on each of `num_envs`
+//! emulators with the current policy; advantages by GAE(gamma, lambda), bootstrapped from the
+//! learned value V where a rollout or a step cap cuts an episode and never at a game's end;
+//! then `update_epochs` passes over the rollout in `minibatches` shuffled minibatches, one
+//! optimizer step each on the clipped surrogate, the (clipped) value loss and the entropy
+//! bonus, advantages normalised per minibatch, the global gradient norm clipped, the learning
+//! rate annealed linearly over the run, and the epochs ended early past a KL target. A2C is
+//! the same loop with one epoch, one minibatch and no clipping.
+//!
+//! As in REINFORCE, the policy's first layer touches only the active inputs and the gradient
+//! is written out ([`model::ActorCriticSnapshot::accumulate_ppo_gradient`]). The run's
+//! bookkeeping is REINFORCE's: `metrics.csv` a row per episode (written after the update that
+//! follows its end, with that update's loss), plus `updates.csv` a row per update; checkpoints
+//! hold both heads, the optimizer's state and where each emulator is in its episode, so that a
+//! resumed run goes on exactly as an uninterrupted one.
+
+mod emulators;
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{anyhow, Result};
+use burn::tensor::backend::AutodiffBackend;
+use model::{
+    ActorCriticConfig, ActorCriticGradient, ActorCriticSnapshot, PolicyConfig, PpoLoss, PpoSample,
+    PpoTerms,
+};
+use pong_env::{EnvError, Environment};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+pub use emulators::{Emulators, Finished, Segment};
+
+use crate::agent::{ActorCriticAgent, NotFinite};
+use crate::checkpoint::Counters;
+use crate::config::{Algorithm, TrainingConfig};
+use crate::gae;
+use crate::metrics::{CsvLog, EpisodeRecord, UpdateRecord};
+use crate::progress::AgentProgress;
+use crate::rollout::episode_seeds;
+use crate::run_dir::{RunDir, StartMode};
+use crate::tensorboard::RunEvents;
+use crate::train::{
+    evaluate_during_training, length_reached, save_checkpoint, StopRequest, TrainingSummary,
+};
+
+/// Trains one agent with A2C or PPO (`config.algorithm`) into the run directory `out`, on
+/// `num_envs` emulators made by `make_env`, until `episodes` episodes or `max_frames` frames
+/// have been played or `stop` asks (read once per update).
+pub fn train<B: AutodiffBackend, E: Environment>(
+    config: &TrainingConfig,
+    make_env: &(dyn Fn() -> Result<E, EnvError> + Sync),
+    out: &Path,
+    mode: StartMode,
+    progress: &mut AgentProgress,
+    stop: &dyn StopRequest,
+    device: &B::Device,
+) -> Result<TrainingSummary> {
+    // The policy and its value head (their own hidden layer, or the policy's), and Adam.
+    let probe = make_env()?;
+    let policy = PolicyConfig::new()
+        .with_input_size(probe.observation_size())
+        .with_hidden_size(config.hidden_size)
+        .with_num_actions(probe.num_actions());
+    drop(probe);
+    let network = ActorCriticConfig::new(policy).with_value_hidden_size(config.value_hidden());
+    let fresh = ActorCriticAgent::new(
+        network.init::<B>(config.seed, device),
+        config.optimizer,
+        config.max_grad_norm,
+    );
+    let run = RunDir::new(out);
+    let _lock = run.lock()?;
+    let (mut agent, mut counters) = run.prepare(config, mode, fresh, device)?;
+    let mut metrics = run.open_metrics(counters.episodes)?;
+    let mut updates = CsvLog::<UpdateRecord>::open(&run.updates(), counters.updates)?;
+    let mut evaluations = match config.eval_every {
+        Some(_) => Some(run.open_evaluations(counters.episodes)?),
+        None => None,
+    };
+    let mut events = RunEvents::open(&run, counters.episodes, counters.elapsed_s, config.num_envs)?;
+    let elapsed_before = counters.elapsed_s;
+
+    let loss = loss_of(config);
+    let (epochs, minibatches) = match config.algorithm {
+        Algorithm::Ppo => (config.update_epochs, config.minibatches),
+        _ => (1, 1),
+    };
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(config.num_envs);
+
+    std::thread::scope(|scope| -> Result<TrainingSummary> {
+        // N emulators over every core, each going on from where a checkpoint left it.
+        let emulators = Emulators::start(
+            scope,
+            make_env,
+            config.seed,
+            config.num_envs,
+            threads,
+            &counters.emulators,
+        );
+        let started = Instant::now();
+        let (mut checkpointed_updates, mut checkpointed_episodes) =
+            (counters.updates, counters.episodes);
+        while !length_reached(config, &counters) && !stop.requested() {
+            let update = counters.updates + 1;
+            let episodes_before = counters.episodes;
+            // Anneal the learning rate linearly to 0 over the run.
+            let learning_rate = if config.anneal_lr {
+                config.learning_rate * (1.0 - fraction_done(config, &counters))
+            } else {
+                config.learning_rate
+            };
+
+            // The rollout: T steps on each of the N emulators with the current policy, its
+            // log-probabilities and values kept.
+            let rollout = emulators.rollout(agent.shared_snapshot(), config.rollout_steps)?;
+
+            // Advantages by GAE and the value targets, returns = A + V.
+            let batch = Batch::new(&rollout, config.gamma as f32, config.gae_lambda as f32);
+            let explained = explained_variance(&batch.values, &batch.returns);
+
+            // K epochs over the rollout in M shuffled minibatches, a step each.
+            let mut order: Vec<usize> = (0..batch.len()).collect();
+            let mut rng = ChaCha8Rng::seed_from_u64(shuffle_seed(config.seed, update));
+            let mut last = PpoTerms::default();
+            let (mut clipped, mut steps, mut epochs_done, mut grad_norm) = (0.0, 0, 0, 0.0);
+            for _ in 0..epochs {
+                order.shuffle(&mut rng);
+                for m in 0..minibatches {
+                    let indices = minibatch(&order, m, minibatches);
+                    let (terms, norm) = agent
+                        .step_with(learning_rate, |snapshot, gradient| {
+                            let terms = minibatch_gradient(
+                                snapshot,
+                                &batch,
+                                indices,
+                                &loss,
+                                config.normalize_advantages,
+                                gradient,
+                            );
+                            (terms.loss, terms)
+                        })
+                        .map_err(|e| {
+                            stopped_on(e, update, checkpointed_episodes, &run.checkpoints())
+                        })?;
+                    last = terms;
+                    clipped += terms.clipped as f64;
+                    steps += 1;
+                    grad_norm = norm;
+                }
+                epochs_done += 1;
+                // End the epochs early once the policy has moved past the KL target.
+                if let Some(target) = config.target_kl.filter(|_| loss.clip.is_some()) {
+                    if last.approx_kl as f64 > target {
+                        break;
+                    }
+                }
+            }
+
+            // The episodes that ended in the rollout (by step, then emulator), the update.
+            counters.updates = update;
+            counters.emulators = rollout.iter().map(|s| s.state.clone()).collect();
+            counters.elapsed_s = elapsed_before + started.elapsed().as_secs_f64();
+            for finished in ended_in_order(&rollout) {
+                counters.episodes += 1;
+                counters.total_frames += finished.info.episode_frames;
+                let record = episode_record(&counters, finished, last.loss);
+                metrics.append(&record)?;
+                events.episode(&record)?;
+                progress.episode(&record);
+            }
+            updates.append(&UpdateRecord {
+                update,
+                episodes: counters.episodes,
+                total_frames: counters.total_frames,
+                wall_clock_s: counters.elapsed_s,
+                learning_rate,
+                policy_loss: last.policy_loss,
+                value_loss: last.value_loss,
+                entropy: last.entropy,
+                approx_kl: last.approx_kl,
+                clip_fraction: (clipped / steps.max(1) as f64) as f32,
+                explained_variance: explained,
+                epochs: epochs_done,
+                grad_norm,
+            })?;
+
+            let crossed = |every: u64| counters.episodes / every > episodes_before / every;
+            if let (Some(every), Some(log)) = (config.eval_every, evaluations.as_mut()) {
+                if crossed(every) {
+                    let policy = &agent.shared_snapshot().policy;
+                    evaluate_during_training(policy, config, &counters, threads, log, &mut events)?;
+                }
+            }
+            if crossed(config.checkpoint_every) {
+                events.sync()?;
+                updates.sync()?;
+                save_checkpoint(&run, &mut metrics, evaluations.as_mut(), &agent, &counters)?;
+                (checkpointed_updates, checkpointed_episodes) =
+                    (counters.updates, counters.episodes);
+            }
+        }
+        if counters.updates > checkpointed_updates {
+            events.sync()?;
+            updates.sync()?;
+            save_checkpoint(&run, &mut metrics, evaluations.as_mut(), &agent, &counters)?;
+        }
+        Ok(TrainingSummary {
+            stopped: !length_reached(config, &counters),
+            counters: counters.clone(),
+            recent_reward: progress.mean_recent_reward(),
+        })
+    })
+}
+
+/// The loss the algorithm minimises: PPO's clipped one, or A2C's without clipping.
+fn loss_of(config: &TrainingConfig) -> PpoLoss {
+    let ppo = config.algorithm == Algorithm::Ppo;
+    let clip = config.clip_coef as f32;
+    PpoLoss {
+        clip: ppo.then_some(clip),
+        value_clip: (ppo && config.clip_value_loss).then_some(clip),
+        value_coefficient: config.value_coef as f32,
+        entropy_coefficient: config.entropy_coef as f32,
+    }
+}
+
+/// The fraction of the run played, by `episodes` or by `max_frames`, whichever is further.
+fn fraction_done(config: &TrainingConfig, counters: &Counters) -> f64 {
+    let by_episodes = counters.episodes as f64 / config.episodes as f64;
+    let by_frames = config
+        .max_frames
+        .map_or(0.0, |frames| counters.total_frames as f64 / frames as f64);
+    by_episodes.max(by_frames).clamp(0.0, 1.0)
+}
+
+/// The seed of update `update`'s minibatch shuffles: a resumed run draws the same ones.
+fn shuffle_seed(seed: u64, update: u64) -> u64 {
+    const SHUFFLES: u64 = 0x7368_7566_666c_6573;
+    episode_seeds(seed ^ SHUFFLES, update).0
+}
+
+/// Minibatch `m` of `count` of the shuffled `order`: consecutive slices whose sizes differ by
+/// at most one.
+fn minibatch(order: &[usize], m: usize, count: usize) -> &[usize] {
+    let n = order.len();
+    &order[m * n / count..(m + 1) * n / count]
+}
+
+/// The rollout's steps, emulator after emulator, with their advantages and value targets.
+#[derive(Debug, Default)]
+struct Batch<'a> {
+    observations: Vec<&'a [u32]>,
+    actions: Vec<usize>,
+    log_probabilities: Vec<f32>,
+    values: Vec<f32>,
+    advantages: Vec<f32>,
+    returns: Vec<f32>,
+}
+
+impl<'a> Batch<'a> {
+    fn new(rollout: &'a [Segment], gamma: f32, lambda: f32) -> Self {
+        let mut batch = Self::default();
+        for s in rollout {
+            let advantages =
+                gae::advantages(&s.rewards, &s.values, &s.nexts, s.bootstrap, gamma, lambda);
+            batch.returns.extend(gae::returns(&advantages, &s.values));
+            batch.advantages.extend(advantages);
+            batch
+                .observations
+                .extend(s.observations.iter().map(Vec::as_slice));
+            batch.actions.extend(&s.actions);
+            batch.log_probabilities.extend(&s.log_probabilities);
+            batch.values.extend(&s.values);
+        }
+        batch
+    }
+
+    fn len(&self) -> usize {
+        self.actions.len()
+    }
+}
+
+/// The gradient of the mean loss over the minibatch `indices` of `batch` into `gradient`, at
+/// the current weights; returns the loss terms' means. With `normalize`, the minibatch's
+/// advantages are scaled to zero mean and unit (sample) standard deviation first.
+fn minibatch_gradient(
+    snapshot: &ActorCriticSnapshot,
+    batch: &Batch,
+    indices: &[usize],
+    loss: &PpoLoss,
+    normalize: bool,
+    gradient: &mut ActorCriticGradient,
+) -> PpoTerms {
+    let mut advantages: Vec<f32> = indices.iter().map(|&i| batch.advantages[i]).collect();
+    if normalize {
+        normalize_minibatch(&mut advantages);
+    }
+    let weight = 1.0 / indices.len() as f32;
+    let mut terms = PpoTerms::default();
+    for (&i, &advantage) in indices.iter().zip(&advantages) {
+        let sample = PpoSample {
+            active: batch.observations[i],
+            action: batch.actions[i],
+            old_log_probability: batch.log_probabilities[i],
+            old_value: batch.values[i],
+            advantage,
+            target: batch.returns[i],
+        };
+        terms += snapshot.accumulate_ppo_gradient(gradient, &sample, loss, weight);
+    }
+    terms
+}
+
+/// (A - mean) / (std + 1e-8), std the sample standard deviation (CleanRL's, through
+/// `torch.std`); a minibatch of one is only centred.
+pub fn normalize_minibatch(advantages: &mut [f32]) {
+    let n = advantages.len();
+    if n == 0 {
+        return;
+    }
+    let mean = advantages.iter().map(|&a| a as f64).sum::<f64>() / n as f64;
+    let variance = if n > 1 {
+        advantages
+            .iter()
+            .map(|&a| (a as f64 - mean).powi(2))
+            .sum::<f64>()
+            / (n - 1) as f64
+    } else {
+        0.0
+    };
+    let std = variance.sqrt();
+    for a in advantages.iter_mut() {
+        *a = ((*a as f64 - mean) / (std + 1e-8)) as f32;
+    }
+}
+
+/// 1 - Var(returns - values) / Var(returns): how much of the returns' variance the value
+/// explains; NaN when the returns do not vary.
+pub fn explained_variance(values: &[f32], returns: &[f32]) -> f32 {
+    fn variance(xs: &[f64]) -> f64 {
+        if xs.is_empty() {
+            return 0.0;
+        }
+        let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+        xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / xs.len() as f64
+    }
+    let y: Vec<f64> = returns.iter().map(|&r| r as f64).collect();
+    let residual: Vec<f64> = returns
+        .iter()
+        .zip(values)
+        .map(|(&r, &v)| r as f64 - v as f64)
+        .collect();
+    let var_y = variance(&y);
+    if var_y == 0.0 {
+        return f32::NAN;
+    }
+    (1.0 - variance(&residual) / var_y) as f32
+}
+
+/// The episodes that ended in the rollout, by the step they ended at, then by emulator: the
+/// order their rows take in `metrics.csv`, whatever threads played them.
+fn ended_in_order(rollout: &[Segment]) -> Vec<&Finished> {
+    let mut ended: Vec<(usize, usize, &Finished)> = rollout
+        .iter()
+        .enumerate()
+        .flat_map(|(k, s)| s.finished.iter().map(move |f| (f.step, k, f)))
+        .collect();
+    ended.sort_by_key(|&(step, k, _)| (step, k));
+    ended.into_iter().map(|(_, _, f)| f).collect()
+}
+
+fn episode_record(counters: &Counters, finished: &Finished, loss: f32) -> EpisodeRecord {
+    EpisodeRecord {
+        episode: counters.episodes,
+        steps: finished.steps,
+        episode_frames: finished.info.episode_frames,
+        total_frames: counters.total_frames,
+        total_reward: finished.total_reward,
+        mean_reward_per_step: finished.total_reward / finished.steps.max(1) as f32,
+        loss,
+        agent_points: finished.info.agent_points,
+        computer_points: finished.info.computer_points,
+        wall_clock_s: counters.elapsed_s,
+    }
+}
+
+/// The error a number that is not finite stops training with.
+fn stopped_on(
+    not_finite: NotFinite,
+    update: u64,
+    checkpointed_episodes: u64,
+    checkpoints: &Path,
+) -> anyhow::Error {
+    let kept = if checkpointed_episodes > 0 {
+        format!(
+            "the last good checkpoint, of episode {checkpointed_episodes}, is kept in {}",
+            checkpoints.display()
+        )
+    } else {
+        "no checkpoint had been written yet".to_string()
+    };
+    anyhow!(
+        "update {update}: {not_finite}. Training stopped; {kept} (a smaller learning rate may \
+         help)"
+    )
+}
+
+#[cfg(test)]
+mod tests;

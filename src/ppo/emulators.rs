@@ -1,0 +1,301 @@
+//! The N emulators of A2C and PPO, spread over threads, each playing its own stream of
+//! episodes, T steps per rollout, with the policy of the update.
+//!
+//! Emulator k's j-th episode (from 0) is episode `j N + k` of the run's seeds
+//! ([`episode_seeds`]): its sticky actions and its action sampling depend on the run's seed, k
+//! and j alone, so the rollouts do not depend on how the emulators are spread over threads,
+//! and an episode in progress at a checkpoint is replayed exactly from its seed and its
+//! actions so far ([`EmulatorState`]).
+
+use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::Arc;
+
+use anyhow::{anyhow, bail, Result};
+use model::{Activations, ActorCriticSnapshot};
+use pong_env::{EnvError, Environment, Info};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::checkpoint::EmulatorState;
+use crate::gae::Next;
+use crate::rollout::{choose_action, episode_seeds, ActionChoice};
+
+/// What one emulator played in a rollout: per step t, s_t, a_t, log pi_old(a_t | s_t),
+/// V_old(s_t), r_t and how the step ended.
+#[derive(Debug, Clone, Default)]
+pub struct Segment {
+    pub observations: Vec<Vec<u32>>,
+    pub actions: Vec<usize>,
+    pub log_probabilities: Vec<f32>,
+    pub values: Vec<f32>,
+    pub rewards: Vec<f32>,
+    pub nexts: Vec<Next>,
+    /// V of the observation the next rollout starts from.
+    pub bootstrap: f32,
+    /// The episodes that ended in it.
+    pub finished: Vec<Finished>,
+    /// Where the emulator stands after it.
+    pub state: EmulatorState,
+}
+
+/// An episode that ended in a rollout.
+#[derive(Debug, Clone)]
+pub struct Finished {
+    /// The rollout's step it ended at.
+    pub step: usize,
+    /// Its steps and total reward, the part played before the rollout included.
+    pub steps: u64,
+    pub total_reward: f32,
+    /// The environment's info after its last step.
+    pub info: Info,
+}
+
+/// One emulator with its episode in progress.
+struct Emulator<E> {
+    env: E,
+    seed: u64,
+    /// k, and N.
+    index: u64,
+    count: u64,
+    /// Episodes begun, the one in progress included.
+    started: u64,
+    /// The action sampling of the episode in progress.
+    rng: ChaCha8Rng,
+    observation: Vec<u32>,
+    /// The episode's actions, steps and reward so far.
+    actions: Vec<u8>,
+    steps: u64,
+    reward: f32,
+    activations: Activations,
+}
+
+impl<E: Environment> Emulator<E> {
+    /// Emulator `index` of `count`, at the start of its first episode, or where `state` says
+    /// (its episode in progress replayed).
+    fn new(
+        env: E,
+        seed: u64,
+        index: u64,
+        count: u64,
+        state: Option<&EmulatorState>,
+    ) -> Result<Self> {
+        let mut emulator = Self {
+            env,
+            seed,
+            index,
+            count,
+            started: 0,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            observation: Vec::new(),
+            actions: Vec::new(),
+            steps: 0,
+            reward: 0.0,
+            activations: Activations::default(),
+        };
+        match state {
+            Some(state) if state.started > 0 => {
+                emulator.started = state.started - 1;
+                emulator.begin_episode()?;
+                emulator.replay(&state.actions)?;
+            }
+            _ => emulator.begin_episode()?,
+        }
+        Ok(emulator)
+    }
+
+    /// Resets into its next episode, seeded as episode `j N + k` of the run.
+    fn begin_episode(&mut self) -> Result<(), EnvError> {
+        let (sampling_seed, env_seed) =
+            episode_seeds(self.seed, self.started * self.count + self.index);
+        self.rng = ChaCha8Rng::seed_from_u64(sampling_seed);
+        let (observation, _) = self.env.reset(Some(env_seed))?;
+        self.observation = observation.into_active();
+        self.started += 1;
+        self.actions.clear();
+        self.steps = 0;
+        self.reward = 0.0;
+        Ok(())
+    }
+
+    /// Plays `actions` from the episode's start, drawing from the sampling generator as the
+    /// choice of each did.
+    fn replay(&mut self, actions: &[u8]) -> Result<()> {
+        for &action in actions {
+            let _: f32 = self.rng.random();
+            let step = self.env.step(action as usize)?;
+            if step.done() {
+                bail!(
+                    "emulator {}: replaying its episode in progress, the episode ended early; \
+                     the checkpoint does not match this environment",
+                    self.index
+                );
+            }
+            self.actions.push(action);
+            self.steps += 1;
+            self.reward += step.reward;
+            self.observation = step.observation.into_active();
+        }
+        Ok(())
+    }
+
+    /// Plays `steps` steps with `policy`, going on into new episodes as episodes end.
+    fn play(&mut self, policy: &ActorCriticSnapshot, steps: usize) -> Result<Segment> {
+        let mut segment = Segment::default();
+        for t in 0..steps {
+            let value = policy.forward(&self.observation, &mut self.activations);
+            let action = choose_action(
+                &self.activations.probabilities,
+                ActionChoice::Sample,
+                &mut self.rng,
+            );
+            let log_probability = self.activations.log_probabilities[action];
+            let step = self.env.step(action)?;
+            segment
+                .observations
+                .push(std::mem::take(&mut self.observation));
+            segment.actions.push(action);
+            segment.log_probabilities.push(log_probability);
+            segment.values.push(value);
+            segment.rewards.push(step.reward);
+            self.actions.push(action as u8);
+            self.steps += 1;
+            self.reward += step.reward;
+            let (done, terminated, info) = (step.done(), step.terminated, step.info);
+            let observation = step.observation.into_active();
+            if done {
+                // A game's end has no value after it; a cut episode bootstraps from V of its
+                // last observation.
+                segment.nexts.push(if terminated {
+                    Next::Terminated
+                } else {
+                    Next::Truncated(policy.forward(&observation, &mut self.activations))
+                });
+                segment.finished.push(Finished {
+                    step: t,
+                    steps: self.steps,
+                    total_reward: self.reward,
+                    info,
+                });
+                self.begin_episode()?;
+            } else {
+                segment.nexts.push(Next::Continues);
+                self.observation = observation;
+            }
+        }
+        segment.bootstrap = policy.forward(&self.observation, &mut self.activations);
+        segment.state = EmulatorState {
+            started: self.started,
+            actions: self.actions.clone(),
+        };
+        Ok(segment)
+    }
+}
+
+/// What a thread sends back for a rollout: each of its emulators' segments, by index.
+type Played = Result<Vec<(usize, Segment)>>;
+
+/// A rollout request: T steps with this policy.
+struct Job {
+    policy: Arc<ActorCriticSnapshot>,
+    steps: usize,
+}
+
+/// Threads that each own some of the N emulators (emulator k on thread k mod threads) and play
+/// a rollout on each when asked.
+pub struct Emulators {
+    jobs: Vec<Sender<Job>>,
+    results: Vec<Receiver<Played>>,
+}
+
+impl Emulators {
+    /// Starts `threads` threads in `scope` holding `count` emulators made by `make_env`, each
+    /// at the start of its first episode or where `states` (from a checkpoint; empty for a new
+    /// run) leaves it, and waits until every emulator is ready. An emulator that could not be
+    /// made is reported by the first rollout.
+    pub fn start<'scope, E: Environment>(
+        scope: &'scope std::thread::Scope<'scope, '_>,
+        make_env: &'scope (dyn Fn() -> Result<E, EnvError> + Sync),
+        seed: u64,
+        count: usize,
+        threads: usize,
+        states: &[EmulatorState],
+    ) -> Self {
+        let threads = threads.clamp(1, count.max(1));
+        let (mut jobs, mut results) = (Vec::new(), Vec::new());
+        let (ready_tx, ready_rx) = channel::<()>();
+        for w in 0..threads {
+            let mine: Vec<(usize, Option<EmulatorState>)> = (w..count)
+                .step_by(threads)
+                .map(|k| (k, states.get(k).cloned()))
+                .collect();
+            let (job_tx, job_rx) = channel::<Job>();
+            let (result_tx, result_rx) = channel::<Played>();
+            let ready_tx = ready_tx.clone();
+            scope.spawn(move || {
+                // The emulators are made on the thread that uses them (ALE is not Send).
+                let made: Result<Vec<(usize, Emulator<E>)>> = mine
+                    .into_iter()
+                    .map(|(k, state)| {
+                        let env =
+                            make_env().map_err(|e| anyhow!("could not start an emulator: {e}"))?;
+                        let emulator =
+                            Emulator::new(env, seed, k as u64, count as u64, state.as_ref())?;
+                        Ok((k, emulator))
+                    })
+                    .collect();
+                let _ = ready_tx.send(());
+                drop(ready_tx);
+                let mut emulators = match made {
+                    Ok(emulators) => emulators,
+                    Err(e) => {
+                        let message = format!("{e:#}");
+                        for _ in job_rx {
+                            if result_tx.send(Err(anyhow!("{message}"))).is_err() {
+                                return;
+                            }
+                        }
+                        return;
+                    }
+                };
+                for job in job_rx {
+                    let result = emulators
+                        .iter_mut()
+                        .map(|(k, e)| e.play(&job.policy, job.steps).map(|s| (*k, s)))
+                        .collect::<Result<Vec<_>>>();
+                    if result_tx.send(result).is_err() {
+                        return;
+                    }
+                }
+            });
+            jobs.push(job_tx);
+            results.push(result_rx);
+        }
+        drop(ready_tx);
+        for _ in 0..threads {
+            if ready_rx.recv().is_err() {
+                break; // a thread died before its emulators were made
+            }
+        }
+        Self { jobs, results }
+    }
+
+    /// A rollout of `steps` steps with `policy` on every emulator, in emulator order.
+    pub fn rollout(&self, policy: &Arc<ActorCriticSnapshot>, steps: usize) -> Result<Vec<Segment>> {
+        for job in &self.jobs {
+            job.send(Job {
+                policy: Arc::clone(policy),
+                steps,
+            })
+            .map_err(|_| anyhow!("an emulator thread stopped"))?;
+        }
+        let mut all = Vec::new();
+        for result in &self.results {
+            let segments = result
+                .recv()
+                .map_err(|_| anyhow!("an emulator thread stopped"))?;
+            all.extend(segments?);
+        }
+        all.sort_by_key(|(k, _)| *k);
+        Ok(all.into_iter().map(|(_, s)| s).collect())
+    }
+}

@@ -1,0 +1,286 @@
+//! A2C and PPO end to end: they learn the lights, a short Pong run writes its metrics, updates
+//! and checkpoints, and a resumed run (its emulators stopped mid-episode) writes exactly what
+//! an uninterrupted one does.
+
+mod common;
+
+use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+use burn::backend::NdArray;
+use common::{train_in, train_until, without_wall_clock, Lights};
+use pixel_perfect::checkpoint::EmulatorState;
+use pixel_perfect::config::{Algorithm, TrainingConfig, ValueHead};
+use pixel_perfect::metrics::{read_metrics, read_rows, EpisodeRecord, UpdateRecord};
+use pixel_perfect::ppo::Emulators;
+use pixel_perfect::run_dir::StartMode;
+use pixel_perfect::train::StopRequest;
+use pong_env::{EnvError, Pong};
+
+fn mean_reward(rows: &[EpisodeRecord]) -> f32 {
+    rows.iter().map(|r| r.total_reward).sum::<f32>() / rows.len() as f32
+}
+
+/// The lights (20 steps an episode) on 4 emulators, 32 steps each per update: episodes run
+/// across rollouts, so GAE bootstraps at every rollout's end.
+fn lights_config(algorithm: Algorithm) -> TrainingConfig {
+    TrainingConfig::new()
+        .with_algorithm(algorithm)
+        .with_episodes(200)
+        .with_learning_rate(1e-2)
+        .with_hidden_size(16)
+        .with_gamma(0.5)
+        .with_num_envs(4)
+        .with_rollout_steps(32)
+        .with_normalize_advantages(true)
+        .with_max_grad_norm(Some(0.5))
+        .with_checkpoint_every(50)
+}
+
+fn learns_the_lights(config: TrainingConfig) {
+    let dir = tempfile::tempdir().unwrap();
+    train_in(&config, &|| Ok(Lights::new()), dir.path(), StartMode::New).unwrap();
+    let rows = read_metrics(&dir.path().join("metrics.csv")).unwrap();
+    assert!(rows.len() >= 200, "{} episodes", rows.len());
+    // The first episode of each emulator is played by the initial policy, before any update.
+    let (first, last) = (
+        mean_reward(&rows[..4]),
+        mean_reward(&rows[rows.len() - 20..]),
+    );
+    // Random play scores about 0; the best policy scores 20.
+    assert!(first < 8.0, "started too well: {first}");
+    assert!(
+        last > 16.0,
+        "did not learn: mean of the last 20 episodes {last}"
+    );
+    // A row per update, numbered, with the losses finite and the learning rate annealed.
+    let updates: Vec<UpdateRecord> = read_rows(&dir.path().join("updates.csv")).unwrap();
+    assert!(!updates.is_empty());
+    for (i, u) in updates.iter().enumerate() {
+        assert_eq!(u.update, i as u64 + 1);
+        assert!(u.policy_loss.is_finite() && u.value_loss.is_finite() && u.entropy >= 0.0);
+        assert!(u.clip_fraction >= 0.0 && u.clip_fraction <= 1.0);
+    }
+    assert_eq!(updates[0].learning_rate, 1e-2);
+    assert!(updates.last().unwrap().learning_rate < 0.1 * 1e-2);
+    assert_eq!(updates.last().unwrap().episodes, rows.len() as u64);
+}
+
+#[test]
+fn ppo_learns_an_environment_with_a_known_best_policy() {
+    learns_the_lights(lights_config(Algorithm::Ppo));
+}
+
+#[test]
+fn ppo_with_a_value_of_its_own_learns_it_too() {
+    learns_the_lights(lights_config(Algorithm::Ppo).with_value_head(ValueHead::Separate));
+}
+
+#[test]
+fn a2c_learns_it_too() {
+    learns_the_lights(lights_config(Algorithm::A2c).with_episodes(1000));
+}
+
+/// Asks to stop once `after` updates have started.
+struct StopAfter {
+    after: u64,
+    asked: AtomicU64,
+}
+
+impl StopRequest for StopAfter {
+    fn requested(&self) -> bool {
+        self.asked.fetch_add(1, Ordering::SeqCst) >= self.after
+    }
+}
+
+fn updates_without_wall_clock(dir: &Path) -> Vec<UpdateRecord> {
+    read_rows::<UpdateRecord>(&dir.join("updates.csv"))
+        .unwrap()
+        .into_iter()
+        .map(|u| UpdateRecord {
+            wall_clock_s: 0.0,
+            // NaN (returns that do not vary) is never equal to itself.
+            explained_variance: if u.explained_variance.is_nan() {
+                -1e9
+            } else {
+                u.explained_variance
+            },
+            ..u
+        })
+        .collect()
+}
+
+#[test]
+fn a_resumed_ppo_run_writes_the_metrics_of_an_uninterrupted_one() {
+    // 3 emulators, 7 steps each per update: every checkpoint falls inside episodes, which the
+    // resumed run replays.
+    let config = lights_config(Algorithm::Ppo)
+        .with_episodes(12)
+        .with_num_envs(3)
+        .with_rollout_steps(7)
+        .with_checkpoint_every(2)
+        .with_seed(5);
+    let lights = || -> Result<Lights, EnvError> { Ok(Lights::new()) };
+
+    let whole = tempfile::tempdir().unwrap();
+    train_in(&config, &lights, whole.path(), StartMode::New).unwrap();
+    let expected = without_wall_clock(read_metrics(&whole.path().join("metrics.csv")).unwrap());
+    assert!(expected.len() >= 12);
+
+    // Stop after 6 updates, then lose the last checkpoint (as a crash before it would): the
+    // resumed run goes back to the one before and plays on from there.
+    let parts = tempfile::tempdir().unwrap();
+    let stop = StopAfter {
+        after: 6,
+        asked: AtomicU64::new(0),
+    };
+    let summary = train_until(&config, &lights, parts.path(), StartMode::New, &stop).unwrap();
+    assert!(summary.stopped);
+    assert_eq!(summary.counters.updates, 6);
+    let mut checkpoints = common::checkpoint_names(parts.path());
+    let last = checkpoints.pop().unwrap();
+    assert!(parts
+        .path()
+        .join("checkpoints")
+        .join(&last)
+        .join("value.mpk")
+        .is_file());
+    std::fs::remove_dir_all(parts.path().join("checkpoints").join(&last)).unwrap();
+    train_in(&config, &lights, parts.path(), StartMode::Resume).unwrap();
+
+    let resumed = without_wall_clock(read_metrics(&parts.path().join("metrics.csv")).unwrap());
+    assert_eq!(resumed, expected);
+    assert_eq!(
+        updates_without_wall_clock(parts.path()),
+        updates_without_wall_clock(whole.path())
+    );
+    let load = |dir: &Path| {
+        model::Policy::<NdArray>::load(dir, &Default::default())
+            .unwrap()
+            .snapshot()
+    };
+    assert_eq!(load(whole.path()), load(parts.path()));
+}
+
+#[test]
+fn a_run_with_more_emulators_than_cores_is_reproducible() {
+    // More emulators than cores: each thread holds several, and the rollouts come back in
+    // emulator order whichever thread finishes first.
+    let config = lights_config(Algorithm::Ppo)
+        .with_episodes(10)
+        .with_num_envs(5)
+        .with_rollout_steps(6);
+    let runs: Vec<Vec<EpisodeRecord>> = (0..2)
+        .map(|_| {
+            let dir = tempfile::tempdir().unwrap();
+            train_in(&config, &|| Ok(Lights::new()), dir.path(), StartMode::New).unwrap();
+            without_wall_clock(read_metrics(&dir.path().join("metrics.csv")).unwrap())
+        })
+        .collect();
+    assert_eq!(runs[0], runs[1]);
+}
+
+#[test]
+fn a_nan_reward_stops_training_with_the_last_good_checkpoint_kept() {
+    let config = lights_config(Algorithm::Ppo)
+        .with_episodes(40)
+        .with_checkpoint_every(4);
+    let dir = tempfile::tempdir().unwrap();
+    let err = train_in(
+        &config,
+        &|| Ok(Lights::poisoned_after(3)),
+        dir.path(),
+        StartMode::New,
+    )
+    .unwrap_err();
+    let message = format!("{err:#}");
+    assert!(message.contains("Training stopped"), "{message}");
+    assert!(message.contains("not a finite number"), "{message}");
+}
+
+#[test]
+fn a_short_pong_run_trains_end_to_end() {
+    // Episodes cut at 100 steps (bootstrapped from V), 2 emulators of 64 steps per update.
+    let config = TrainingConfig::new()
+        .with_algorithm(Algorithm::Ppo)
+        .with_episodes(4)
+        .with_max_steps(Some(100))
+        .with_num_envs(2)
+        .with_rollout_steps(64)
+        .with_seed(2);
+    let dir = tempfile::tempdir().unwrap();
+    let pong = || Pong::new(config.pong());
+    train_in(&config, &pong, dir.path(), StartMode::New).unwrap();
+    let rows = read_metrics(&dir.path().join("metrics.csv")).unwrap();
+    assert!(rows.len() >= 4);
+    assert!(rows.iter().all(|r| r.steps == 100 && r.loss.is_finite()));
+    let updates: Vec<UpdateRecord> = read_rows(&dir.path().join("updates.csv")).unwrap();
+    // 4 episodes of 100 steps on 2 emulators of 64 steps a rollout: 4 updates.
+    assert_eq!(updates.len(), 4);
+    assert!(updates
+        .iter()
+        .all(|u| u.epochs == 4 && u.value_loss.is_finite()));
+    // The run's model is the policy, which eval loads as it loads REINFORCE's.
+    let policy = model::Policy::<NdArray>::load(dir.path(), &Default::default()).unwrap();
+    assert_eq!(policy.config().input_size, 6400);
+}
+
+/// A fixed policy with a value head for the lights.
+fn lights_policy() -> Arc<model::ActorCriticSnapshot> {
+    let policy = model::PolicyConfig::new()
+        .with_input_size(2)
+        .with_hidden_size(8);
+    Arc::new(
+        model::ActorCriticConfig::new(policy)
+            .init::<NdArray>(4, &Default::default())
+            .snapshot(),
+    )
+}
+
+#[test]
+fn rollouts_do_not_depend_on_how_the_emulators_are_spread_over_threads() {
+    let policy = lights_policy();
+    let make = || -> Result<Lights, EnvError> { Ok(Lights::new()) };
+    // Four rollouts of 7 steps on 5 emulators (20-step episodes end inside them), on 1, 2 and
+    // 5 threads; the segments compared whole through their exact Debug form.
+    let play = |threads: usize| -> Vec<String> {
+        std::thread::scope(|scope| {
+            let emulators = Emulators::start(scope, &make, 9, 5, threads, &[]);
+            (0..4)
+                .flat_map(|_| emulators.rollout(&policy, 7).unwrap())
+                .map(|s| format!("{s:?}"))
+                .collect()
+        })
+    };
+    let one = play(1);
+    assert_eq!(one.len(), 20);
+    assert_eq!(play(2), one);
+    assert_eq!(play(5), one);
+}
+
+#[test]
+fn emulators_started_from_their_states_go_on_exactly() {
+    let policy = lights_policy();
+    let make = || -> Result<Lights, EnvError> { Ok(Lights::new()) };
+    // Three rollouts of 9 steps, the states kept after the second (mid-episode)...
+    let (states, third) = std::thread::scope(|scope| {
+        let emulators = Emulators::start(scope, &make, 3, 3, 2, &[]);
+        emulators.rollout(&policy, 9).unwrap();
+        let second = emulators.rollout(&policy, 9).unwrap();
+        let states: Vec<EmulatorState> = second.iter().map(|s| s.state.clone()).collect();
+        (
+            states,
+            format!("{:?}", emulators.rollout(&policy, 9).unwrap()),
+        )
+    });
+    assert!(states
+        .iter()
+        .all(|s| s.started == 1 && s.actions.len() == 18));
+    // ...and new emulators started from them play the same third rollout.
+    let resumed = std::thread::scope(|scope| {
+        let emulators = Emulators::start(scope, &make, 3, 3, 1, &states);
+        format!("{:?}", emulators.rollout(&policy, 9).unwrap())
+    });
+    assert_eq!(resumed, third);
+}
