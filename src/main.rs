@@ -16,6 +16,9 @@ struct Cli {
     command: Command,
 }
 
+// `train`'s flags hold every setting, which makes its variant the largest by far; the command
+// is parsed once, so its size does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
 enum Command {
     /// Train the agents of an experiment (exp1, exp2, agent4, or a .toml file), a thread each.

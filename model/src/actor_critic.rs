@@ -449,9 +449,8 @@ impl ActorCriticSnapshot {
         }
         let d_hidden = &mut gradient.d_hidden;
         d_hidden.resize(h, 0.0);
-        for j in 0..h {
-            let x = activations.hidden[j];
-            if x > 0.0 {
+        for (j, (d, &x)) in d_hidden.iter_mut().zip(&activations.hidden).enumerate() {
+            *d = if x > 0.0 {
                 let w_row = &p.output_weight[j * a..(j + 1) * a];
                 let g_row = &mut g.output_weight[j * a..(j + 1) * a];
                 let mut back = 0.0;
@@ -462,10 +461,10 @@ impl ActorCriticSnapshot {
                 if shared {
                     back += v.output_weight[j] * d_value;
                 }
-                d_hidden[j] = back;
+                back
             } else {
-                d_hidden[j] = 0.0;
-            }
+                0.0
+            };
         }
         add_first_layer(&mut g.hidden_weight, &mut g.hidden_bias, active, d_hidden);
 
