@@ -15,7 +15,12 @@
 //!
 //! [`ConvPolicy`] (`conv.rs`) is the Atari papers' convolutional network with a value head,
 //! for stacked 84 x 84 images; it trains through Burn's autodiff.
+//!
+//! For actor-critic training (A2C, PPO) the policy gets a value head beside it, [`ActorCritic`]
+//! (`actor_critic.rs`), with the written-out gradient of PPO's loss; the policy's own record is
+//! unchanged, so a policy trained either way loads and plays alike.
 
+mod actor_critic;
 mod backward;
 mod conv;
 mod forward;
@@ -29,6 +34,10 @@ use burn::tensor::activation::{log_softmax, relu, softmax};
 use burn::tensor::IndexingUpdateOp;
 use rand::{Rng, SeedableRng};
 
+pub use actor_critic::{
+    Activations, ActorCritic, ActorCriticConfig, ActorCriticGradient, ActorCriticSnapshot, PpoLoss,
+    PpoSample, PpoTerms, Value, ValueGradient, ValueSnapshot,
+};
 pub use backward::{PolicyGradient, MAX_ACTIONS};
 pub use conv::{ConvPolicy, ConvPolicyConfig};
 pub use forward::{PolicySnapshot, Scratch};
