@@ -3,7 +3,9 @@
 //!
 //! `cargo test --release --test backends` runs `ndarray`. With `--features flex,wgpu` the
 //! same test also runs `flex` and `wgpu` (which needs a Vulkan driver: on a machine without a
-//! GPU, Mesa's software one, lavapipe, from Debian's `mesa-vulkan-drivers`); `.ci/run` does so.
+//! GPU, Mesa's software one, lavapipe, from Debian's `mesa-vulkan-drivers`); `.ci/run` does so
+//! for `flex`. With `--features tch` it also runs LibTorch on the CPU (README.md, Backends, says
+//! how to get a LibTorch).
 
 mod common;
 
@@ -93,7 +95,10 @@ fn run_backend<B: AutodiffBackend>(name: &'static str, device: B::Device) -> Out
 
 #[test]
 fn every_backend_built_learns_the_lights_and_agrees_on_the_first_updates() {
-    #[cfg_attr(not(any(feature = "flex", feature = "wgpu")), allow(unused_mut))]
+    #[cfg_attr(
+        not(any(feature = "flex", feature = "wgpu", feature = "tch")),
+        allow(unused_mut)
+    )]
     let mut outcomes = vec![run_backend::<Autodiff<NdArray>>(
         "ndarray",
         Default::default(),
@@ -107,6 +112,11 @@ fn every_backend_built_learns_the_lights_and_agrees_on_the_first_updates() {
     outcomes.push(run_backend::<Autodiff<burn::backend::Wgpu>>(
         "wgpu",
         Default::default(),
+    ));
+    #[cfg(feature = "tch")]
+    outcomes.push(run_backend::<Autodiff<burn::backend::LibTorch>>(
+        "tch",
+        burn::backend::libtorch::LibTorchDevice::Cpu,
     ));
     let reference = &outcomes[0];
     for outcome in &outcomes {
