@@ -42,7 +42,19 @@ enum Command {
 }
 
 fn main() {
-    let result = match Cli::parse().command {
+    let command = Cli::parse().command;
+    // Commands that train or run a policy start the backend's device first, so that a machine
+    // it cannot run on gets an error rather than a panic.
+    if !matches!(
+        command,
+        Command::List | Command::Status(_) | Command::Sweep(_)
+    ) {
+        if let Err(err) = pixel_perfect::backend::check() {
+            eprintln!("error: {err}");
+            std::process::exit(1);
+        }
+    }
+    let result = match command {
         Command::Experiment(args) => experiment::run(args),
         Command::Sweep(args) => sweep::run(args),
         Command::Status(args) => status::run(args),
