@@ -3,6 +3,7 @@
 //! clips it and takes the optimizer's step. [`ActorCriticAgent`] does the same for the policy
 //! with a value head (A2C, PPO).
 
+use std::path::Path;
 use std::sync::Arc;
 
 use burn::module::AutodiffModule;
@@ -11,7 +12,8 @@ use burn::optim::{Adam, AdamConfig, GradientsParams, Optimizer, RmsProp, RmsProp
 use burn::record::{FullPrecisionSettings, NamedMpkBytesRecorder, Recorder};
 use burn::tensor::backend::AutodiffBackend;
 use model::{
-    ActorCritic, ActorCriticGradient, ActorCriticSnapshot, Policy, PolicyGradient, PolicySnapshot,
+    ActorCritic, ActorCriticGradient, ActorCriticSnapshot, InPlaceOptimizer, InPlaceRule, Policy,
+    PolicyGradient, PolicySnapshot,
 };
 
 use crate::config::{OptimizerKind, ADAM_BETAS, ADAM_EPSILON, RMSPROP_DECAY, RMSPROP_EPSILON};
@@ -214,38 +216,45 @@ impl<B: AutodiffBackend> Agent<B> {
     }
 }
 
-/// The policy and its value head being trained together (A2C, PPO), their optimizer, and a
-/// copy of their weights for sampling. As [`Agent`], but the learning rate is given with each
-/// step (it is annealed) and the gradient is of both heads.
+/// The policy and its value head being trained together (A2C, PPO), their optimizer, and
+/// their weights. As [`Agent`], but the learning rate is given with each step (it is
+/// annealed), the gradient is of both heads, and the optimizer steps the weights in place
+/// ([`InPlaceOptimizer`], Burn's Adam or RMSProp done in one pass): these algorithms take many
+/// steps per rollout, where Burn's own optimizer would cost several times the rollout on a
+/// CPU. Burn modules are made from the weights to save and evaluate them.
 pub struct ActorCriticAgent<B: AutodiffBackend> {
-    /// Always `Some` but during an optimizer step.
-    model: Option<ActorCritic<B>>,
-    optimizer: AgentOptimizer<B, ActorCritic<B>>,
-    kind: OptimizerKind,
-    /// Always the weights of `model`, shared with the emulators' threads.
+    /// The weights, shared with the emulators' threads during a rollout.
     snapshot: Arc<ActorCriticSnapshot>,
+    optimizer: InPlaceOptimizer,
     /// The step's gradient, reused.
     gradient: ActorCriticGradient,
     max_grad_norm: Option<f64>,
+    /// Threads an optimizer step is split over.
+    threads: usize,
+    device: B::Device,
 }
 
 impl<B: AutodiffBackend> ActorCriticAgent<B> {
-    pub fn new(model: ActorCritic<B>, kind: OptimizerKind, max_grad_norm: Option<f64>) -> Self {
+    pub fn new(
+        model: ActorCritic<B>,
+        kind: OptimizerKind,
+        max_grad_norm: Option<f64>,
+        device: &B::Device,
+    ) -> Self {
         let snapshot = model.snapshot();
         Self {
             gradient: ActorCriticGradient::zeros_like(&snapshot),
+            optimizer: InPlaceOptimizer::new(in_place_rule(kind), &snapshot),
             snapshot: Arc::new(snapshot),
-            model: Some(model),
-            optimizer: AgentOptimizer::new(kind),
-            kind,
             max_grad_norm,
+            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            device: device.clone(),
         }
     }
 
-    pub fn model(&self) -> &ActorCritic<B> {
-        self.model
-            .as_ref()
-            .expect("the model is back after each step")
+    /// The current network as a Burn module.
+    pub fn model(&self) -> ActorCritic<B::InnerBackend> {
+        self.snapshot.to_module(&self.device)
     }
 
     /// The current weights, to share with the emulators' threads.
@@ -253,22 +262,22 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
         &self.snapshot
     }
 
-    /// The optimizer's state, as saved in checkpoints.
-    pub fn optimizer_state(&self) -> anyhow::Result<Vec<u8>> {
-        self.optimizer.state_bytes()
+    /// Saves the optimizer's state as `path`.
+    pub fn save_optimizer(&self, path: &Path) -> anyhow::Result<()> {
+        Ok(self.optimizer.save::<B::InnerBackend>(path, &self.device)?)
     }
 
-    /// Replaces the model and the optimizer's state with saved ones.
+    /// Replaces the weights with `model`'s and the optimizer's state with the one saved at
+    /// `optimizer`.
     pub fn restore(
         &mut self,
-        model: ActorCritic<B>,
-        optimizer_state: Vec<u8>,
-        device: &B::Device,
+        model: ActorCritic<B::InnerBackend>,
+        optimizer: &Path,
     ) -> anyhow::Result<()> {
-        let blank = std::mem::replace(&mut self.optimizer, AgentOptimizer::new(self.kind));
-        self.optimizer = blank.with_state_bytes(optimizer_state, device)?;
+        self.optimizer = self
+            .optimizer
+            .load::<B::InnerBackend>(optimizer, &self.device)?;
         self.snapshot = Arc::new(model.snapshot());
-        self.model = Some(model);
         Ok(())
     }
 
@@ -289,20 +298,16 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
         let result = if !loss.is_finite() || !norm.is_finite() {
             Err(NotFinite::Gradient { loss })
         } else {
-            if let Some(max) = self.max_grad_norm {
-                if norm > max {
-                    gradient.scale((max / norm) as f32);
-                }
-            }
-            let model = self
-                .model
-                .take()
-                .expect("the model is back after each step");
-            let params = gradient.to_params(&model);
-            let model = self.optimizer.step(learning_rate, model, params);
-            self.snapshot = Arc::new(model.snapshot());
-            self.model = Some(model);
-            if self.snapshot.is_finite() {
+            let scale = match self.max_grad_norm {
+                Some(max) if norm > max => (max / norm) as f32,
+                _ => 1.0,
+            };
+            // The emulators have let go of the weights between rollouts, so this does not copy.
+            let weights = Arc::make_mut(&mut self.snapshot);
+            if self
+                .optimizer
+                .step(learning_rate, weights, &gradient, scale, self.threads)
+            {
                 Ok(())
             } else {
                 Err(NotFinite::Parameters)
@@ -314,6 +319,21 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
 
     /// The current policy without autodiff, for evaluation and saving.
     pub fn inference_policy(&self) -> Policy<B::InnerBackend> {
-        self.model().policy.valid()
+        self.model().policy
+    }
+}
+
+/// The in-place form of the optimizer `kind`, with the constants Burn's is made with.
+fn in_place_rule(kind: OptimizerKind) -> InPlaceRule {
+    match kind {
+        OptimizerKind::Adam => InPlaceRule::Adam {
+            beta_1: ADAM_BETAS.0,
+            beta_2: ADAM_BETAS.1,
+            epsilon: ADAM_EPSILON,
+        },
+        OptimizerKind::Rmsprop => InPlaceRule::RmsProp {
+            alpha: RMSPROP_DECAY,
+            epsilon: RMSPROP_EPSILON,
+        },
     }
 }

@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::agent::Agent;
-use crate::config::{Baseline, TrainingConfig};
+use crate::config::{Algorithm, Baseline, TrainingConfig};
 use crate::eval::{evaluate, GameRules};
 use crate::progress::ProgressBoard;
 use crate::reinforce::{advantages, reward_to_go, update};
@@ -40,6 +40,9 @@ pub struct BenchReport {
     pub training: Vec<TrainingFigure>,
     /// Training frames/s of the first config (agent 1's), the headline figure.
     pub training_frames_per_s: f64,
+    /// Training frames/s of A2C and PPO (the built-in `ppo` experiment's settings), whose
+    /// emulators play on every core; each ratio is to raw emulators on every core.
+    pub actor_critic: Vec<TrainingFigure>,
     /// Two agents (agents 1 and 2's configs, experiment 1) trained at once, frames/s together.
     pub parallel_training_frames_per_s: f64,
     /// That, over the mean of the same two agents trained alone in the same rounds.
@@ -93,6 +96,23 @@ fn paper_configs() -> Vec<(&'static str, TrainingConfig)> {
             capped(5000, Baseline::Mean),
         ),
     ]
+}
+
+/// A2C and PPO with the built-in `ppo` experiment's settings, episodes capped as agent 1's
+/// (so that short figures see whole episodes).
+fn actor_critic_configs() -> Result<Vec<(&'static str, TrainingConfig)>> {
+    let ppo = crate::experiment::load("ppo", std::path::Path::new("/nonexistent"))?
+        .configs(&[], &Default::default())?
+        .remove(0)
+        .1
+        .with_max_steps(Some(1000))
+        .with_checkpoint_every(1_000_000)
+        .with_eval_every(None);
+    let a2c = ppo.clone().with_algorithm(Algorithm::A2c);
+    Ok(vec![
+        ("ppo: the ppo experiment, 1,000 steps", ppo),
+        ("a2c: the same, one epoch of one minibatch", a2c),
+    ])
 }
 
 /// Trains `config` in Pong for about `seconds`; returns frames/s of the run.
@@ -316,6 +336,23 @@ pub fn run<B: AutodiffBackend>(
         });
     }
 
+    let mut actor_critic = Vec::new();
+    for (name, config) in actor_critic_configs()? {
+        say(&format!("training, {name}"));
+        // Against emulators on every core, as these play on every core.
+        let (fps, ratio) = paired(|| {
+            against(
+                || raw_on_every_core(cores, reference),
+                || training_frames_per_s::<B>(&config, round_seconds, device),
+            )
+        })?;
+        actor_critic.push(TrainingFigure {
+            config: name.to_string(),
+            frames_per_s: fps,
+            ratio_to_emulator: ratio,
+        });
+    }
+
     say("two agents at once");
     let configs = paper_configs();
     let (parallel, parallel_over_one_agent) = paired(|| {
@@ -375,6 +412,7 @@ pub fn run<B: AutodiffBackend>(
         update_5000_steps_ms: update_5000,
         training_frames_per_s: training[0].frames_per_s,
         training,
+        actor_critic,
         parallel_training_frames_per_s: parallel,
         parallel_over_one_agent,
         batched_training_frames_per_s: batched,
@@ -431,6 +469,18 @@ pub fn print(report: &BenchReport) {
             &format!("training {}, frames/s", t.config),
             format!("{:.0}", t.frames_per_s),
             Some(t.ratio_to_emulator),
+        );
+    }
+    for t in &report.actor_critic {
+        row(
+            &format!("training {}, frames/s", t.config),
+            format!("{:.0}", t.frames_per_s),
+            Some(t.frames_per_s / e),
+        );
+        row(
+            "  ... x raw emulators on every core",
+            format!("{:.2}", t.ratio_to_emulator),
+            None,
         );
     }
     row(

@@ -11,7 +11,6 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use burn::module::AutodiffModule;
 use burn::tensor::backend::AutodiffBackend;
 use burn::tensor::Device;
 use model::{ActorCritic, Policy, Value};
@@ -105,9 +104,10 @@ impl<B: AutodiffBackend> Checkpointed for ActorCriticAgent<B> {
     type Backend = B;
 
     fn write_files(&self, dir: &Path) -> Result<Vec<&'static str>> {
-        self.inference_policy().save(&dir.join("model"))?;
-        self.model().value.valid().save(&dir.join("value.mpk"))?;
-        write_atomically(&dir.join("optimizer.mpk"), &self.optimizer_state()?)?;
+        let model = self.model();
+        model.policy.save(&dir.join("model"))?;
+        model.value.save(&dir.join("value.mpk"))?;
+        self.save_optimizer(&dir.join("optimizer.mpk"))?;
         Ok(vec![
             "model.mpk",
             "model.json",
@@ -117,12 +117,12 @@ impl<B: AutodiffBackend> Checkpointed for ActorCriticAgent<B> {
     }
 
     fn read_files(&mut self, dir: &Path, device: &B::Device) -> Result<()> {
-        let model = self.model();
+        let like = self.model();
         let policy =
-            Policy::<B>::load_with_config(&dir.join("model.mpk"), &model.policy.config(), device)?;
-        let value = Value::load_like(model.value.clone(), &dir.join("value.mpk"), device)?;
-        let (path, bytes) = read_optimizer_state(dir)?;
-        self.restore(ActorCritic { policy, value }, bytes, device)
+            Policy::load_with_config(&dir.join("model.mpk"), &like.policy.config(), device)?;
+        let value = Value::load_like(like.value, &dir.join("value.mpk"), device)?;
+        let path = dir.join("optimizer.mpk");
+        self.restore(ActorCritic { policy, value }, &path)
             .with_context(|| format!("{} is unreadable", path.display()))
     }
 

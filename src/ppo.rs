@@ -70,6 +70,7 @@ pub fn train<B: AutodiffBackend, E: Environment>(
         network.init::<B>(config.seed, device),
         config.optimizer,
         config.max_grad_norm,
+        device,
     );
     let run = RunDir::new(out);
     let _lock = run.lock()?;

@@ -54,9 +54,33 @@ fn finish(child: Child) -> Output {
 
 #[test]
 fn kill_9_at_random_moments_then_resume_gives_the_uninterrupted_metrics() {
+    kill_9_then_resume(&[], 4);
+}
+
+/// PPO's checkpoints also hold the value head, the in-place optimizer's moments and each
+/// emulator's episode in progress: `updates.csv` must come out as uninterrupted too.
+#[test]
+fn kill_9_at_random_moments_then_resume_gives_the_uninterrupted_ppo_run() {
+    let ppo = [
+        "--algorithm",
+        "ppo",
+        "--num-envs",
+        "2",
+        "--rollout-steps",
+        "32",
+    ];
+    // A checkpoint follows the update in which the interval's episodes end, and an update may
+    // end one episode per emulator.
+    kill_9_then_resume(&ppo, 4 + 2);
+}
+
+/// Kills `train ... extra` at random moments and resumes it until it finishes; each
+/// interruption may lose at most `lost_at_most` episodes, and the end must be the
+/// uninterrupted run's.
+fn kill_9_then_resume(extra: &[&str], lost_at_most: u64) {
     let dir = tempfile::tempdir().unwrap();
     let whole = dir.path().join("whole");
-    let out = finish(train_command(&whole, &[]).spawn().unwrap());
+    let out = finish(train_command(&whole, extra).spawn().unwrap());
     assert!(
         out.status.success(),
         "{}",
@@ -70,9 +94,12 @@ fn kill_9_at_random_moments_then_resume_gives_the_uninterrupted_metrics() {
     let mut kills = 0;
     let mut first = true;
     loop {
-        let extra: &[&str] = if first { &[] } else { &["--resume"] };
+        let mut args = extra.to_vec();
+        if !first {
+            args.push("--resume");
+        }
         first = false;
-        let mut child = train_command(&run, extra).spawn().unwrap();
+        let mut child = train_command(&run, &args).spawn().unwrap();
         let deadline = Instant::now() + Duration::from_millis(rng.random_range(150..900));
         let mut done = None;
         while Instant::now() < deadline {
@@ -110,7 +137,7 @@ fn kill_9_at_random_moments_then_resume_gives_the_uninterrupted_metrics() {
         );
         // At most the checkpoint interval is lost.
         assert!(
-            newest_checkpoint(&run) + 4 >= complete as u64,
+            newest_checkpoint(&run) + lost_at_most >= complete as u64,
             "{} vs {complete}",
             newest_checkpoint(&run)
         );
@@ -122,6 +149,23 @@ fn kill_9_at_random_moments_then_resume_gives_the_uninterrupted_metrics() {
     );
     let resumed = without_wall_clock(read_metrics(&run.join("metrics.csv")).unwrap());
     assert_eq!(resumed, expected);
+    if whole.join("updates.csv").exists() {
+        assert_eq!(updates(&run), updates(&whole));
+    }
+}
+
+/// `updates.csv` without its wall-clock column.
+fn updates(run: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(run.join("updates.csv")).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let clock = header.iter().position(|c| *c == "wall_clock_s").unwrap();
+    text.lines()
+        .map(|line| {
+            let mut cells: Vec<&str> = line.split(',').collect();
+            cells.remove(clock);
+            cells.join(",")
+        })
+        .collect()
 }
 
 /// A stop request that arrives the `n`-th time training asks whether to stop, and stays.

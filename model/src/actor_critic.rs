@@ -11,7 +11,7 @@
 
 use std::path::{Path, PathBuf};
 
-use burn::module::Module;
+use burn::module::{Module, Param};
 use burn::nn::Linear;
 use burn::optim::GradientsParams;
 use burn::prelude::*;
@@ -114,6 +114,23 @@ impl<B: Backend> ActorCritic<B> {
             policy: self.policy.snapshot(),
             value: self.value.snapshot(),
         }
+    }
+}
+
+/// A linear layer of `weight` (`[inputs, outputs]`, row by row) and `bias`.
+fn linear<B: Backend>(
+    weight: &[f32],
+    bias: &[f32],
+    shape: [usize; 2],
+    device: &B::Device,
+) -> Linear<B> {
+    let tensor = |values: &[f32], shape: Vec<usize>| TensorData::new(values.to_vec(), shape);
+    Linear {
+        weight: Param::from_tensor(Tensor::from_data(tensor(weight, shape.to_vec()), device)),
+        bias: Some(Param::from_tensor(Tensor::from_data(
+            tensor(bias, vec![shape[1]]),
+            device,
+        ))),
     }
 }
 
@@ -277,6 +294,79 @@ fn log_softmax_in_place(logits: &mut [f32]) {
 }
 
 impl ActorCriticSnapshot {
+    /// Every parameter as a slice: the policy's first layer's weight and bias, its output
+    /// weight and bias, then the value head's in the same order (its own first layer's empty
+    /// when it reads the policy's). [`ActorCriticGradient::parts`] lays its values out alike.
+    pub(crate) fn parts_mut(&mut self) -> [&mut [f32]; 8] {
+        let p = &mut self.policy;
+        let v = &mut self.value;
+        [
+            &mut p.hidden_weight,
+            &mut p.hidden_bias,
+            &mut p.output_weight,
+            &mut p.output_bias,
+            &mut v.hidden_weight,
+            &mut v.hidden_bias,
+            &mut v.output_weight,
+            &mut v.output_bias,
+        ]
+    }
+
+    /// The lengths of [`ActorCriticSnapshot::parts_mut`], to check saved state against.
+    pub(crate) fn shapes(&self) -> Vec<usize> {
+        let (p, v) = (&self.policy, &self.value);
+        [
+            &p.hidden_weight,
+            &p.hidden_bias,
+            &p.output_weight,
+            &p.output_bias,
+            &v.hidden_weight,
+            &v.hidden_bias,
+            &v.output_weight,
+            &v.output_bias,
+        ]
+        .iter()
+        .map(|part| part.len())
+        .collect()
+    }
+
+    /// A Burn module holding these weights, for saving and evaluation.
+    pub fn to_module<B: Backend>(&self, device: &B::Device) -> ActorCritic<B> {
+        let p = &self.policy;
+        let v = &self.value;
+        let inputs = p.hidden_weight.len() / p.hidden_size.max(1);
+        let policy = Policy {
+            hidden: linear(
+                &p.hidden_weight,
+                &p.hidden_bias,
+                [inputs, p.hidden_size],
+                device,
+            ),
+            output: linear(
+                &p.output_weight,
+                &p.output_bias,
+                [p.hidden_size, p.num_actions],
+                device,
+            ),
+        };
+        let hidden = (v.hidden_size > 0).then(|| {
+            linear(
+                &v.hidden_weight,
+                &v.hidden_bias,
+                [inputs, v.hidden_size],
+                device,
+            )
+        });
+        let reads = v.output_weight.len();
+        ActorCritic {
+            policy,
+            value: Value {
+                hidden,
+                output: linear(&v.output_weight, &v.output_bias, [reads, 1], device),
+            },
+        }
+    }
+
     /// Whether every parameter is a finite number.
     pub fn is_finite(&self) -> bool {
         let v = &self.value;
@@ -599,6 +689,13 @@ impl ActorCriticGradient {
             &v.output_weight,
             &v.output_bias,
         ]
+    }
+
+    /// Every value, laid out as [`ActorCriticSnapshot::parts_mut`].
+    pub(crate) fn parts(&self) -> [&[f32]; 8] {
+        let [a, b, c, d] = self.policy.parts();
+        let [e, f, g, h] = self.value_parts();
+        [a, b, c, d, e, f, g, h]
     }
 
     /// Every value: the policy's (as [`PolicyGradient::values`]), then the value head's

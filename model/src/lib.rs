@@ -24,6 +24,7 @@ mod actor_critic;
 mod backward;
 mod conv;
 mod forward;
+mod optim;
 mod record;
 mod reductions;
 
@@ -41,6 +42,7 @@ pub use actor_critic::{
 pub use backward::{PolicyGradient, MAX_ACTIONS};
 pub use conv::{ConvPolicy, ConvPolicyConfig};
 pub use forward::{PolicySnapshot, Scratch};
+pub use optim::{InPlaceOptimizer, InPlaceRule};
 pub use record::{record_stem, PolicyError};
 
 /// Sizes of the policy; the defaults are the paper's.

@@ -1,0 +1,185 @@
+use burn::backend::{Autodiff, NdArray};
+use burn::optim::{AdamConfig, GradientsParams, Optimizer, RmsPropConfig};
+use rand::{Rng, SeedableRng};
+
+use super::*;
+use crate::{ActorCriticConfig, PolicyConfig, PpoLoss, PpoSample};
+
+type AB = Autodiff<NdArray>;
+
+/// Large enough that the first layer (400 x 200) is split across threads.
+const INPUTS: usize = 400;
+
+fn network(value_hidden_size: Option<usize>) -> ActorCritic<AB> {
+    ActorCriticConfig::new(
+        PolicyConfig::new()
+            .with_input_size(INPUTS)
+            .with_hidden_size(200)
+            .with_num_actions(2),
+    )
+    .with_value_hidden_size(value_hidden_size)
+    .init(7, &Default::default())
+}
+
+/// The gradient of PPO's loss over a few random samples at `weights`.
+fn gradient(weights: &ActorCriticSnapshot, seed: u64) -> ActorCriticGradient {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let loss = PpoLoss {
+        clip: Some(0.1),
+        value_clip: None,
+        value_coefficient: 0.5,
+        entropy_coefficient: 0.01,
+    };
+    let mut gradient = ActorCriticGradient::zeros_like(weights);
+    for _ in 0..8 {
+        let active: Vec<u32> = (0..INPUTS as u32)
+            .filter(|_| rng.random_bool(0.1))
+            .collect();
+        let sample = PpoSample {
+            active: &active,
+            action: rng.random_range(0..2),
+            old_log_probability: -0.7,
+            old_value: 0.0,
+            advantage: rng.random_range(-2.0..2.0),
+            target: rng.random_range(-1.0..1.0),
+        };
+        weights.accumulate_ppo_gradient(&mut gradient, &sample, &loss, 1.0 / 8.0);
+    }
+    gradient
+}
+
+fn assert_close(ours: &ActorCriticSnapshot, burn: &ActorCriticSnapshot) {
+    let mut ours = ours.clone();
+    let mut burn = burn.clone();
+    for (part, (a, b)) in ours.parts_mut().iter().zip(burn.parts_mut()).enumerate() {
+        assert_eq!(a.len(), b.len());
+        for (i, (x, y)) in a.iter().zip(b.iter()).enumerate() {
+            assert!(
+                (x - y).abs() <= 1e-6 * (1.0 + y.abs()),
+                "part {part}, weight {i}: {x} in place vs {y} by Burn"
+            );
+        }
+    }
+}
+
+/// Steps Burn's optimizer and ours along the same gradients, with changing learning rates
+/// and clipping factors; each step's weights must agree.
+fn holds_to_burn<O: Optimizer<ActorCritic<AB>, AB>>(mut burn: O, rule: InPlaceRule) {
+    for value_hidden in [None, Some(16)] {
+        let mut model = network(value_hidden);
+        let mut weights = model.snapshot();
+        let mut ours = InPlaceOptimizer::new(rule, &weights);
+        for step in 0..5 {
+            let (learning_rate, scale) = (1e-3 / (step + 1) as f64, [1.0, 0.5][step % 2]);
+            let mut gradient = gradient(&weights, step as u64);
+            ours.step(learning_rate, &mut weights, &gradient, scale, 2);
+            gradient.scale(scale);
+            let params: GradientsParams = gradient.to_params(&model);
+            model = burn.step(learning_rate, model, params);
+            assert_close(&weights, &model.snapshot());
+        }
+        assert_eq!(ours.steps(), 5);
+    }
+}
+
+#[test]
+fn adam_in_place_is_burns_adam() {
+    let burn = AdamConfig::new()
+        .with_beta_1(0.9)
+        .with_beta_2(0.999)
+        .with_epsilon(1e-8)
+        .init();
+    let rule = InPlaceRule::Adam {
+        beta_1: 0.9,
+        beta_2: 0.999,
+        epsilon: 1e-8,
+    };
+    holds_to_burn(burn, rule);
+}
+
+#[test]
+fn rmsprop_in_place_is_burns_rmsprop() {
+    let burn = RmsPropConfig::new()
+        .with_alpha(0.99)
+        .with_momentum(0.0)
+        .with_epsilon(1e-5)
+        .init();
+    let rule = InPlaceRule::RmsProp {
+        alpha: 0.99,
+        epsilon: 1e-5,
+    };
+    holds_to_burn(burn, rule);
+}
+
+#[test]
+fn one_thread_and_two_give_the_same_weights() {
+    let rule = InPlaceRule::Adam {
+        beta_1: 0.9,
+        beta_2: 0.999,
+        epsilon: 1e-8,
+    };
+    let start = network(None).snapshot();
+    let (mut one, mut two) = (start.clone(), start.clone());
+    let (mut a, mut b) = (
+        InPlaceOptimizer::new(rule, &start),
+        InPlaceOptimizer::new(rule, &start),
+    );
+    for step in 0..3 {
+        let g = gradient(&one, step);
+        a.step(1e-3, &mut one, &g, 1.0, 1);
+        b.step(1e-3, &mut two, &g, 1.0, 2);
+    }
+    assert_eq!(one, two);
+    assert_eq!(a, b);
+}
+
+#[test]
+fn a_saved_state_loads_and_goes_on_alike() {
+    let rule = InPlaceRule::Adam {
+        beta_1: 0.9,
+        beta_2: 0.999,
+        epsilon: 1e-8,
+    };
+    let device = Default::default();
+    let mut weights = network(Some(16)).snapshot();
+    let mut optimizer = InPlaceOptimizer::new(rule, &weights);
+    for step in 0..3 {
+        let g = gradient(&weights, step);
+        optimizer.step(1e-3, &mut weights, &g, 1.0, 2);
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("optimizer.mpk");
+    optimizer.save::<NdArray>(&path, &device).unwrap();
+    let fresh = InPlaceOptimizer::new(rule, &weights);
+    let loaded = fresh.load::<NdArray>(&path, &device).unwrap();
+    assert_eq!(loaded, optimizer);
+
+    // Another network's sizes, and a damaged file, are refused by name.
+    let other = InPlaceOptimizer::new(rule, &network(None).snapshot());
+    let err = other.load::<NdArray>(&path, &device).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            PolicyError::SizeMismatch { .. } | PolicyError::Corrupt { .. }
+        ),
+        "{err}"
+    );
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+    let err = fresh.load::<NdArray>(&path, &device).unwrap_err();
+    assert!(matches!(err, PolicyError::Corrupt { .. }), "{err}");
+}
+
+#[test]
+fn a_step_to_infinity_is_reported() {
+    let rule = InPlaceRule::Adam {
+        beta_1: 0.9,
+        beta_2: 0.999,
+        epsilon: 1e-8,
+    };
+    let mut weights = network(None).snapshot();
+    let mut optimizer = InPlaceOptimizer::new(rule, &weights);
+    let g = gradient(&weights, 0);
+    assert!(optimizer.step(1e-3, &mut weights, &g, 1.0, 2));
+    assert!(!optimizer.step(f64::INFINITY, &mut weights, &g, 1.0, 2));
+}
