@@ -6,9 +6,10 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use burn::module::AutodiffModule;
+use burn::module::{AutodiffModule, ParamId};
 use burn::optim::adaptor::OptimizerAdaptor;
 use burn::optim::{Adam, AdamConfig, GradientsParams, Optimizer, RmsProp, RmsPropConfig};
+use burn::prelude::*;
 use burn::record::{FullPrecisionSettings, NamedMpkBytesRecorder, Recorder};
 use burn::tensor::backend::AutodiffBackend;
 use model::{
@@ -174,6 +175,39 @@ impl<B: AutodiffBackend> Agent<B> {
         result.map(|()| losses)
     }
 
+    /// One optimizer step along the gradients that `loss_and_gradient` computes with Burn's
+    /// autodiff through the policy module, returning its losses; checked and clipped as
+    /// [`Agent::step_with`] does the written gradient.
+    pub fn step_autodiff(
+        &mut self,
+        loss_and_gradient: impl FnOnce(&Policy<B>) -> (Vec<f32>, GradientsParams),
+    ) -> Result<Vec<f32>, NotFinite> {
+        let (losses, mut gradients) = loss_and_gradient(self.policy());
+        let policy = self
+            .policy
+            .take()
+            .expect("the policy is back after each step");
+        let norm = gradient_norm(&policy, &gradients);
+        if losses.iter().any(|l| !l.is_finite()) || !norm.is_finite() {
+            self.policy = Some(policy);
+            return Err(NotFinite::Gradient {
+                loss: losses.iter().sum(),
+            });
+        }
+        if let Some(max) = self.max_grad_norm {
+            if norm > max {
+                scale_gradients(&policy, &mut gradients, (max / norm) as f32);
+            }
+        }
+        let policy = self.optimizer.step(self.learning_rate, policy, gradients);
+        self.snapshot = Arc::new(policy.snapshot());
+        self.policy = Some(policy);
+        if !self.snapshot.is_finite() {
+            return Err(NotFinite::Parameters);
+        }
+        Ok(losses)
+    }
+
     /// Checks and clips `gradient`, then takes the step.
     fn step_along(
         &mut self,
@@ -213,6 +247,54 @@ impl<B: AutodiffBackend> Agent<B> {
     /// The current policy without autodiff, for evaluation and saving.
     pub fn inference_policy(&self) -> Policy<B::InnerBackend> {
         self.policy().valid()
+    }
+}
+
+/// The ids of a policy's weights (rank 2) and biases (rank 1).
+fn parameter_ids<B: Backend>(policy: &Policy<B>) -> ([ParamId; 2], Vec<ParamId>) {
+    let weights = [policy.hidden.weight.id, policy.output.weight.id];
+    let biases = [&policy.hidden.bias, &policy.output.bias]
+        .into_iter()
+        .flatten()
+        .map(|b| b.id)
+        .collect();
+    (weights, biases)
+}
+
+fn sum_of_squares<B: Backend, const D: usize>(tensor: Tensor<B, D>) -> f64 {
+    (tensor.clone() * tensor).sum().into_scalar().elem::<f64>()
+}
+
+/// The L2 norm of `gradients` over every parameter of `policy` (NaN or infinite if any value is).
+fn gradient_norm<B: AutodiffBackend>(policy: &Policy<B>, gradients: &GradientsParams) -> f64 {
+    let (weights, biases) = parameter_ids(policy);
+    let weights = weights
+        .iter()
+        .filter_map(|&id| gradients.get::<B::InnerBackend, 2>(id))
+        .map(sum_of_squares);
+    let biases = biases
+        .iter()
+        .filter_map(|&id| gradients.get::<B::InnerBackend, 1>(id))
+        .map(sum_of_squares);
+    weights.chain(biases).sum::<f64>().sqrt()
+}
+
+/// Multiplies every gradient of `policy`'s parameters by `factor`.
+fn scale_gradients<B: AutodiffBackend>(
+    policy: &Policy<B>,
+    gradients: &mut GradientsParams,
+    factor: f32,
+) {
+    let (weights, biases) = parameter_ids(policy);
+    for id in weights {
+        if let Some(g) = gradients.remove::<B::InnerBackend, 2>(id) {
+            gradients.register(id, g.mul_scalar(factor));
+        }
+    }
+    for id in biases {
+        if let Some(g) = gradients.remove::<B::InnerBackend, 1>(id) {
+            gradients.register(id, g.mul_scalar(factor));
+        }
     }
 }
 

@@ -13,10 +13,10 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::agent::Agent;
-use crate::config::{Algorithm, Baseline, TrainingConfig};
+use crate::config::{Algorithm, Baseline, GradientPath, TrainingConfig};
 use crate::eval::{evaluate, GameRules};
 use crate::progress::ProgressBoard;
-use crate::reinforce::{advantages, reward_to_go, update};
+use crate::reinforce::{advantages, reward_to_go, update, update_autodiff};
 use crate::rollout::{sample_trajectory, ActionChoice, Keep};
 use crate::run_dir::{StartMode, METRICS_FILE};
 use crate::train::train;
@@ -36,6 +36,9 @@ pub struct BenchReport {
     /// Gradient and Adam step for a 1,000-step and a 5,000-step episode, milliseconds.
     pub update_1000_steps_ms: f64,
     pub update_5000_steps_ms: f64,
+    /// The same with the gradient by Burn's autodiff through the policy module.
+    pub autodiff_update_1000_steps_ms: f64,
+    pub autodiff_update_5000_steps_ms: f64,
     /// Training frames/s of one agent, for each of the paper's configs.
     pub training: Vec<TrainingFigure>,
     /// Training frames/s of the first config (agent 1's), the headline figure.
@@ -294,7 +297,7 @@ pub fn run<B: AutodiffBackend>(
         }
         start.elapsed().as_secs_f64() * 1e6 / calls as f64
     };
-    let mut update_ms = |steps: usize| {
+    let mut update_ms = |steps: usize, path: GradientPath| {
         let mut part = trajectory.clone();
         part.observations.truncate(steps);
         part.actions.truncate(steps);
@@ -307,13 +310,21 @@ pub fn run<B: AutodiffBackend>(
         while n < 3 || start.elapsed() < duration / 4 {
             // Each update changes the policy; the activations kept in `part` are from the
             // first, which does not change the work done.
-            update(&mut agent, &[(&part, &adv)]).expect("an untrained policy's update is finite");
+            let batch = [(&part, adv.as_slice())];
+            match path {
+                GradientPath::Written => update(&mut agent, &batch),
+                GradientPath::Autodiff => update_autodiff(&mut agent, &batch),
+            }
+            .expect("an untrained policy's update is finite");
             n += 1;
         }
         start.elapsed().as_secs_f64() * 1e3 / n as f64
     };
-    let update_1000 = update_ms(1000);
-    let update_5000 = update_ms(5000);
+    let update_1000 = update_ms(1000, GradientPath::Written);
+    let update_5000 = update_ms(5000, GradientPath::Written);
+    say("update by Burn's autodiff");
+    let autodiff_1000 = update_ms(1000, GradientPath::Autodiff);
+    let autodiff_5000 = update_ms(5000, GradientPath::Autodiff);
     let peak = peak_resident_mb();
 
     let reference = duration / (2 * ROUNDS as u32);
@@ -410,6 +421,8 @@ pub fn run<B: AutodiffBackend>(
         policy_forward_us: forward_us,
         update_1000_steps_ms: update_1000,
         update_5000_steps_ms: update_5000,
+        autodiff_update_1000_steps_ms: autodiff_1000,
+        autodiff_update_5000_steps_ms: autodiff_5000,
         training_frames_per_s: training[0].frames_per_s,
         training,
         actor_critic,
@@ -463,6 +476,16 @@ pub fn print(report: &BenchReport) {
         "update, 5,000-step episode, ms",
         format!("{:.1}", report.update_5000_steps_ms),
         Some(report.update_5000_steps_ms * 1e-3 * e / 20000.0),
+    );
+    row(
+        "update by autodiff, 1,000-step episode, ms",
+        format!("{:.1}", report.autodiff_update_1000_steps_ms),
+        Some(report.autodiff_update_1000_steps_ms * 1e-3 * e / 4000.0),
+    );
+    row(
+        "update by autodiff, 5,000-step episode, ms",
+        format!("{:.1}", report.autodiff_update_5000_steps_ms),
+        Some(report.autodiff_update_5000_steps_ms * 1e-3 * e / 20000.0),
     );
     for t in &report.training {
         row(

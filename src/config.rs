@@ -51,6 +51,18 @@ pub enum Algorithm {
     Ppo,
 }
 
+/// How the update's gradient is computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum GradientPath {
+    /// Backpropagation written out over the active inputs, from the activations kept while
+    /// sampling: the CPU's fast path.
+    #[default]
+    Written,
+    /// Burn's autodiff through the policy module, on the backend, batched over the steps.
+    Autodiff,
+}
+
 /// Where the learned value V(s) of A2C and PPO reads its features.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
@@ -177,6 +189,8 @@ settings! {
     eval_games: u64 = 10,
     /// The algorithm: reinforce (the paper's), a2c or ppo (a policy with a learned value).
     algorithm: Algorithm = "Algorithm::Reinforce",
+    /// reinforce: the gradient written out on the sparse inputs, or by Burn's autodiff.
+    gradient: GradientPath = "GradientPath::Written",
     /// Emulator frames to train for at most (all episodes' frames); none: `episodes` alone.
     #[arg(value_name = "N")]
     max_frames: Option<u64> = "None",
@@ -243,7 +257,8 @@ plain_settings!(
     OptimizerKind,
     ObservationKind,
     Algorithm,
-    ValueHead
+    ValueHead,
+    GradientPath
 );
 
 impl<U: Clone> Setting for Option<U> {
@@ -505,6 +520,13 @@ impl TrainingConfig {
                 !self.restart_return_at_point,
                 format!(
                     "restart_return_at_point with algorithm = {name}: its returns come from GAE"
+                ),
+            );
+            check(
+                self.gradient == GradientPath::Written,
+                format!(
+                    "gradient = autodiff with algorithm = {name}: only reinforce has the \
+                     autodiff path so far; leave gradient out (written)"
                 ),
             );
             check(

@@ -4,12 +4,14 @@
 //! run's bookkeeping, is [`crate::train::train`].
 
 use anyhow::Result;
+use burn::optim::{GradientsAccumulator, GradientsParams};
+use burn::prelude::*;
 use burn::tensor::backend::AutodiffBackend;
-use model::{PolicyGradient, PolicySnapshot};
+use model::{ActiveInputs, Policy, PolicyGradient, PolicySnapshot};
 use pong_env::Environment;
 
 use crate::agent::{Agent, NotFinite};
-use crate::config::{Baseline, TrainingConfig};
+use crate::config::{Baseline, GradientPath, TrainingConfig};
 use crate::rollout::{sample_batch, Trajectory, Workers};
 
 /// One update from episodes `first..first + n` of the run: the first played on `env`, the
@@ -41,7 +43,10 @@ pub fn iteration<B: AutodiffBackend>(
         .zip(&advantages)
         .map(|(t, a)| (t, a.as_slice()))
         .collect();
-    let losses = update(agent, &batch)?;
+    let losses = match config.gradient {
+        GradientPath::Written => update(agent, &batch)?,
+        GradientPath::Autodiff => update_autodiff(agent, &batch)?,
+    };
     Ok(trajectories.into_iter().zip(losses).collect())
 }
 
@@ -177,6 +182,77 @@ pub fn update<B: AutodiffBackend>(
                 add_loss_gradient(policy, trajectory, advantages, gradient)
             })
             .collect()
+    })
+}
+
+/// Steps per forward and backward pass of the autodiff path. The loss is a sum over steps, so
+/// the gradients of consecutive chunks add up to the whole trajectory's, and a chunk bounds
+/// what the backend holds for the backward pass.
+pub const AUTODIFF_CHUNK: usize = 512;
+
+/// The paper's loss over some steps through Burn's forward of the policy module (its sparse
+/// form, the rows of the active inputs): sum_t -log pi(a_t | s_t) * advantage_t.
+pub fn policy_loss<B: Backend>(
+    policy: &Policy<B>,
+    observations: &[Vec<u32>],
+    actions: &[usize],
+    advantages: &[f32],
+) -> Tensor<B, 1> {
+    let device = policy.hidden.weight.device();
+    let n = actions.len();
+    let batch = ActiveInputs::new(observations.iter().map(Vec::as_slice), &device);
+    let actions: Vec<i64> = actions.iter().map(|&a| a as i64).collect();
+    let actions = Tensor::<B, 2, Int>::from_data(TensorData::new(actions, [n, 1]), &device);
+    let advantages =
+        Tensor::<B, 2>::from_data(TensorData::new(advantages.to_vec(), [n, 1]), &device);
+    let log_probabilities = policy.log_probabilities_sparse(&batch).gather(1, actions);
+    (log_probabilities * advantages).sum().neg()
+}
+
+/// The loss of `trajectory` and its gradient by Burn's autodiff on the policy's backend,
+/// [`AUTODIFF_CHUNK`] steps at a time, added into `gradients`; returns the loss.
+pub fn add_autodiff_loss_gradient<B: AutodiffBackend>(
+    policy: &Policy<B>,
+    trajectory: &Trajectory,
+    advantages: &[f32],
+    gradients: &mut GradientsAccumulator<Policy<B>>,
+) -> f32 {
+    let mut loss = 0.0;
+    for start in (0..trajectory.len()).step_by(AUTODIFF_CHUNK) {
+        let end = (start + AUTODIFF_CHUNK).min(trajectory.len());
+        let chunk = policy_loss(
+            policy,
+            &trajectory.observations[start..end],
+            &trajectory.actions[start..end],
+            &advantages[start..end],
+        );
+        loss += chunk.clone().into_scalar().elem::<f32>();
+        gradients.accumulate(
+            policy,
+            GradientsParams::from_grads(chunk.backward(), policy),
+        );
+    }
+    loss
+}
+
+/// [`update`] with the gradient from Burn's autodiff through the policy module instead of the
+/// written-out one: the same step to float rounding, on whatever backend the agent is on.
+pub fn update_autodiff<B: AutodiffBackend>(
+    agent: &mut Agent<B>,
+    batch: &[(&Trajectory, &[f32])],
+) -> Result<Vec<f32>, NotFinite> {
+    if batch.is_empty() {
+        return Ok(Vec::new());
+    }
+    agent.step_autodiff(|policy| {
+        let mut gradients = GradientsAccumulator::new();
+        let losses = batch
+            .iter()
+            .map(|(trajectory, advantages)| {
+                add_autodiff_loss_gradient(policy, trajectory, advantages, &mut gradients)
+            })
+            .collect();
+        (losses, gradients.grads())
     })
 }
 

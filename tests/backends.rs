@@ -1,5 +1,6 @@
-//! Every backend this build has trains for real: each learns the lights, and the first updates
-//! of one seeded run give the same weights on all of them, to float rounding.
+//! Every backend this build has trains for real, on both gradient paths (written out, and by
+//! Burn's autodiff on the backend): each learns the lights, and the first updates of one seeded
+//! run give the same weights on all of them, to float rounding.
 //!
 //! `cargo test --release --test backends` runs `ndarray`. With `--features flex,wgpu` the
 //! same test also runs `flex` and `wgpu` (which needs a Vulkan driver: on a machine without a
@@ -15,7 +16,7 @@ use std::sync::atomic::AtomicBool;
 use burn::backend::{Autodiff, NdArray};
 use burn::tensor::backend::AutodiffBackend;
 use common::{metrics, Lights};
-use pixel_perfect::config::TrainingConfig;
+use pixel_perfect::config::{GradientPath, TrainingConfig};
 use pixel_perfect::progress::ProgressBoard;
 use pixel_perfect::run_dir::StartMode;
 use pixel_perfect::train::train;
@@ -60,18 +61,28 @@ fn weights(run: &Path) -> Vec<f32> {
 /// What one backend gave: the weights after the first updates, and the lights' reward at the
 /// start and at the end of a longer run.
 struct Outcome {
-    name: &'static str,
+    name: String,
     first_updates: Vec<f32>,
     start: f32,
     end: f32,
 }
 
-fn run_backend<B: AutodiffBackend>(name: &'static str, device: B::Device) -> Outcome {
+/// The backend's outcomes on each gradient path.
+fn run_backend<B: AutodiffBackend>(name: &str, device: B::Device) -> Vec<Outcome> {
+    [GradientPath::Written, GradientPath::Autodiff]
+        .into_iter()
+        .map(|path| run_path::<B>(format!("{name}, {path:?}"), path, &device))
+        .collect()
+}
+
+fn run_path<B: AutodiffBackend>(name: String, path: GradientPath, device: &B::Device) -> Outcome {
+    let device = device.clone();
     let dir = tempfile::tempdir().unwrap();
     let config = TrainingConfig::new()
         .with_learning_rate(1e-2)
         .with_hidden_size(16)
         .with_gamma(0.0)
+        .with_gradient(path)
         .with_seed(7);
     let short = dir.path().join("short");
     train_on::<B>(&config.clone().with_episodes(3), &short, &device);
@@ -99,22 +110,19 @@ fn every_backend_built_learns_the_lights_and_agrees_on_the_first_updates() {
         not(any(feature = "flex", feature = "wgpu", feature = "tch")),
         allow(unused_mut)
     )]
-    let mut outcomes = vec![run_backend::<Autodiff<NdArray>>(
-        "ndarray",
-        Default::default(),
-    )];
+    let mut outcomes = run_backend::<Autodiff<NdArray>>("ndarray", Default::default());
     #[cfg(feature = "flex")]
-    outcomes.push(run_backend::<Autodiff<burn::backend::Flex>>(
+    outcomes.extend(run_backend::<Autodiff<burn::backend::Flex>>(
         "flex",
         Default::default(),
     ));
     #[cfg(feature = "wgpu")]
-    outcomes.push(run_backend::<Autodiff<burn::backend::Wgpu>>(
+    outcomes.extend(run_backend::<Autodiff<burn::backend::Wgpu>>(
         "wgpu",
         Default::default(),
     ));
     #[cfg(feature = "tch")]
-    outcomes.push(run_backend::<Autodiff<burn::backend::LibTorch>>(
+    outcomes.extend(run_backend::<Autodiff<burn::backend::LibTorch>>(
         "tch",
         burn::backend::libtorch::LibTorchDevice::Cpu,
     ));
@@ -140,7 +148,8 @@ fn every_backend_built_learns_the_lights_and_agrees_on_the_first_updates() {
             .fold(0.0f32, f32::max);
         assert!(
             worst < 1e-3,
-            "{}'s weights after 3 updates differ from ndarray's by up to {worst:e} (relative)",
+            "{}'s weights after 3 updates differ from ndarray's written path's by up to {worst:e} \
+             (relative)",
             outcome.name
         );
     }

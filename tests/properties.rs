@@ -43,7 +43,9 @@ fn value() -> impl Strategy<Value = String> {
             "a2c",
             "ppo",
             "shared",
-            "separate"
+            "separate",
+            "written",
+            "autodiff"
         ])
         .prop_map(|s| format!("{s:?}")),
         any::<bool>().prop_map(|b| b.to_string()),

@@ -257,11 +257,14 @@ impl Emulators {
                         return;
                     }
                 };
-                for job in job_rx {
+                for Job { policy, steps } in job_rx {
                     let result = emulators
                         .iter_mut()
-                        .map(|(k, e)| e.play(&job.policy, job.steps).map(|s| (*k, s)))
+                        .map(|(k, e)| e.play(&policy, steps).map(|s| (*k, s)))
                         .collect::<Result<Vec<_>>>();
+                    // Let go of the weights before answering, so that the optimizer can step
+                    // them in place instead of copying them.
+                    drop(policy);
                     if result_tx.send(result).is_err() {
                         return;
                     }

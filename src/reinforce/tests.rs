@@ -1,36 +1,13 @@
 use burn::backend::{Autodiff, NdArray};
 use burn::optim::{GradientsAccumulator, GradientsParams};
 use burn::prelude::*;
-use model::{ActiveInputs, Policy, PolicyConfig};
+use model::{Policy, PolicyConfig};
 
 use super::*;
 use crate::config::OptimizerKind;
 use crate::rollout::{choose_action, ActionChoice};
 
 type B = Autodiff<NdArray>;
-
-/// Steps per forward/backward pass of the autodiff reference. The loss is a sum over steps, so
-/// the gradients of consecutive chunks add up to that of the whole trajectory.
-const UPDATE_CHUNK: usize = 512;
-
-/// The paper's loss over a slice of a trajectory through Burn's sparse forward:
-/// sum_t -log pi(a_t | s_t) * advantage_t.
-fn policy_loss<Bk: Backend>(
-    policy: &Policy<Bk>,
-    observations: &[Vec<u32>],
-    actions: &[usize],
-    advantages: &[f32],
-) -> Tensor<Bk, 1> {
-    let device = policy.hidden.weight.device();
-    let n = actions.len();
-    let batch = ActiveInputs::new(observations.iter().map(Vec::as_slice), &device);
-    let actions: Vec<i64> = actions.iter().map(|&a| a as i64).collect();
-    let actions = Tensor::<Bk, 2, Int>::from_data(TensorData::new(actions, [n, 1]), &device);
-    let advantages =
-        Tensor::<Bk, 2>::from_data(TensorData::new(advantages.to_vec(), [n, 1]), &device);
-    let log_probs = policy.log_probabilities_sparse(&batch).gather(1, actions);
-    (log_probs * advantages).sum().neg()
-}
 
 /// The loss of `trajectory` and its gradient through Burn's autodiff, chunk by chunk: the
 /// reference that [`loss_gradient`] is held to.
@@ -40,19 +17,7 @@ fn autodiff_gradients(
     advantages: &[f32],
 ) -> (f32, GradientsParams) {
     let mut accumulated = GradientsAccumulator::<Policy<B>>::new();
-    let mut loss = 0.0;
-    for start in (0..trajectory.len()).step_by(UPDATE_CHUNK) {
-        let end = (start + UPDATE_CHUNK).min(trajectory.len());
-        let chunk_loss = policy_loss(
-            agent.policy(),
-            &trajectory.observations[start..end],
-            &trajectory.actions[start..end],
-            &advantages[start..end],
-        );
-        loss += chunk_loss.clone().into_scalar().elem::<f32>();
-        let grads = GradientsParams::from_grads(chunk_loss.backward(), agent.policy());
-        accumulated.accumulate(agent.policy(), grads);
-    }
+    let loss = add_autodiff_loss_gradient(agent.policy(), trajectory, advantages, &mut accumulated);
     (loss, accumulated.grads())
 }
 
@@ -153,7 +118,7 @@ fn recorded(
 #[test]
 fn the_one_pass_gradient_equals_autodiff_over_chunks() {
     // Longer than a chunk, so that the autodiff reference accumulates several.
-    let n = UPDATE_CHUNK + 37;
+    let n = AUTODIFF_CHUNK + 37;
     let agent = Agent::new(small_policy(), 1e-2);
     let trajectory = recorded(
         agent.snapshot(),
@@ -401,4 +366,64 @@ fn greedy_takes_the_most_likely_action_and_sampling_follows_the_distribution() {
         .filter(|_| choose_action(&[0.3, 0.7], ActionChoice::Sample, &mut rng) == 1)
         .count();
     assert!((ones as f64 / n as f64 - 0.7).abs() < 0.02);
+}
+
+#[test]
+fn autodiff_updates_give_the_written_paths_weights() {
+    // Two trajectories per update, longer than a chunk, over three updates, with clipping.
+    for (kind, clip) in [
+        (OptimizerKind::Adam, None),
+        (OptimizerKind::Rmsprop, Some(0.5)),
+    ] {
+        let mut written = Agent::with_optimizer(small_policy(), 1e-2, kind, clip);
+        let mut autodiff = Agent::with_optimizer(small_policy(), 1e-2, kind, clip);
+        for update_index in 0..3 {
+            let n = AUTODIFF_CHUNK + 37 + update_index;
+            let observations: Vec<Vec<u32>> = (0..n)
+                .map(|t| vec![(t % 4) as u32, ((t / 4 + update_index) % 4) as u32])
+                .collect();
+            let actions: Vec<usize> = (0..n).map(|t| (t / 3 + update_index) % 2).collect();
+            let weights: Vec<f32> = (0..n).map(|t| ((t % 7) as f32 - 3.0) / 10.0).collect();
+            let mine = |agent: &Agent<B>| {
+                recorded(agent.snapshot(), observations.clone(), actions.clone())
+            };
+            let (a, b) = (mine(&written), mine(&written));
+            let written_losses = update(&mut written, &[(&a, &weights), (&b, &weights)]).unwrap();
+            let (a, b) = (mine(&autodiff), mine(&autodiff));
+            let autodiff_losses =
+                update_autodiff(&mut autodiff, &[(&a, &weights), (&b, &weights)]).unwrap();
+            for (x, y) in written_losses.iter().zip(&autodiff_losses) {
+                assert!((x - y).abs() < 1e-3 * (1.0 + y.abs()), "loss {x} vs {y}");
+            }
+            let (x, y) = (written.snapshot(), autodiff.snapshot());
+            assert_ne!(first_layer(x), first_layer(&small_policy().snapshot()));
+            for (p, q) in first_layer(x).iter().zip(first_layer(y)) {
+                assert!(
+                    (p - q).abs() < 1e-5 * (1.0 + q.abs()),
+                    "{kind:?}: {p} vs {q}"
+                );
+            }
+            assert_eq!(
+                x.probabilities(&[0, 1]).len(),
+                y.probabilities(&[0, 1]).len()
+            );
+            for (p, q) in x
+                .probabilities(&[0, 1])
+                .iter()
+                .zip(y.probabilities(&[0, 1]))
+            {
+                assert!((p - q).abs() < 1e-5, "{kind:?}: {p} vs {q}");
+            }
+        }
+    }
+}
+
+#[test]
+fn an_autodiff_loss_that_is_not_finite_stops_the_step() {
+    let mut agent = Agent::new(small_policy(), 1e-2);
+    let before = first_layer(agent.snapshot());
+    let t = recorded(agent.snapshot(), vec![vec![0, 1]; 3], vec![0, 1, 0]);
+    let err = update_autodiff(&mut agent, &[(&t, &[f32::NAN, 1.0, 1.0])]).unwrap_err();
+    assert!(matches!(err, NotFinite::Gradient { .. }), "{err}");
+    assert_eq!(first_layer(agent.snapshot()), before, "no step was taken");
 }
