@@ -22,7 +22,7 @@ use rand::SeedableRng;
 
 use crate::backward::{PolicyGradient, MAX_ACTIONS};
 use crate::forward::values;
-use crate::record::{recorder, write_atomically};
+use crate::record::{read_record, recorder, write_atomically};
 use crate::reductions::{all_finite, sum_of_squares};
 use crate::{uniform_linear, Policy, PolicyConfig, PolicyError, PolicySnapshot};
 
@@ -195,14 +195,7 @@ impl<B: Backend> Value<B> {
     /// Loads the record at `path` into a value head of `like`'s sizes (whose values it
     /// replaces), refusing a record of other sizes.
     pub fn load_like(like: Self, path: &Path, device: &B::Device) -> Result<Self, PolicyError> {
-        let corrupt = |reason: String| PolicyError::Corrupt {
-            path: path.to_path_buf(),
-            reason,
-        };
-        let bytes = std::fs::read(path).map_err(|e| corrupt(e.to_string()))?;
-        let record = recorder()
-            .load(bytes, device)
-            .map_err(|e| corrupt(e.to_string()))?;
+        let record = read_record(path, device)?;
         let expected = like.shapes();
         let loaded = like.load_record(record);
         let found = loaded.shapes();
@@ -681,6 +674,16 @@ impl ActorCriticGradient {
         }
     }
 
+    fn value_parts_mut(&mut self) -> [&mut [f32]; 4] {
+        let v = &mut self.value;
+        [
+            &mut v.hidden_weight,
+            &mut v.hidden_bias,
+            &mut v.output_weight,
+            &mut v.output_bias,
+        ]
+    }
+
     fn value_parts(&self) -> [&[f32]; 4] {
         let v = &self.value;
         [
@@ -709,13 +712,7 @@ impl ActorCriticGradient {
     /// Sets every value to zero, keeping the buffers.
     pub fn clear(&mut self) {
         self.policy.clear();
-        let v = &mut self.value;
-        for part in [
-            &mut v.hidden_weight,
-            &mut v.hidden_bias,
-            &mut v.output_weight,
-            &mut v.output_bias,
-        ] {
+        for part in self.value_parts_mut() {
             part.fill(0.0);
         }
     }
@@ -734,13 +731,7 @@ impl ActorCriticGradient {
     /// Multiplies every value by `factor`.
     pub fn scale(&mut self, factor: f32) {
         self.policy.scale(factor);
-        let v = &mut self.value;
-        for part in [
-            &mut v.hidden_weight,
-            &mut v.hidden_bias,
-            &mut v.output_weight,
-            &mut v.output_bias,
-        ] {
+        for part in self.value_parts_mut() {
             for x in part.iter_mut() {
                 *x *= factor;
             }

@@ -15,7 +15,7 @@ use burn::prelude::*;
 use burn::record::Recorder;
 
 use crate::actor_critic::{ActorCritic, ActorCriticGradient, ActorCriticSnapshot};
-use crate::record::{recorder, write_atomically};
+use crate::record::{read_record, recorder, write_atomically};
 use crate::PolicyError;
 
 /// The update rule and its constants.
@@ -134,10 +134,7 @@ impl InPlaceOptimizer {
             path: path.to_path_buf(),
             reason,
         };
-        let bytes = std::fs::read(path).map_err(|e| corrupt(e.to_string()))?;
-        let record = recorder()
-            .load(bytes, device)
-            .map_err(|e| corrupt(e.to_string()))?;
+        let record = read_record(path, device)?;
         let blank = OptimizerState::<B> {
             first: self.first.to_module(device),
             second: self.second.to_module(device),

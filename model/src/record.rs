@@ -48,6 +48,22 @@ pub(crate) fn recorder() -> NamedMpkBytesRecorder<FullPrecisionSettings> {
     NamedMpkBytesRecorder::new()
 }
 
+/// The record saved at `path`, for a module to load; an unreadable or damaged file is
+/// [`PolicyError::Corrupt`].
+pub(crate) fn read_record<R: burn::record::Record<B>, B: Backend>(
+    path: &Path,
+    device: &B::Device,
+) -> Result<R, PolicyError> {
+    let corrupt = |reason: String| PolicyError::Corrupt {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let bytes = std::fs::read(path).map_err(|e| corrupt(e.to_string()))?;
+    recorder()
+        .load(bytes, device)
+        .map_err(|e| corrupt(e.to_string()))
+}
+
 /// Writes `bytes` to `path` through a temporary name in the same folder, synced and renamed.
 pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), PolicyError> {
     use std::io::Write;
