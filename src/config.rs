@@ -187,6 +187,10 @@ settings! {
     /// Games of each such evaluation.
     #[arg(value_name = "N")]
     eval_games: u64 = 10,
+    /// Keep a copy of the policy every this many minutes of training, in snapshots/ (for
+    /// comparing runs at the same training time).
+    #[arg(value_name = "MINUTES")]
+    snapshot_every_minutes: Option<f64> = "None",
     /// The algorithm: reinforce (the paper's), a2c or ppo (a policy with a learned value).
     algorithm: Algorithm = "Algorithm::Reinforce",
     /// reinforce: the gradient written out on the sparse inputs, or by Burn's autodiff.
@@ -419,6 +423,13 @@ impl TrainingConfig {
         check(
             self.eval_games >= 1,
             "eval_games = 0: must be at least 1".into(),
+        );
+        check(
+            self.snapshot_every_minutes
+                .is_none_or(|m| m > 0.0 && m.is_finite()),
+            "snapshot_every_minutes: must be a positive number of minutes (leave it out for no \
+             snapshots)"
+                .into(),
         );
         self.actor_critic_problems(&mut check);
         problems

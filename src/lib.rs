@@ -8,7 +8,8 @@
 //! - [`ppo`]: A2C and PPO with a learned value, read top to bottom as CleanRL's `ppo_atari.py`
 //!   (rollouts on N emulators, [`gae`], epochs of minibatches), on the same sparse path.
 //! - [`train`]: the loop of iterations with a resumable run's bookkeeping, in a [`run_dir`]
-//!   ([`checkpoint`], [`metrics`], [`files`]); [`run`] trains several agents at once.
+//!   ([`checkpoint`], [`metrics`], [`files`], [`snapshots`]); [`run`] trains several agents
+//!   at once.
 //! - [`eval`], [`report`], [`record`] and [`bench`]: what the commands of the binary do with
 //!   runs and models. The binary (`src/main.rs`, `src/commands/`) parses flags and calls these.
 
@@ -30,6 +31,7 @@ pub mod report;
 pub mod rollout;
 pub mod run;
 pub mod run_dir;
+pub mod snapshots;
 pub mod sweep;
 pub mod tensorboard;
 pub mod train;

@@ -34,13 +34,14 @@ use rand_chacha::ChaCha8Rng;
 pub use emulators::{Emulators, Finished, Segment};
 
 use crate::agent::{ActorCriticAgent, NotFinite};
-use crate::checkpoint::Counters;
+use crate::checkpoint::{Checkpointed, Counters};
 use crate::config::{Algorithm, TrainingConfig};
 use crate::gae;
 use crate::metrics::{CsvLog, EpisodeRecord, UpdateRecord};
 use crate::progress::AgentProgress;
 use crate::rollout::episode_seeds;
 use crate::run_dir::{RunDir, StartMode};
+use crate::snapshots::SnapshotTaker;
 use crate::tensorboard::RunEvents;
 use crate::train::{
     evaluate_during_training, length_reached, save_checkpoint, StopRequest, TrainingSummary,
@@ -83,6 +84,7 @@ pub fn train<B: AutodiffBackend, E: Environment>(
     };
     let mut events = RunEvents::open(&run, counters.episodes, counters.elapsed_s, config.num_envs)?;
     let elapsed_before = counters.elapsed_s;
+    let mut snapshots = SnapshotTaker::new(config.snapshot_every_minutes, counters.elapsed_s);
 
     let loss = loss_of(config);
     let (epochs, minibatches) = match config.algorithm {
@@ -190,6 +192,7 @@ pub fn train<B: AutodiffBackend, E: Environment>(
                 grad_norm,
             })?;
 
+            snapshots.take_due(&run.snapshots(), &counters, || agent.policy_to_save())?;
             let crossed = |every: u64| counters.episodes / every > episodes_before / every;
             if let (Some(every), Some(log)) = (config.eval_every, evaluations.as_mut()) {
                 if crossed(every) {

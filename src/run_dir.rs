@@ -9,6 +9,7 @@ use crate::checkpoint::{self, Checkpointed, Counters, DeviceOf};
 use crate::config::TrainingConfig;
 use crate::files::{write_atomically, RunLock};
 use crate::metrics::{CsvLog, EvaluationRecord, MetricsWriter};
+use crate::snapshots::SNAPSHOTS_DIR;
 
 /// File names inside a run directory.
 pub const CONFIG_FILE: &str = "config.json";
@@ -76,9 +77,15 @@ impl RunDir {
         self.path.join(MODEL_STEM)
     }
 
+    /// The folder of the policy's copies at fixed training times.
+    pub fn snapshots(&self) -> PathBuf {
+        self.path.join(SNAPSHOTS_DIR)
+    }
+
     /// Files a run writes in its directory.
-    fn files(&self) -> [PathBuf; 7] {
+    fn files(&self) -> [PathBuf; 8] {
         [
+            self.snapshots(),
             self.config(),
             self.metrics(),
             self.evaluations(),
@@ -149,12 +156,14 @@ impl RunDir {
     }
 
     /// Refuses to resume a run under other hyperparameters: only its length (`episodes`,
-    /// `max_frames`) may change, anything else would make a different run.
+    /// `max_frames`) and its snapshots' interval may change, anything else would make a
+    /// different run.
     fn check_same_run(&self, config: &TrainingConfig) -> Result<()> {
         let saved = TrainingConfig::read(&self.config())?;
         let comparable = TrainingConfig {
             episodes: config.episodes,
             max_frames: config.max_frames,
+            snapshot_every_minutes: config.snapshot_every_minutes,
             ..saved.clone()
         };
         if &comparable != config {

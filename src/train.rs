@@ -20,6 +20,7 @@ use crate::progress::AgentProgress;
 use crate::reinforce;
 use crate::rollout::{ActionChoice, Trajectory, Workers};
 use crate::run_dir::{RunDir, StartMode};
+use crate::snapshots::SnapshotTaker;
 use crate::tensorboard::RunEvents;
 
 /// Whether training has been asked to stop: asked once per iteration, before it starts. A stop
@@ -93,6 +94,7 @@ pub fn train<B: AutodiffBackend, E: Environment>(
         config.trajectories_per_update,
     )?;
     let elapsed_before = counters.elapsed_s;
+    let mut snapshots = SnapshotTaker::new(config.snapshot_every_minutes, counters.elapsed_s);
 
     std::thread::scope(|scope| -> Result<TrainingSummary> {
         let workers = Workers::start(scope, make_env, config.trajectories_per_update - 1);
@@ -134,6 +136,7 @@ pub fn train<B: AutodiffBackend, E: Environment>(
                 events.episode(&record)?;
                 progress.episode(&record);
             }
+            snapshots.take_due(&run.snapshots(), &counters, || agent.policy_to_save())?;
             let crossed = |every: u64| counters.episodes / every > first / every;
             if let (Some(every), Some(log)) = (config.eval_every, evaluations.as_mut()) {
                 if crossed(every) {

@@ -15,6 +15,7 @@ use pixel_perfect::config::{Algorithm, TrainingConfig, ValueHead};
 use pixel_perfect::metrics::{read_metrics, read_rows, EpisodeRecord, UpdateRecord};
 use pixel_perfect::ppo::Emulators;
 use pixel_perfect::run_dir::StartMode;
+use pixel_perfect::snapshots;
 use pixel_perfect::train::StopRequest;
 use pong_env::{EnvError, Pong};
 
@@ -283,4 +284,54 @@ fn emulators_started_from_their_states_go_on_exactly() {
         format!("{:?}", emulators.rollout(&policy, 9).unwrap())
     });
     assert_eq!(resumed, third);
+}
+
+#[test]
+fn snapshots_are_kept_at_the_training_time_marks_and_change_nothing_else() {
+    for algorithm in [Algorithm::Reinforce, Algorithm::Ppo] {
+        let config = lights_config(algorithm).with_episodes(120);
+        let (plain, snapshotted) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        train_in(&config, &|| Ok(Lights::new()), plain.path(), StartMode::New).unwrap();
+        // A mark every 0.6 ms of training: one snapshot per update or nearly.
+        let every = 1e-5;
+        let with = config.clone().with_snapshot_every_minutes(Some(every));
+        train_in(
+            &with,
+            &|| Ok(Lights::new()),
+            snapshotted.path(),
+            StartMode::New,
+        )
+        .unwrap();
+
+        let metrics =
+            |dir: &Path| without_wall_clock(read_metrics(&dir.join("metrics.csv")).unwrap());
+        assert_eq!(
+            metrics(plain.path()),
+            metrics(snapshotted.path()),
+            "{algorithm:?}"
+        );
+        assert!(!plain.path().join("snapshots").exists());
+
+        let found = snapshots::find(&snapshotted.path().join("snapshots")).unwrap();
+        assert!(found.len() >= 2, "{algorithm:?}: {} snapshots", found.len());
+        let rounded = |m: f64| (m / every).round() * every;
+        let last_elapsed = read_metrics(&snapshotted.path().join("metrics.csv"))
+            .unwrap()
+            .last()
+            .unwrap()
+            .wall_clock_s;
+        for (i, s) in found.iter().enumerate() {
+            // Each at an update past its mark, the latest mark passed, in order.
+            assert!((s.info.minute - rounded(s.info.minute)).abs() < 1e-9);
+            assert!(
+                s.info.elapsed_s >= s.info.minute * 60.0 - 1e-9 && s.info.elapsed_s <= last_elapsed
+            );
+            assert!(s.info.elapsed_s < s.info.minute * 60.0 + every * 60.0);
+            if i > 0 {
+                assert!(s.info.minute > found[i - 1].info.minute);
+                assert!(s.info.episodes > found[i - 1].info.episodes);
+            }
+            model::Policy::<NdArray>::load(&s.dir, &Default::default()).unwrap();
+        }
+    }
 }

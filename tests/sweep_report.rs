@@ -43,8 +43,16 @@ fn make_seed(dir: &Path, seed: u64, s: &Seed) {
         .with_seed(seed)
         .save(dir.join("config.json"))
         .unwrap();
+    save_model(dir, seed + 100, s.wins, s.points);
+    write_evaluations(dir, s.evaluations);
+}
+
+/// A model drawn from `init_seed` in `dir` (a run or a snapshot of one), with an evaluation of
+/// 10 games saved for it: `wins` won, these mean points, the score's interval from 1.5 below
+/// to 2.5 above.
+fn save_model(dir: &Path, init_seed: u64, wins: u64, points: (f64, f64)) {
     PolicyConfig::new()
-        .init::<NdArray>(seed + 100, &Default::default())
+        .init::<NdArray>(init_seed, &Default::default())
         .save(&dir.join("model"))
         .unwrap();
     let modified = std::fs::metadata(dir.join("model.mpk"))
@@ -56,19 +64,19 @@ fn make_seed(dir: &Path, seed: u64, s: &Seed) {
         .as_secs();
     let (rules, _) = GameRules::of_model(dir).unwrap().unwrap();
     let mut saved = serde_json::to_value(rules).unwrap();
-    let rate = s.wins as f64 / 10.0;
-    let score = s.points.0 - s.points.1;
+    let rate = wins as f64 / 10.0;
+    let score = points.0 - points.1;
     for (key, value) in [
         ("model_modified_s", serde_json::json!(modified)),
         ("games", 10.into()),
         ("seed", 0.into()),
-        ("wins", s.wins.into()),
-        ("losses", (10 - s.wins).into()),
+        ("wins", wins.into()),
+        ("losses", (10 - wins).into()),
         ("win_rate", rate.into()),
         ("win_rate_low", (rate / 2.0).into()),
         ("win_rate_high", ((rate + 1.0) / 2.0).into()),
-        ("mean_points_for", s.points.0.into()),
-        ("mean_points_against", s.points.1.into()),
+        ("mean_points_for", points.0.into()),
+        ("mean_points_against", points.1.into()),
         ("mean_score", score.into()),
         ("mean_score_low", (score - 1.5).into()),
         ("mean_score_high", (score + 2.5).into()),
@@ -77,7 +85,28 @@ fn make_seed(dir: &Path, seed: u64, s: &Seed) {
         saved[key] = value;
     }
     std::fs::write(dir.join("eval.json"), saved.to_string()).unwrap();
-    write_evaluations(dir, s.evaluations);
+}
+
+/// A snapshot of the run in `run` at `minute`, taken at `elapsed_s` after `episodes`, with a
+/// model and its evaluation: `wins` of 10 won, these points.
+fn make_snapshot(
+    run: &Path,
+    minute: f64,
+    elapsed_s: f64,
+    episodes: u64,
+    wins: u64,
+    points: (f64, f64),
+) {
+    let dir = run.join(format!("snapshots/minute-{minute}"));
+    std::fs::create_dir_all(&dir).unwrap();
+    save_model(&dir, 1000 + episodes, wins, points);
+    let info = serde_json::json!({
+        "minute": minute,
+        "episodes": episodes,
+        "total_frames": episodes * 250_000,
+        "elapsed_s": elapsed_s,
+    });
+    std::fs::write(dir.join("snapshot.json"), info.to_string()).unwrap();
 }
 
 /// `evaluations.csv` of the sampled evaluations (seconds, frames, score), each followed by a
@@ -143,6 +172,23 @@ fn make_sweep(root: &Path) {
         };
         make_seed(&root.join(format!("agent1/seed-{seed}")), seed, &s);
     }
+    // agent1's snapshots: at 1 minute, seeds 1, 2 and 3 won 2, 4 and 9 of 10, scoring -8,
+    // +1 and +12; at 2 minutes only seed-1 has one.
+    for (seed, wins, points) in [
+        (1, 2, (13.0, 21.0)),
+        (2, 4, (20.0, 19.0)),
+        (3, 9, (21.0, 9.0)),
+    ] {
+        make_snapshot(
+            &root.join(format!("agent1/seed-{seed}")),
+            1.0,
+            63.0,
+            2,
+            wins,
+            points,
+        );
+    }
+    make_snapshot(&root.join("agent1/seed-1"), 2.0, 120.0, 4, 5, (21.0, 18.0));
     for (seed, wins) in [(1, 0), (2, 5), (3, 6), (4, 7), (10, 10)] {
         let s = Seed {
             rewards: &[-21.0, -20.0],
@@ -231,6 +277,7 @@ fn a_sweep_is_reported_per_seed_and_across_seeds() {
 
     curves(&out);
     score_curves(&md, &out);
+    at_training_times(&md, &out);
 
     // Made again, the report is the same: the bootstrap is seeded. The sweep's folder given
     // as a path reads the same sweep.
@@ -242,6 +289,30 @@ fn a_sweep_is_reported_per_seed_and_across_seeds() {
         sweep,
         std::fs::read_to_string(out.join("sweep.json")).unwrap()
     );
+}
+
+/// agent1's snapshots evaluated at 1 and 2 minutes, across the seeds that have them (three
+/// seeds: the intervals run from the lowest to the highest), and no target reached by runs of
+/// fewer than 100 games.
+fn at_training_times(md: &str, out: &Path) {
+    for row in [
+        "| agent1 | 1 | 3 | 50.0% (20.0-90.0%) | 50.0% (20.0-90.0%) | +1.67 (-8.00 to +12.00) | +1.67 (-8.00 to +12.00) |",
+        "| agent1 | 2 | 1 | 50.0% (50.0-50.0%) | 50.0% (50.0-50.0%) | +3.00 (+3.00 to +3.00) | +3.00 (+3.00 to +3.00) |",
+        "| agent1 | 1 | 3 | 1.05 | 2 | 500000 | 90.0% (45.0-95.0%) | +12.00 (+10.50 to +14.50) |",
+        "| agent2 | 10 | fewer than 100 games | fewer than 100 games |",
+    ] {
+        assert!(md.contains(row), "{row}\n{md}");
+    }
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("milestones.json")).unwrap())
+            .unwrap();
+    let marks = saved["at_training_times"].as_array().unwrap();
+    // agent2 has no snapshots.
+    assert_eq!(marks.len(), 2);
+    assert!(marks.iter().all(|m| m["agent"] == "agent1"));
+    assert_eq!(marks[0]["minute"], 1.0);
+    assert_eq!(marks[0]["seeds"].as_array().unwrap().len(), 3);
+    assert_eq!(saved["targets"].as_array().unwrap().len(), 8);
 }
 
 /// agent1's seeds: rewards -21, -19, -17, -15 (mean -18, sample variance 20/3, std 2.58, SEM

@@ -3,12 +3,14 @@
 //! with the paper's numbers beside them in `report.md`.
 //!
 //! Each section has its module: `statistics` (Table I), `curves`, `weights` (Figure 3),
-//! `win_rates`, `markdown` (the rest of `report.md`), and `runs` finds what to report on. A
+//! `win_rates`, `milestones` (times to the targets, snapshots evaluated at the same training
+//! times), `markdown` (the rest of `report.md`), and `runs` finds what to report on. A
 //! sweep (`DIR/<agent>/seed-<S>/`) gets its own report (`sweep`, `sweep_curves`), made with
 //! the statistics across seeds in `seeds`.
 
 mod curves;
 mod markdown;
+mod milestones;
 mod runs;
 mod seeds;
 mod statistics;
@@ -86,6 +88,9 @@ fn write_runs_report(
         win_rows.push((run, win_rates::win_rate(run, &policy, options)?));
     }
     win_rates::write_win_rate_table(&mut md, &win_rows)?;
+    let milestone_runs: milestones::Runs =
+        runs.iter().map(|r| (r.name.as_str(), None, r)).collect();
+    milestones::write_milestones(&mut md, &milestone_runs, out, options)?;
     markdown::save(&md, out)
 }
 

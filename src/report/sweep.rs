@@ -19,7 +19,7 @@ use super::statistics::{metric_values, paper_columns, summarize, Summary, METRIC
 use super::win_rates::{
     paper_win_rate, score_with_interval, win_rate, win_rate_with_interval, SavedEvaluation,
 };
-use super::{sweep_curves, ReportOptions};
+use super::{milestones, sweep_curves, ReportOptions};
 use crate::backend::{self, Compute};
 use crate::files::write_atomically;
 
@@ -104,6 +104,7 @@ pub(super) fn write_sweep_report(
     write_table_i(&mut md, agents, out)?;
     sweep_curves::write_curves(&mut md, agents, out)?;
     write_win_rates(&mut md, agents, out, options)?;
+    milestones::write_milestones(&mut md, &milestones::sweep_runs(agents), out, options)?;
     markdown::save(&md, out)
 }
 
@@ -277,6 +278,7 @@ fn write_win_rates(
     writeln!(md, "| agent | seed | games | win rate (95% CI) | score (95% CI) | points for / against | training time | episodes | emulator frames |")?;
     writeln!(md, "|---|---|---|---|---|---|---|---|---|")?;
     md.push_str(&per_seed);
+    writeln!(md)?;
     let sweep = SweepResult {
         method: method(),
         resamples: RESAMPLES,
@@ -336,7 +338,7 @@ fn write_seed_row(
 }
 
 /// A win rate and its interval in percent, such as `52.0% (40.0-64.0%)`.
-fn percent(value: f64, ci: Interval) -> String {
+pub(super) fn percent(value: f64, ci: Interval) -> String {
     format!(
         "{:.1}% ({:.1}-{:.1}%)",
         100.0 * value,
@@ -346,6 +348,6 @@ fn percent(value: f64, ci: Interval) -> String {
 }
 
 /// A score and its interval, such as `-3.50 (-6.00 to -1.00)`.
-fn points(value: f64, ci: Interval) -> String {
+pub(super) fn points(value: f64, ci: Interval) -> String {
     format!("{value:+.2} ({:+.2} to {:+.2})", ci.low, ci.high)
 }

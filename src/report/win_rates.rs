@@ -63,9 +63,20 @@ pub(super) fn win_rate(
     policy: &PolicySnapshot,
     options: &ReportOptions,
 ) -> Result<SavedEvaluation> {
-    let path = run.dir.join(EVAL_FILE);
-    let modified = model_modified_s(&run.dir);
-    let rules = GameRules::of_model(&run.dir)?.map_or_else(GameRules::default, |(r, _)| r);
+    evaluate_saved(&run.name, &run.dir, policy, options)
+}
+
+/// The evaluation of the model `policy` in `dir` (a run or a snapshot of one, called `name`):
+/// the one saved in `dir` if it is of this model and these options, else a new one, saved.
+pub(super) fn evaluate_saved(
+    name: &str,
+    dir: &Path,
+    policy: &PolicySnapshot,
+    options: &ReportOptions,
+) -> Result<SavedEvaluation> {
+    let path = dir.join(EVAL_FILE);
+    let modified = model_modified_s(dir);
+    let rules = GameRules::of_model(dir)?.map_or_else(GameRules::default, |(r, _)| r);
     if !options.fresh_eval {
         if let Some(saved) = std::fs::read_to_string(&path)
             .ok()
@@ -80,10 +91,7 @@ pub(super) fn win_rate(
             }
         }
     }
-    eprintln!(
-        "report: evaluating {} over {} games",
-        run.name, options.games
-    );
+    eprintln!("report: evaluating {name} over {} games", options.games);
     let evaluation = evaluate(
         policy,
         rules,
