@@ -12,7 +12,7 @@ use burn::config::Config;
 use serde::de::{Deserializer, MapAccess};
 use serde::{Deserialize, Serialize};
 
-pub use pong_env::ObservationKind;
+pub use pong_env::{ActionSet, ObservationKind};
 
 /// The baseline subtracted from the reward-to-go.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
@@ -170,6 +170,9 @@ settings! {
     trajectories_per_update: usize = 1,
     /// What the policy sees: the frame (the paper) or the difference of frames.
     observation: ObservationKind = "ObservationKind::Frame",
+    /// The actions the policy chooses from: the paper's up and down, those and NOOP, or
+    /// Pong's minimal six.
+    action_set: ActionSet = "ActionSet::Paper",
     /// Scale the advantages of each update to zero mean and unit variance.
     #[arg(num_args = 0..=1, default_missing_value = "true", value_name = "BOOL")]
     normalize_advantages: bool = false,
@@ -260,6 +263,7 @@ plain_settings!(
     Baseline,
     OptimizerKind,
     ObservationKind,
+    ActionSet,
     Algorithm,
     ValueHead,
     GradientPath
@@ -566,6 +570,7 @@ impl TrainingConfig {
             seed: self.seed,
             max_steps: self.max_steps,
             observation: self.observation,
+            action_set: self.action_set,
             ..pong_env::PongConfig::default()
         }
     }

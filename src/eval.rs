@@ -210,12 +210,13 @@ fn cosine_series(cos2: f64, terms: u64, ratio: fn(u64) -> f64) -> f64 {
 
 /// The action set a policy with `num_actions` outputs plays with.
 pub fn action_set_for(num_actions: usize) -> Result<ActionSet> {
-    [ActionSet::Paper, ActionSet::Minimal]
+    ActionSet::ALL
         .into_iter()
         .find(|set| set.ale_actions().len() == num_actions)
         .with_context(|| {
             format!(
-                "the policy has {num_actions} actions; Pong is played with 2 (the paper's) or 6"
+                "the policy has {num_actions} actions; Pong is played with 2 (the paper's), 3 \
+                 (and NOOP) or 6 (the minimal set)"
             )
         })
 }

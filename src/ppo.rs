@@ -82,7 +82,7 @@ pub fn train<B: AutodiffBackend, E: Environment>(
         Some(_) => Some(run.open_evaluations(counters.episodes)?),
         None => None,
     };
-    let mut events = RunEvents::open(&run, counters.episodes, counters.elapsed_s, config.num_envs)?;
+    let mut events = RunEvents::open(&run, &counters, config.num_envs)?;
     let elapsed_before = counters.elapsed_s;
     let mut snapshots = SnapshotTaker::new(config.snapshot_every_minutes, counters.elapsed_s);
 
@@ -176,7 +176,7 @@ pub fn train<B: AutodiffBackend, E: Environment>(
                 events.episode(&record)?;
                 progress.episode(&record);
             }
-            updates.append(&UpdateRecord {
+            let record = UpdateRecord {
                 update,
                 episodes: counters.episodes,
                 total_frames: counters.total_frames,
@@ -190,7 +190,9 @@ pub fn train<B: AutodiffBackend, E: Environment>(
                 explained_variance: explained,
                 epochs: epochs_done,
                 grad_norm,
-            })?;
+            };
+            updates.append(&record)?;
+            events.update(&record)?;
 
             snapshots.take_due(&run.snapshots(), &counters, || agent.policy_to_save())?;
             let crossed = |every: u64| counters.episodes / every > episodes_before / every;

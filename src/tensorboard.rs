@@ -2,9 +2,12 @@
 //! seconds>.<host>`, with a scalar per episode (`episode/total_reward`, `episode/loss`,
 //! `episode/steps`, `episode/frames_per_s`; step = episode number, as in `metrics.csv`) and per
 //! evaluation during training (`eval/<sampled|greedy>/win_rate` and `.../score`, mean points
-//! for minus against; step = episodes trained, as in `evaluations.csv`).
+//! for minus against; step = episodes trained, as in `evaluations.csv`), and with A2C and PPO
+//! per update (`update/policy_loss`, `update/value_loss`, `update/entropy`, `update/approx_kl`,
+//! `update/clip_fraction`, `update/explained_variance`, `update/learning_rate`,
+//! `update/grad_norm`, CleanRL's diagnostics; step = update number, as in `updates.csv`).
 //!
-//! `metrics.csv` and `evaluations.csv` are the source of truth. When a run starts or resumes,
+//! `metrics.csv`, `evaluations.csv` and `updates.csv` are the source of truth. When a run starts or resumes,
 //! [`RunEvents::open`] writes a fresh event file holding the points of the rows kept, renames
 //! it into place and only then deletes the run's older event files, so that a resumed run
 //! neither repeats the points of replayed episodes nor loses any, and a crash never leaves
@@ -21,7 +24,8 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result};
 
-use crate::metrics::{read_rows, CsvRow, EpisodeRecord, EvaluationRecord};
+use crate::checkpoint::Counters;
+use crate::metrics::{read_rows, CsvRow, EpisodeRecord, EvaluationRecord, UpdateRecord};
 use crate::run_dir::RunDir;
 
 /// How every event file's name starts.
@@ -220,19 +224,16 @@ pub struct RunEvents {
 
 impl RunEvents {
     /// Starts the run's event file from its rows of `metrics.csv` and `evaluations.csv` up to
-    /// episode `episodes` (what a run that starts or resumes has kept, its logs already cut
-    /// back to its checkpoint), `elapsed_s` seconds of training in, then removes its older
-    /// event files.
-    pub fn open(
-        run: &RunDir,
-        episodes: u64,
-        elapsed_s: f64,
-        trajectories_per_update: usize,
-    ) -> Result<Self> {
+    /// the episodes of `counters`, and of `updates.csv` up to its updates (what a run that
+    /// starts or resumes has kept, its logs already cut back to its checkpoint), then removes
+    /// its older event files.
+    pub fn open(run: &RunDir, counters: &Counters, trajectories_per_update: usize) -> Result<Self> {
+        let (episodes, elapsed_s) = (counters.episodes, counters.elapsed_s);
         let dir = run.path();
         let older = event_files(dir)?;
         let metrics: Vec<EpisodeRecord> = read_if_there(&run.metrics())?;
         let evaluations: Vec<EvaluationRecord> = read_if_there(&run.evaluations())?;
+        let updates: Vec<UpdateRecord> = read_if_there(&run.updates())?;
 
         let now = SystemTime::now()
             .duration_since(UNIX_EPOCH)
@@ -257,6 +258,9 @@ impl RunEvents {
         }
         for e in evaluations {
             events.evaluation(e)?;
+        }
+        for u in updates.iter().filter(|u| u.update <= counters.updates) {
+            events.update(u)?;
         }
         events.finish_rate()?;
         events.writer.sync()?;
@@ -302,6 +306,24 @@ impl RunEvents {
             .scalar(wall, row.episode, &tag("win_rate"), row.win_rate as f32)?;
         self.writer
             .scalar(wall, row.episode, &tag("score"), row.mean_score as f32)
+    }
+
+    /// The points of an update's row of `updates.csv` (A2C and PPO).
+    pub fn update(&mut self, row: &UpdateRecord) -> Result<()> {
+        let wall = self.start + row.wall_clock_s;
+        for (tag, value) in [
+            ("update/policy_loss", row.policy_loss),
+            ("update/value_loss", row.value_loss),
+            ("update/entropy", row.entropy),
+            ("update/approx_kl", row.approx_kl),
+            ("update/clip_fraction", row.clip_fraction),
+            ("update/explained_variance", row.explained_variance),
+            ("update/learning_rate", row.learning_rate as f32),
+            ("update/grad_norm", row.grad_norm as f32),
+        ] {
+            self.writer.scalar(wall, row.update, tag, value)?;
+        }
+        Ok(())
     }
 
     fn frame_rate(&mut self, episode: u64, rate: f64, wall_clock_s: f64) -> Result<()> {

@@ -87,12 +87,7 @@ pub fn train<B: AutodiffBackend, E: Environment>(
         Some(_) => Some(run.open_evaluations(counters.episodes)?),
         None => None,
     };
-    let mut events = RunEvents::open(
-        &run,
-        counters.episodes,
-        counters.elapsed_s,
-        config.trajectories_per_update,
-    )?;
+    let mut events = RunEvents::open(&run, &counters, config.trajectories_per_update)?;
     let elapsed_before = counters.elapsed_s;
     let mut snapshots = SnapshotTaker::new(config.snapshot_every_minutes, counters.elapsed_s);
 

@@ -1,7 +1,7 @@
 //! The TensorBoard event files a run writes, read back with TensorBoard's own reader (the
 //! Python `tensorboard` package): a point per episode and per evaluation, equal to the rows of
-//! `metrics.csv` and `evaluations.csv`, and exactly one per episode after a resume that
-//! replayed episodes.
+//! `metrics.csv` and `evaluations.csv`, a point per PPO update equal to its row of
+//! `updates.csv`, and exactly one per episode and update after a resume that replayed some.
 
 mod common;
 
@@ -10,8 +10,10 @@ use std::path::Path;
 use std::process::Command;
 
 use common::{train_in, Lights};
-use pixel_perfect::config::TrainingConfig;
-use pixel_perfect::metrics::{read_metrics, read_rows, EpisodeRecord, EvaluationRecord};
+use pixel_perfect::config::{Algorithm, TrainingConfig};
+use pixel_perfect::metrics::{
+    read_metrics, read_rows, EpisodeRecord, EvaluationRecord, UpdateRecord,
+};
 use pixel_perfect::run_dir::StartMode;
 use pixel_perfect::tensorboard::event_files;
 use pong_env::Pong;
@@ -268,4 +270,65 @@ fn a_run_started_over_keeps_no_point_of_the_old_one() {
     let tags = scalars(dir.path());
     assert_eq!(assert_episode_points(dir.path(), &tags, 1).len(), 3);
     assert!(!dir.path().join(".tensorboard.partial").exists());
+}
+
+/// Every update tag has exactly one point per row of `updates.csv`, in order, of its value;
+/// returns the number of rows.
+fn assert_update_points(dir: &Path, tags: &BTreeMap<String, Vec<Point>>) -> usize {
+    let rows: Vec<UpdateRecord> = read_rows(&dir.join("updates.csv")).unwrap();
+    assert!(rows.len() >= 3, "{} updates", rows.len());
+    type Field = (&'static str, fn(&UpdateRecord) -> f32);
+    let fields: [Field; 8] = [
+        ("update/policy_loss", |r| r.policy_loss),
+        ("update/value_loss", |r| r.value_loss),
+        ("update/entropy", |r| r.entropy),
+        ("update/approx_kl", |r| r.approx_kl),
+        ("update/clip_fraction", |r| r.clip_fraction),
+        ("update/explained_variance", |r| r.explained_variance),
+        ("update/learning_rate", |r| r.learning_rate as f32),
+        ("update/grad_norm", |r| r.grad_norm as f32),
+    ];
+    for (tag, value) in fields {
+        let points = tags
+            .get(tag)
+            .unwrap_or_else(|| panic!("no {tag} points; tags: {:?}", tag_names(tags)));
+        let read: Vec<(u64, f32)> = points.iter().map(|p| (p.0, p.1 as f32)).collect();
+        let expected: Vec<(u64, f32)> = rows.iter().map(|r| (r.update, value(r))).collect();
+        assert_eq!(read, expected, "{tag}");
+    }
+    rows.len()
+}
+
+#[test]
+fn ppo_updates_are_points_too_once_each_after_a_resume() {
+    // The lights on 4 emulators, 32 steps each per update: about 6 episodes an update.
+    let config = TrainingConfig::new()
+        .with_algorithm(Algorithm::Ppo)
+        .with_episodes(60)
+        .with_hidden_size(8)
+        .with_num_envs(4)
+        .with_rollout_steps(32)
+        .with_checkpoint_every(20);
+    let lights = || Ok(Lights::new());
+    let dir = tempfile::tempdir().unwrap();
+    train_in(&config, &lights, dir.path(), StartMode::New).unwrap();
+    let before = assert_update_points(dir.path(), &scalars(dir.path()));
+
+    // Lose the last checkpoint: the resumed run replays the updates after the one before it.
+    let newest = common::checkpoint_names(dir.path()).pop().unwrap();
+    std::fs::remove_dir_all(dir.path().join("checkpoints").join(newest)).unwrap();
+    // A second later, so that the new event file has a name of its own.
+    std::thread::sleep(std::time::Duration::from_millis(1100));
+    let longer = config.with_episodes(90);
+    train_in(&longer, &lights, dir.path(), StartMode::Resume).unwrap();
+    one_event_file(dir.path());
+    let tags = scalars(dir.path());
+    assert!(assert_update_points(dir.path(), &tags) > before);
+    let episodes: Vec<u64> = read_metrics(&dir.path().join("metrics.csv"))
+        .unwrap()
+        .iter()
+        .map(|r| r.episode)
+        .collect();
+    let steps: Vec<u64> = tags["episode/loss"].iter().map(|p| p.0).collect();
+    assert_eq!(steps, episodes, "one point per episode");
 }

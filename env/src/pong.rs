@@ -20,20 +20,30 @@ const RIGHT_FIRE: i32 = 11;
 const LEFT_FIRE: i32 = 12;
 
 /// Which actions the agent chooses from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum ActionSet {
-    /// The paper's two: up (ALE RIGHT) and down (ALE LEFT).
+    /// The paper's two: up (ALE RIGHT) and down (ALE LEFT). The paddle cannot stay still,
+    /// only alternate.
     #[default]
     Paper,
-    /// Pong's full minimal set: NOOP, FIRE, RIGHT, LEFT, RIGHTFIRE, LEFTFIRE.
+    /// The paper's two and NOOP, so that the paddle can hold its place.
+    PaperNoop,
+    /// Pong's full minimal set, as the field's agents play: NOOP, FIRE, RIGHT, LEFT, RIGHTFIRE,
+    /// LEFTFIRE.
     Minimal,
 }
 
 impl ActionSet {
+    /// Every set, in the order of their sizes.
+    pub const ALL: [ActionSet; 3] = [ActionSet::Paper, ActionSet::PaperNoop, ActionSet::Minimal];
+
     /// The raw ALE ids, in the order of the agent's action indices.
     pub fn ale_actions(self) -> &'static [i32] {
         match self {
             ActionSet::Paper => &[RIGHT, LEFT],
+            ActionSet::PaperNoop => &[NOOP, RIGHT, LEFT],
             ActionSet::Minimal => &[NOOP, FIRE, RIGHT, LEFT, RIGHT_FIRE, LEFT_FIRE],
         }
     }

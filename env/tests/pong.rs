@@ -171,6 +171,17 @@ fn actions_outside_the_set_are_errors() {
     full.reset(Some(1)).unwrap();
     full.step(5).unwrap();
     assert!(full.step(6).is_err());
+    // NOOP first, then the paper's two in their order.
+    assert_eq!(ActionSet::PaperNoop.ale_actions(), [0, 3, 4]);
+    let mut three = Pong::new(PongConfig {
+        action_set: ActionSet::PaperNoop,
+        ..PongConfig::default()
+    })
+    .unwrap();
+    assert_eq!(three.num_actions(), 3);
+    three.reset(Some(1)).unwrap();
+    three.step(2).unwrap();
+    assert!(three.step(3).is_err());
 }
 
 #[test]
