@@ -11,7 +11,7 @@ use model::Policy;
 use serde::Serialize;
 
 use super::runs::{AgentRun, SweepAgent};
-use super::sweep::{across_seeds, percent, points, AcrossSeeds};
+use super::sweep::{across_seeds, across_seeds_cells, AcrossSeeds};
 use super::win_rates::{evaluate_saved, score_with_interval, win_rate_with_interval};
 use super::ReportOptions;
 use crate::backend::{self, Compute};
@@ -294,17 +294,13 @@ fn write_at_training_times(
     writeln!(md, "| agent | minutes | seeds | win rate: mean (95% CI) | IQM (95% CI) | score: mean (95% CI) | IQM (95% CI) |")?;
     writeln!(md, "|---|---|---|---|---|---|---|")?;
     for m in &marks {
-        let (w, s) = (&m.win_rate, &m.score);
         writeln!(
             md,
-            "| {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} |",
             m.agent,
             m.minute,
             m.seeds.len(),
-            percent(w.mean, w.mean_ci),
-            percent(w.iqm, w.iqm_ci),
-            points(s.mean, s.mean_ci),
-            points(s.iqm, s.iqm_ci),
+            across_seeds_cells(&m.win_rate, &m.score),
         )?;
     }
     writeln!(md, "\nPer seed:\n")?;

@@ -264,13 +264,10 @@ fn write_win_rates(
         let (w, s) = (&r.win_rate, &r.score);
         writeln!(
             md,
-            "| {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} |",
             r.agent,
             r.seeds.len(),
-            percent(w.mean, w.mean_ci),
-            percent(w.iqm, w.iqm_ci),
-            points(s.mean, s.mean_ci),
-            points(s.iqm, s.iqm_ci),
+            across_seeds_cells(w, s),
             paper_win_rate(&r.agent).unwrap_or("-"),
         )?;
     }
@@ -337,8 +334,21 @@ fn write_seed_row(
     Ok(())
 }
 
+/// The cells of a win rate and a score across seeds: the mean and the IQM of each, with
+/// their intervals.
+pub(super) fn across_seeds_cells(win_rate: &AcrossSeeds, score: &AcrossSeeds) -> String {
+    let (w, s) = (win_rate, score);
+    format!(
+        "{} | {} | {} | {}",
+        percent(w.mean, w.mean_ci),
+        percent(w.iqm, w.iqm_ci),
+        points(s.mean, s.mean_ci),
+        points(s.iqm, s.iqm_ci)
+    )
+}
+
 /// A win rate and its interval in percent, such as `52.0% (40.0-64.0%)`.
-pub(super) fn percent(value: f64, ci: Interval) -> String {
+fn percent(value: f64, ci: Interval) -> String {
     format!(
         "{:.1}% ({:.1}-{:.1}%)",
         100.0 * value,
@@ -348,6 +358,6 @@ pub(super) fn percent(value: f64, ci: Interval) -> String {
 }
 
 /// A score and its interval, such as `-3.50 (-6.00 to -1.00)`.
-pub(super) fn points(value: f64, ci: Interval) -> String {
+fn points(value: f64, ci: Interval) -> String {
     format!("{value:+.2} ({:+.2} to {:+.2})", ci.low, ci.high)
 }
