@@ -399,6 +399,25 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
         result.map(|()| (out, norm))
     }
 
+    /// [`ActorCriticAgent::step_with`] with the gradient from Burn's autodiff: `loss_of` gives
+    /// the loss of the network made from the current weights on the agent's backend (and what
+    /// it returns besides), whose backward pass is the gradient, checked, clipped and stepped
+    /// as the written-out one is.
+    pub fn step_autodiff<T>(
+        &mut self,
+        learning_rate: f64,
+        loss_of: impl FnOnce(&ActorCritic<B>) -> (Tensor<B, 1>, T),
+    ) -> Result<(T, f64), NotFinite> {
+        let device = self.device.clone();
+        self.step_with(learning_rate, |snapshot, gradient| {
+            let model = snapshot.to_module::<B>(&device);
+            let (loss, out) = loss_of(&model);
+            let value = loss.clone().into_scalar().elem::<f32>();
+            gradient.add_autodiff(&model, &loss.backward());
+            (value, out)
+        })
+    }
+
     /// The current policy without autodiff, for evaluation and saving.
     pub fn inference_policy(&self) -> Policy<B::InnerBackend> {
         self.model().policy

@@ -43,8 +43,9 @@ pub struct BenchReport {
     pub training: Vec<TrainingFigure>,
     /// Training frames/s of the first config (agent 1's), the headline figure.
     pub training_frames_per_s: f64,
-    /// Training frames/s of A2C and PPO (the built-in `ppo` experiment's settings), whose
-    /// emulators play on every core; each ratio is to raw emulators on every core.
+    /// Training frames/s of A2C and PPO (the built-in `ppo` experiment's settings; PPO on both
+    /// gradient paths), whose emulators play on every core; each ratio is to raw emulators on
+    /// every core.
     pub actor_critic: Vec<TrainingFigure>,
     /// Two agents (agents 1 and 2's configs, experiment 1) trained at once, frames/s together.
     pub parallel_training_frames_per_s: f64,
@@ -112,9 +113,11 @@ fn actor_critic_configs() -> Result<Vec<(&'static str, TrainingConfig)>> {
         .with_checkpoint_every(1_000_000)
         .with_eval_every(None);
     let a2c = ppo.clone().with_algorithm(Algorithm::A2c);
+    let autodiff = ppo.clone().with_gradient(GradientPath::Autodiff);
     Ok(vec![
         ("ppo: the ppo experiment, 1,000 steps", ppo),
         ("a2c: the same, one epoch of one minibatch", a2c),
+        ("ppo, gradient by Burn's autodiff", autodiff),
     ])
 }
 

@@ -196,7 +196,7 @@ settings! {
     snapshot_every_minutes: Option<f64> = "None",
     /// The algorithm: reinforce (the paper's), a2c or ppo (a policy with a learned value).
     algorithm: Algorithm = "Algorithm::Reinforce",
-    /// reinforce: the gradient written out on the sparse inputs, or by Burn's autodiff.
+    /// The gradient written out on the sparse inputs, or by Burn's autodiff (every algorithm).
     gradient: GradientPath = "GradientPath::Written",
     /// Emulator frames to train for at most (all episodes' frames); none: `episodes` alone.
     #[arg(value_name = "N")]
@@ -538,13 +538,6 @@ impl TrainingConfig {
                 ),
             );
             check(
-                self.gradient == GradientPath::Written,
-                format!(
-                    "gradient = autodiff with algorithm = {name}: only reinforce has the \
-                     autodiff path so far; leave gradient out (written)"
-                ),
-            );
-            check(
                 self.trajectories_per_update == 1,
                 format!(
                     "trajectories_per_update with algorithm = {name}: it plays num_envs \
@@ -559,6 +552,15 @@ impl TrainingConfig {
         match self.value_head {
             ValueHead::Shared => None,
             ValueHead::Separate => Some(self.value_hidden_size),
+        }
+    }
+
+    /// The threads training keeps busy: a trajectory each with REINFORCE, and with A2C and
+    /// PPO its emulators, spread over every core there is.
+    pub fn threads(&self) -> usize {
+        match self.algorithm {
+            Algorithm::Reinforce => self.trajectories_per_update,
+            Algorithm::A2c | Algorithm::Ppo => self.num_envs,
         }
     }
 

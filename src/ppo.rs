@@ -21,10 +21,11 @@ use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{anyhow, Result};
-use burn::tensor::backend::AutodiffBackend;
+use burn::tensor::backend::{AutodiffBackend, Backend};
+use burn::tensor::Tensor;
 use model::{
-    ActorCriticConfig, ActorCriticGradient, ActorCriticSnapshot, PolicyConfig, PpoLoss, PpoSample,
-    PpoTerms,
+    ppo_loss, ActiveInputs, ActorCritic, ActorCriticConfig, ActorCriticGradient,
+    ActorCriticSnapshot, PolicyConfig, PpoLoss, PpoSample, PpoTargets, PpoTerms,
 };
 use pong_env::{EnvError, Environment};
 use rand::seq::SliceRandom;
@@ -35,7 +36,7 @@ pub use emulators::{Emulators, Finished, Segment};
 
 use crate::agent::{ActorCriticAgent, NotFinite};
 use crate::checkpoint::{Checkpointed, Counters};
-use crate::config::{Algorithm, TrainingConfig};
+use crate::config::{Algorithm, GradientPath, TrainingConfig};
 use crate::gae;
 use crate::metrics::{CsvLog, EpisodeRecord, UpdateRecord};
 use crate::progress::AgentProgress;
@@ -108,7 +109,9 @@ pub fn train<B: AutodiffBackend, E: Environment>(
         let started = Instant::now();
         let (mut checkpointed_updates, mut checkpointed_episodes) =
             (counters.updates, counters.episodes);
-        while !length_reached(config, &counters) && !stop.requested() {
+        while !length_reached(config, &counters)
+            && !stop.requested(counters.elapsed_s - elapsed_before)
+        {
             let update = counters.updates + 1;
             let episodes_before = counters.episodes;
             // Anneal the learning rate linearly to 0 over the run.
@@ -135,21 +138,19 @@ pub fn train<B: AutodiffBackend, E: Environment>(
                 order.shuffle(&mut rng);
                 for m in 0..minibatches {
                     let indices = minibatch(&order, m, minibatches);
-                    let (terms, norm) = agent
-                        .step_with(learning_rate, |snapshot, gradient| {
-                            let terms = minibatch_gradient(
-                                snapshot,
-                                &batch,
-                                indices,
-                                &loss,
-                                config.normalize_advantages,
-                                gradient,
-                            );
+                    let samples = batch.samples(indices, config.normalize_advantages);
+                    let stepped = match config.gradient {
+                        GradientPath::Written => agent.step_with(learning_rate, |snapshot, g| {
+                            let terms = minibatch_gradient(snapshot, &samples, &loss, g);
                             (terms.loss, terms)
-                        })
-                        .map_err(|e| {
-                            stopped_on(e, update, checkpointed_episodes, &run.checkpoints())
-                        })?;
+                        }),
+                        GradientPath::Autodiff => agent.step_autodiff(learning_rate, |model| {
+                            minibatch_loss(model, &samples, &loss)
+                        }),
+                    };
+                    let (terms, norm) = stepped.map_err(|e| {
+                        stopped_on(e, update, checkpointed_episodes, &run.checkpoints())
+                    })?;
                     last = terms;
                     clipped += terms.clipped as f64;
                     steps += 1;
@@ -291,35 +292,56 @@ impl<'a> Batch<'a> {
     }
 }
 
-/// The gradient of the mean loss over the minibatch `indices` of `batch` into `gradient`, at
-/// the current weights; returns the loss terms' means. With `normalize`, the minibatch's
-/// advantages are scaled to zero mean and unit (sample) standard deviation first.
+impl Batch<'_> {
+    /// The steps `indices` of the batch as the loss sees them. With `normalize`, their
+    /// advantages are scaled to zero mean and unit (sample) standard deviation first.
+    fn samples(&self, indices: &[usize], normalize: bool) -> Vec<PpoSample<'_>> {
+        let mut advantages: Vec<f32> = indices.iter().map(|&i| self.advantages[i]).collect();
+        if normalize {
+            normalize_minibatch(&mut advantages);
+        }
+        indices
+            .iter()
+            .zip(advantages)
+            .map(|(&i, advantage)| PpoSample {
+                active: self.observations[i],
+                action: self.actions[i],
+                old_log_probability: self.log_probabilities[i],
+                old_value: self.values[i],
+                advantage,
+                target: self.returns[i],
+            })
+            .collect()
+    }
+}
+
+/// The gradient of the mean loss over a minibatch into `gradient`, written out at the current
+/// weights; returns the loss terms' means.
 fn minibatch_gradient(
     snapshot: &ActorCriticSnapshot,
-    batch: &Batch,
-    indices: &[usize],
+    samples: &[PpoSample],
     loss: &PpoLoss,
-    normalize: bool,
     gradient: &mut ActorCriticGradient,
 ) -> PpoTerms {
-    let mut advantages: Vec<f32> = indices.iter().map(|&i| batch.advantages[i]).collect();
-    if normalize {
-        normalize_minibatch(&mut advantages);
-    }
-    let weight = 1.0 / indices.len() as f32;
+    let weight = 1.0 / samples.len() as f32;
     let mut terms = PpoTerms::default();
-    for (&i, &advantage) in indices.iter().zip(&advantages) {
-        let sample = PpoSample {
-            active: batch.observations[i],
-            action: batch.actions[i],
-            old_log_probability: batch.log_probabilities[i],
-            old_value: batch.values[i],
-            advantage,
-            target: batch.returns[i],
-        };
-        terms += snapshot.accumulate_ppo_gradient(gradient, &sample, loss, weight);
+    for sample in samples {
+        terms += snapshot.accumulate_ppo_gradient(gradient, sample, loss, weight);
     }
     terms
+}
+
+/// The mean loss over a minibatch through Burn's forward of `model` on its backend (the
+/// sparse form: the rows of the active inputs), to differentiate; with the terms' means.
+fn minibatch_loss<B: Backend>(
+    model: &ActorCritic<B>,
+    samples: &[PpoSample],
+    loss: &PpoLoss,
+) -> (Tensor<B, 1>, PpoTerms) {
+    let device = model.policy.hidden.weight.device();
+    let observations = ActiveInputs::new(samples.iter().map(|s| s.active), &device);
+    let (logits, values) = model.forward_sparse(&observations);
+    ppo_loss(logits, values, &PpoTargets::new(samples, &device), loss)
 }
 
 /// (A - mean) / (std + 1e-8), std the sample standard deviation (CleanRL's, through

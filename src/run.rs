@@ -1,9 +1,7 @@
 //! Running agents: an experiment's agents concurrently, a thread and an emulator each.
 
-use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
-
 use anyhow::{bail, Context, Result};
+use std::path::PathBuf;
 
 use pong_env::Pong;
 
@@ -11,7 +9,7 @@ use crate::backend::{self, Training};
 use crate::config::TrainingConfig;
 use crate::progress::ProgressBoard;
 use crate::run_dir::{RunDir, StartMode};
-use crate::train::{train, TrainingSummary};
+use crate::train::{train, StopRequest, TrainingSummary};
 
 /// One agent to train into a run directory.
 #[derive(Debug, Clone)]
@@ -26,7 +24,7 @@ pub fn train_pong(
     run: &AgentRun,
     mode: StartMode,
     board: &ProgressBoard,
-    stop: &AtomicBool,
+    stop: &(dyn StopRequest + Sync),
 ) -> Result<TrainingSummary> {
     let pong = run.config.pong();
     let make_env = || Pong::new(pong.clone());
@@ -64,7 +62,7 @@ pub fn train_pong(
 pub fn train_all(
     runs: &[AgentRun],
     mode: StartMode,
-    stop: &AtomicBool,
+    stop: &(dyn StopRequest + Sync),
 ) -> Result<Vec<TrainingSummary>> {
     if mode == StartMode::New {
         let dirs: Vec<RunDir> = runs.iter().map(|r| RunDir::new(&r.out)).collect();

@@ -23,16 +23,59 @@ use crate::run_dir::{RunDir, StartMode};
 use crate::snapshots::SnapshotTaker;
 use crate::tensorboard::RunEvents;
 
-/// Whether training has been asked to stop: asked once per iteration, before it starts. A stop
-/// ends the loop after the update in progress, and the run is checkpointed where it stopped.
+/// Whether training has been asked to stop: asked once per iteration, before it starts, with
+/// the seconds this call of [`train`] has trained so far. A stop ends the loop after the update
+/// in progress, and the run is checkpointed where it stopped.
 pub trait StopRequest {
-    fn requested(&self) -> bool;
+    fn requested(&self, trained_s: f64) -> bool;
 }
 
-/// The flag a Ctrl-C handler or a timer sets.
+/// The flag a Ctrl-C handler sets.
 impl StopRequest for AtomicBool {
-    fn requested(&self) -> bool {
+    fn requested(&self, _trained_s: f64) -> bool {
         self.load(Ordering::SeqCst)
+    }
+}
+
+/// A stop flag (Ctrl-C, SIGTERM) and a limit on each run's training time (`--max-minutes`).
+/// The limit is read off the training loop's own clock, the one snapshots and `metrics.csv`
+/// count in, so a run limited to 30 minutes has trained 30 minutes, whatever its start took,
+/// and keeps the snapshot of its 30th minute.
+pub struct StopAfter<'a> {
+    flag: &'a AtomicBool,
+    max_minutes: Option<f64>,
+    announced: AtomicBool,
+}
+
+impl<'a> StopAfter<'a> {
+    pub fn new(flag: &'a AtomicBool, max_minutes: Option<f64>) -> Self {
+        Self {
+            flag,
+            max_minutes,
+            announced: AtomicBool::new(false),
+        }
+    }
+}
+
+impl StopRequest for StopAfter<'_> {
+    fn requested(&self, trained_s: f64) -> bool {
+        if self.flag.load(Ordering::SeqCst) {
+            return true;
+        }
+        let Some(minutes) = self.max_minutes else {
+            return false;
+        };
+        let up = trained_s >= minutes * 60.0;
+        // Each of an experiment's runs stops on its own clock; the message is said once.
+        if up && !self.announced.swap(true, Ordering::SeqCst) {
+            let span = if minutes == 1.0 {
+                "1 minute is".to_string()
+            } else {
+                format!("{minutes} minutes are")
+            };
+            eprintln!("\n{span} up: stopping after the current update");
+        }
+        up
     }
 }
 
@@ -99,7 +142,9 @@ pub fn train<B: AutodiffBackend, E: Environment>(
         let mut checkpointed = counters.episodes;
         // The stop request is read once per iteration, here: whatever moment it arrives at,
         // the loop ends with the checkpoint after it.
-        while !length_reached(config, &counters) && !stop.requested() {
+        while !length_reached(config, &counters)
+            && !stop.requested(counters.elapsed_s - elapsed_before)
+        {
             let first = counters.episodes;
             let n = (config.episodes - first).min(config.trajectories_per_update as u64) as usize;
             let played = reinforce::iteration(config, &mut env, &workers, &mut agent, first, n)

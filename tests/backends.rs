@@ -1,6 +1,6 @@
-//! Every backend this build has trains for real, on both gradient paths (written out, and by
-//! Burn's autodiff on the backend): each learns the lights, and the first updates of one seeded
-//! run give the same weights on all of them, to float rounding.
+//! Every backend this build has trains for real, with REINFORCE and with PPO, on both gradient
+//! paths (written out, and by Burn's autodiff on the backend): each learns the lights, and the
+//! first updates of one seeded run give the same weights on all of them, to float rounding.
 //!
 //! `cargo test --release --test backends` runs `ndarray`. With `--features flex,wgpu` the
 //! same test also runs `flex` and `wgpu` (which needs a Vulkan driver: on a machine without a
@@ -16,7 +16,7 @@ use std::sync::atomic::AtomicBool;
 use burn::backend::{Autodiff, NdArray};
 use burn::tensor::backend::AutodiffBackend;
 use common::{metrics, Lights};
-use pixel_perfect::config::{GradientPath, TrainingConfig};
+use pixel_perfect::config::{Algorithm, GradientPath, TrainingConfig};
 use pixel_perfect::progress::ProgressBoard;
 use pixel_perfect::run_dir::StartMode;
 use pixel_perfect::train::train;
@@ -67,28 +67,66 @@ struct Outcome {
     end: f32,
 }
 
-/// The backend's outcomes on each gradient path.
+/// The backend's outcomes for each algorithm on each gradient path, in the order of
+/// [`reference_index`]'s.
 fn run_backend<B: AutodiffBackend>(name: &str, device: B::Device) -> Vec<Outcome> {
-    [GradientPath::Written, GradientPath::Autodiff]
-        .into_iter()
-        .map(|path| run_path::<B>(format!("{name}, {path:?}"), path, &device))
-        .collect()
+    let mut outcomes = Vec::new();
+    for algorithm in ALGORITHMS {
+        for path in [GradientPath::Written, GradientPath::Autodiff] {
+            let name = format!("{name}, {algorithm:?}, {path:?}");
+            outcomes.push(run_path::<B>(name, algorithm, path, &device));
+        }
+    }
+    outcomes
 }
 
-fn run_path<B: AutodiffBackend>(name: String, path: GradientPath, device: &B::Device) -> Outcome {
+const ALGORITHMS: [Algorithm; 2] = [Algorithm::Reinforce, Algorithm::Ppo];
+
+/// Where, in a backend's outcomes, ndarray's written path of the same algorithm is.
+fn reference_index(outcome: usize) -> usize {
+    outcome % (2 * ALGORITHMS.len()) / 2 * 2
+}
+
+fn run_path<B: AutodiffBackend>(
+    name: String,
+    algorithm: Algorithm,
+    path: GradientPath,
+    device: &B::Device,
+) -> Outcome {
     let device = device.clone();
     let dir = tempfile::tempdir().unwrap();
     let config = TrainingConfig::new()
+        .with_algorithm(algorithm)
         .with_learning_rate(1e-2)
         .with_hidden_size(16)
-        .with_gamma(0.0)
         .with_gradient(path)
         .with_seed(7);
+    // REINFORCE an update per episode; PPO an update per 4 x 32 steps (the first 4 episodes),
+    // 4 epochs of 4 minibatches each.
+    let (config, short_episodes, long_episodes) = match algorithm {
+        Algorithm::Reinforce => (config.with_gamma(0.0), 3, 150),
+        _ => (
+            config
+                .with_gamma(0.5)
+                .with_num_envs(4)
+                .with_rollout_steps(32)
+                .with_normalize_advantages(true)
+                .with_max_grad_norm(Some(0.5)),
+            4,
+            200,
+        ),
+    };
     let short = dir.path().join("short");
-    train_on::<B>(&config.clone().with_episodes(3), &short, &device);
+    train_on::<B>(
+        &config.clone().with_episodes(short_episodes),
+        &short,
+        &device,
+    );
     let long = dir.path().join("long");
     train_on::<B>(
-        &config.with_episodes(150).with_checkpoint_every(150),
+        &config
+            .with_episodes(long_episodes)
+            .with_checkpoint_every(long_episodes),
         &long,
         &device,
     );
@@ -100,7 +138,7 @@ fn run_path<B: AutodiffBackend>(name: String, path: GradientPath, device: &B::De
         name,
         first_updates: weights(&short),
         start: mean(&rows[..20]),
-        end: mean(&rows[130..]),
+        end: mean(&rows[rows.len() - 20..]),
     }
 }
 
@@ -126,8 +164,8 @@ fn every_backend_built_learns_the_lights_and_agrees_on_the_first_updates() {
         "tch",
         burn::backend::libtorch::LibTorchDevice::Cpu,
     ));
-    let reference = &outcomes[0];
-    for outcome in &outcomes {
+    for (i, outcome) in outcomes.iter().enumerate() {
+        let reference = &outcomes[reference_index(i)];
         eprintln!(
             "{}: lights reward {:.1} over the first 20 episodes, {:.1} over the last 20",
             outcome.name, outcome.start, outcome.end
@@ -148,9 +186,10 @@ fn every_backend_built_learns_the_lights_and_agrees_on_the_first_updates() {
             .fold(0.0f32, f32::max);
         assert!(
             worst < 1e-3,
-            "{}'s weights after 3 updates differ from ndarray's written path's by up to {worst:e} \
-             (relative)",
-            outcome.name
+            "{}'s weights after its first updates differ from ndarray's written path's ({}) by up \
+             to {worst:e} (relative)",
+            outcome.name,
+            reference.name
         );
     }
 }

@@ -5,7 +5,7 @@
 mod common;
 
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 
 use burn::backend::NdArray;
@@ -16,7 +16,7 @@ use pixel_perfect::metrics::{read_metrics, read_rows, EpisodeRecord, UpdateRecor
 use pixel_perfect::ppo::Emulators;
 use pixel_perfect::run_dir::StartMode;
 use pixel_perfect::snapshots;
-use pixel_perfect::train::StopRequest;
+use pixel_perfect::train::{StopAfter, StopRequest};
 use pong_env::{EnvError, Pong};
 
 fn mean_reward(rows: &[EpisodeRecord]) -> f32 {
@@ -84,13 +84,13 @@ fn a2c_learns_it_too() {
 }
 
 /// Asks to stop once `after` updates have started.
-struct StopAfter {
+struct StopAfterUpdates {
     after: u64,
     asked: AtomicU64,
 }
 
-impl StopRequest for StopAfter {
-    fn requested(&self) -> bool {
+impl StopRequest for StopAfterUpdates {
+    fn requested(&self, _trained_s: f64) -> bool {
         self.asked.fetch_add(1, Ordering::SeqCst) >= self.after
     }
 }
@@ -132,7 +132,7 @@ fn a_resumed_ppo_run_writes_the_metrics_of_an_uninterrupted_one() {
     // Stop after 6 updates, then lose the last checkpoint (as a crash before it would): the
     // resumed run goes back to the one before and plays on from there.
     let parts = tempfile::tempdir().unwrap();
-    let stop = StopAfter {
+    let stop = StopAfterUpdates {
         after: 6,
         asked: AtomicU64::new(0),
     };
@@ -333,5 +333,51 @@ fn snapshots_are_kept_at_the_training_time_marks_and_change_nothing_else() {
             }
             model::Policy::<NdArray>::load(&s.dir, &Default::default()).unwrap();
         }
+    }
+}
+
+#[test]
+fn a_time_limit_counts_training_time_and_keeps_the_snapshot_at_its_last_mark() {
+    // `--max-minutes 30` with a snapshot every 10 minutes must leave one at minute 30: the
+    // limit is read off the same clock as the marks, so the update that reaches it is past
+    // the mark too.
+    for algorithm in [Algorithm::Reinforce, Algorithm::Ppo] {
+        let minutes = 0.004;
+        let config = lights_config(algorithm)
+            .with_episodes(1_000_000)
+            .with_snapshot_every_minutes(Some(minutes));
+        let dir = tempfile::tempdir().unwrap();
+        let flag = AtomicBool::new(false);
+        let stop = StopAfter::new(&flag, Some(minutes));
+        let summary = train_until(
+            &config,
+            &|| Ok(Lights::new()),
+            dir.path(),
+            StartMode::New,
+            &stop,
+        )
+        .unwrap();
+        assert!(summary.stopped, "{algorithm:?}");
+        assert!(
+            summary.counters.elapsed_s >= minutes * 60.0,
+            "{algorithm:?}"
+        );
+        let found = snapshots::find(&dir.path().join("snapshots")).unwrap();
+        let last = found.last().expect("snapshots were kept");
+        // The update past the limit is past its mark too (on a busy machine it may pass the
+        // next as well, and keep that one, the latest).
+        assert!(
+            last.info.minute >= minutes - 1e-9,
+            "{algorithm:?}: the last snapshot is of minute {}, before the limit",
+            last.info.minute
+        );
+        // A flag raised (Ctrl-C) stops a run before any limit.
+        flag.store(true, Ordering::SeqCst);
+        assert!(stop.requested(0.0));
+        let unlimited = StopAfter::new(&flag, None);
+        assert!(unlimited.requested(1e9));
+        flag.store(false, Ordering::SeqCst);
+        assert!(!unlimited.requested(1e9));
+        assert!(!stop.requested(minutes * 60.0 - 1e-3) && stop.requested(minutes * 60.0));
     }
 }

@@ -184,7 +184,7 @@ impl StopOnAsking {
 }
 
 impl StopRequest for StopOnAsking {
-    fn requested(&self) -> bool {
+    fn requested(&self, _trained_s: f64) -> bool {
         self.asked.fetch_add(1, Ordering::SeqCst) + 1 >= self.n
     }
 }

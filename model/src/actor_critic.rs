@@ -24,7 +24,9 @@ use crate::backward::{PolicyGradient, MAX_ACTIONS};
 use crate::forward::values;
 use crate::record::{read_record, recorder, write_atomically};
 use crate::reductions::{all_finite, sum_of_squares};
-use crate::{uniform_linear, Policy, PolicyConfig, PolicyError, PolicySnapshot};
+use crate::{
+    linear_sparse, uniform_linear, ActiveInputs, Policy, PolicyConfig, PolicyError, PolicySnapshot,
+};
 
 /// Mixed into the run's seed for the value's initialisation, so that the policy part of an
 /// actor-critic is the policy [`PolicyConfig::init`] gives for the same seed.
@@ -103,6 +105,18 @@ impl<B: Backend> ActorCritic<B> {
         let logits = self.policy.output.forward(hidden.clone());
         let value_hidden = match &self.value.hidden {
             Some(layer) => relu(layer.forward(observations)),
+            None => hidden,
+        };
+        (logits, self.value.output.forward(value_hidden))
+    }
+
+    /// [`ActorCritic::forward`] of sparse observations, the first layers summing the weight
+    /// rows of the active inputs (what the autodiff path trains through).
+    pub fn forward_sparse(&self, observations: &ActiveInputs<B>) -> (Tensor<B, 2>, Tensor<B, 2>) {
+        let hidden = relu(linear_sparse(&self.policy.hidden, observations));
+        let logits = self.policy.output.forward(hidden.clone());
+        let value_hidden = match &self.value.hidden {
+            Some(layer) => relu(linear_sparse(layer, observations)),
             None => hidden,
         };
         (logits, self.value.output.forward(value_hidden))
@@ -738,6 +752,34 @@ impl ActorCriticGradient {
         }
     }
 
+    /// Adds the gradients of `model`'s parameters from a backward pass through it (`grads`):
+    /// the autodiff path's way into the same clipping and optimizer step as the written-out
+    /// gradient. `model` has this gradient's sizes (it is made from the same weights).
+    pub fn add_autodiff<B: AutodiffBackend>(
+        &mut self,
+        model: &ActorCritic<B>,
+        grads: &B::Gradients,
+    ) {
+        let mut layers = vec![&model.policy.hidden, &model.policy.output];
+        layers.extend(&model.value.hidden);
+        layers.push(&model.value.output);
+        let [hw, hb, ow, ob] = self.policy.parts_mut();
+        let v = &mut self.value;
+        let mut parts = vec![(hw, hb), (ow, ob)];
+        if model.value.hidden.is_some() {
+            parts.push((&mut v.hidden_weight[..], &mut v.hidden_bias[..]));
+        }
+        parts.push((&mut v.output_weight[..], &mut v.output_bias[..]));
+        for (layer, (weight, bias)) in layers.into_iter().zip(parts) {
+            if let Some(g) = layer.weight.grad(grads) {
+                add_values(weight, g);
+            }
+            if let Some(g) = layer.bias.as_ref().and_then(|b| b.grad(grads)) {
+                add_values(bias, g);
+            }
+        }
+    }
+
     /// The gradient as Burn's optimizers take it, keyed by `model`'s parameter ids.
     pub fn to_params<B: AutodiffBackend>(&self, model: &ActorCritic<B>) -> GradientsParams {
         let mut params = GradientsParams::new();
@@ -768,6 +810,20 @@ impl ActorCriticGradient {
             params.register(b.id, tensor1(&v.output_bias));
         }
         params
+    }
+}
+
+/// Adds a tensor's values, row-major, to `out`.
+fn add_values<B: Backend, const D: usize>(out: &mut [f32], tensor: Tensor<B, D>) {
+    let data = tensor.into_data().convert::<f32>();
+    let values = data.as_slice::<f32>().expect("converted to f32");
+    assert_eq!(
+        out.len(),
+        values.len(),
+        "a gradient of another network's sizes"
+    );
+    for (o, v) in out.iter_mut().zip(values) {
+        *o += v;
     }
 }
 

@@ -25,6 +25,7 @@ mod backward;
 mod conv;
 mod forward;
 mod optim;
+mod ppo_loss;
 mod record;
 mod reductions;
 
@@ -43,6 +44,7 @@ pub use backward::{PolicyGradient, MAX_ACTIONS};
 pub use conv::{ConvPolicy, ConvPolicyConfig};
 pub use forward::{PolicySnapshot, Scratch};
 pub use optim::{InPlaceOptimizer, InPlaceRule};
+pub use ppo_loss::{ppo_loss, PpoTargets};
 pub use record::{record_stem, PolicyError};
 
 /// Sizes of the policy; the defaults are the paper's.
@@ -112,6 +114,28 @@ pub struct Policy<B: Backend> {
     pub output: Linear<B>,
 }
 
+/// `layer` applied to sparse observations `[batch, inputs]`: the sum of the weight rows of
+/// each observation's active inputs, plus the bias.
+pub fn linear_sparse<B: Backend>(
+    layer: &Linear<B>,
+    observations: &ActiveInputs<B>,
+) -> Tensor<B, 2> {
+    let weight = layer.weight.val();
+    let [_, outputs] = weight.dims();
+    let device = weight.device();
+    let gathered = weight.select(0, observations.inputs.clone());
+    let summed = Tensor::zeros([observations.batch_size, outputs], &device).select_assign(
+        0,
+        observations.rows.clone(),
+        gathered,
+        IndexingUpdateOp::Add,
+    );
+    match &layer.bias {
+        Some(bias) => summed + bias.val().unsqueeze_dim(0),
+        None => summed,
+    }
+}
+
 /// A batch of observations in their sparse form, ready for [`Policy::logits_sparse`].
 #[derive(Debug, Clone)]
 pub struct ActiveInputs<B: Backend> {
@@ -167,21 +191,8 @@ impl<B: Backend> Policy<B> {
     /// Action logits of sparse observations: the first layer sums the weight rows of the
     /// active inputs instead of multiplying by a vector that is almost all zeros.
     pub fn logits_sparse(&self, observations: &ActiveInputs<B>) -> Tensor<B, 2> {
-        let weight = self.hidden.weight.val();
-        let [_, hidden_size] = weight.dims();
-        let device = weight.device();
-        let gathered = weight.select(0, observations.inputs.clone());
-        let summed = Tensor::zeros([observations.batch_size, hidden_size], &device).select_assign(
-            0,
-            observations.rows.clone(),
-            gathered,
-            IndexingUpdateOp::Add,
-        );
-        let pre_activation = match &self.hidden.bias {
-            Some(bias) => summed + bias.val().unsqueeze_dim(0),
-            None => summed,
-        };
-        self.output.forward(relu(pre_activation))
+        self.output
+            .forward(relu(linear_sparse(&self.hidden, observations)))
     }
 
     /// Action probabilities of dense observations.

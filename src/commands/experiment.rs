@@ -57,6 +57,6 @@ pub fn run(args: Args) -> Result<()> {
         backend::NAME,
         out.display()
     );
-    train_all(&runs, args.start.mode(), stop)?;
+    train_all(&runs, args.start.mode(), &stop)?;
     Ok(())
 }

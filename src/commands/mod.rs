@@ -18,6 +18,7 @@ use pixel_perfect::config::MAX_FRAMESKIP;
 use pixel_perfect::eval::GameRules;
 use pixel_perfect::rollout::ActionChoice;
 use pixel_perfect::run_dir::StartMode;
+use pixel_perfect::train::StopAfter;
 
 /// Where experiment names are looked up before the built-in ones.
 const EXPERIMENTS_DIR: &str = "experiments";
@@ -36,7 +37,8 @@ pub struct StartFlags {
     /// Delete the run in the output directory and start over.
     #[arg(long)]
     force: bool,
-    /// Stop cleanly (checkpoint written) after this many minutes; continue with --resume.
+    /// Stop cleanly (checkpoint written) after this many minutes of training; continue with
+    /// --resume.
     #[arg(long, value_name = "M")]
     max_minutes: Option<f64>,
 }
@@ -50,13 +52,12 @@ impl StartFlags {
         }
     }
 
-    /// Checks `--max-minutes`, then arms the stop flag: on Ctrl-C, on SIGTERM and after the
-    /// minutes.
-    fn arm(&self) -> Result<&'static AtomicBool> {
+    /// Checks `--max-minutes`, then arms the stop: on Ctrl-C, on SIGTERM, and for each run
+    /// once it has trained the minutes.
+    fn arm(&self) -> Result<StopAfter<'static>> {
         check_minutes(self.max_minutes)?;
         install_stop_handler(SecondCtrlC::Exits)?;
-        stop_after(self.max_minutes);
-        Ok(&STOP)
+        Ok(StopAfter::new(&STOP, self.max_minutes))
     }
 }
 
@@ -86,24 +87,6 @@ enum SecondCtrlC {
     Exits,
     /// Only count it (`sweep`, which passes it on to its runs and waits for them).
     Counts,
-}
-
-/// Sets the stop flag after `minutes`, so that runs can be sized to the time a user has.
-fn stop_after(minutes: Option<f64>) {
-    let Some(minutes) = minutes else {
-        return;
-    };
-    std::thread::spawn(move || {
-        std::thread::sleep(std::time::Duration::from_secs_f64(minutes * 60.0));
-        if !STOP.swap(true, Ordering::SeqCst) {
-            let span = if minutes == 1.0 {
-                "1 minute is".to_string()
-            } else {
-                format!("{minutes} minutes are")
-            };
-            eprintln!("\n{span} up: stopping after the current update");
-        }
-    });
 }
 
 fn install_stop_handler(second: SecondCtrlC) -> Result<()> {

@@ -34,7 +34,7 @@ pub fn run(args: Args) -> Result<()> {
         .clone()
         .unwrap_or_else(|| Path::new("artifacts/train").join(&name));
     let stop = args.start.arm()?;
-    train_all(&[AgentRun { name, config, out }], args.start.mode(), stop)?;
+    train_all(&[AgentRun { name, config, out }], args.start.mode(), &stop)?;
     Ok(())
 }
 

@@ -19,3 +19,14 @@ fn a_config_saved_by_an_older_version_reads_with_defaults_for_new_fields() {
     std::fs::write(&path, r#"{"episodes": "many"}"#).unwrap();
     assert!(TrainingConfig::read(&path).is_err());
 }
+
+#[test]
+fn threads_are_the_trajectories_of_reinforce_and_the_emulators_of_a2c_and_ppo() {
+    let config = TrainingConfig::new()
+        .with_trajectories_per_update(3)
+        .with_num_envs(16);
+    assert_eq!(config.threads(), 3);
+    for algorithm in [Algorithm::A2c, Algorithm::Ppo] {
+        assert_eq!(config.clone().with_algorithm(algorithm).threads(), 16);
+    }
+}

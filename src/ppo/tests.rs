@@ -1,5 +1,5 @@
 use burn::backend::NdArray;
-use model::{Activations, ActorCriticConfig, PolicyConfig};
+use model::{Activations, ActorCriticConfig, InPlaceOptimizer, InPlaceRule, PolicyConfig};
 
 use super::*;
 use crate::gae::Next;
@@ -114,7 +114,8 @@ fn ppos_first_minibatch_of_its_first_epoch_gives_the_a2c_gradient() {
             let indices = minibatch(&order, 0, minibatches);
             let gradient = |loss: &PpoLoss| {
                 let mut g = ActorCriticGradient::zeros_like(&policy);
-                let terms = minibatch_gradient(&policy, &batch, indices, loss, true, &mut g);
+                let samples = batch.samples(indices, true);
+                let terms = minibatch_gradient(&policy, &samples, loss, &mut g);
                 (g.values().collect::<Vec<f32>>(), terms)
             };
             let (ppo, ppo_terms) = gradient(&PPO);
@@ -135,15 +136,75 @@ fn a_minibatch_gradient_is_the_mean_of_its_samples() {
     let batch = Batch::new(&rollout, 0.99, 0.95);
     let indices = [6, 1, 3];
     let mut together = ActorCriticGradient::zeros_like(&policy);
-    let terms = minibatch_gradient(&policy, &batch, &indices, &PPO, false, &mut together);
+    let terms = minibatch_gradient(
+        &policy,
+        &batch.samples(&indices, false),
+        &PPO,
+        &mut together,
+    );
     let mut summed = ActorCriticGradient::zeros_like(&policy);
     let mut sum = PpoTerms::default();
     for &i in &indices {
-        sum += minibatch_gradient(&policy, &batch, &[i], &PPO, false, &mut summed);
+        sum += minibatch_gradient(&policy, &batch.samples(&[i], false), &PPO, &mut summed);
     }
     let mean: Vec<f32> = summed.values().map(|g| g / 3.0).collect();
     assert_close(&together.values().collect::<Vec<_>>(), &mean, 1e-6);
     assert!((terms.loss - sum.loss / 3.0).abs() < 1e-6);
+}
+
+#[test]
+fn the_autodiff_minibatch_loss_gives_the_written_gradient_and_terms() {
+    // Through Burn's sparse forward of the module made from the same weights, after a step
+    // has moved the weights off the rollout's so that ratios differ from 1 and some terms clip.
+    type AB = burn::backend::Autodiff<NdArray>;
+    let device = Default::default();
+    for value_hidden in [None, Some(5)] {
+        let rolled = snapshot(value_hidden);
+        let rollout = rollout(&rolled);
+        let batch = Batch::new(&rollout, 0.99, 0.95);
+        let mut moved = rolled.clone();
+        let mut step = ActorCriticGradient::zeros_like(&rolled);
+        minibatch_gradient(
+            &rolled,
+            &batch.samples(&[0, 2, 5, 7], true),
+            &A2C,
+            &mut step,
+        );
+        let rule = InPlaceRule::Adam {
+            beta_1: 0.9,
+            beta_2: 0.999,
+            epsilon: 1e-8,
+        };
+        assert!(InPlaceOptimizer::new(rule, &rolled).step(0.05, &mut moved, &step, 1.0, 1));
+        let samples = batch.samples(&[7, 1, 3, 4, 6, 0], true);
+        for loss in [PPO, A2C] {
+            let mut written = ActorCriticGradient::zeros_like(&moved);
+            let expected = minibatch_gradient(&moved, &samples, &loss, &mut written);
+            let model = moved.to_module::<AB>(&device);
+            let (total, terms) = minibatch_loss(&model, &samples, &loss);
+            let mut autodiff = ActorCriticGradient::zeros_like(&moved);
+            autodiff.add_autodiff(&model, &total.backward());
+            let (w, a): (Vec<f32>, Vec<f32>) =
+                (written.values().collect(), autodiff.values().collect());
+            assert!(w.iter().any(|g| g.abs() > 1e-3));
+            assert_close(&a, &w, 2e-5);
+            for (x, y) in [
+                (terms.loss, expected.loss),
+                (terms.policy_loss, expected.policy_loss),
+                (terms.value_loss, expected.value_loss),
+                (terms.entropy, expected.entropy),
+                (terms.approx_kl, expected.approx_kl),
+                (terms.clipped, expected.clipped),
+            ] {
+                assert!((x - y).abs() < 1e-5, "{loss:?}: {terms:?} vs {expected:?}");
+            }
+        }
+        let ppo_terms = minibatch_loss(&moved.to_module::<AB>(&device), &samples, &PPO).1;
+        assert!(
+            ppo_terms.clipped > 0.0 && ppo_terms.approx_kl > 0.0,
+            "{ppo_terms:?}"
+        );
+    }
 }
 
 #[test]

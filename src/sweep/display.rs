@@ -5,7 +5,9 @@ use std::collections::HashMap;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use indicatif::{HumanDuration, MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+use indicatif::{
+    FormattedDuration, HumanDuration, MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle,
+};
 
 use super::local::{MetricsTail, Outcome, Running};
 use super::progress::{completed_episodes, newest_checkpoint};
@@ -266,7 +268,10 @@ impl Board {
     pub(super) fn close(&self, sweep: &Sweep, outcomes: &[(usize, Outcome)]) {
         let line = self.summary(sweep, &[], 0, outcomes);
         let line = match line.rsplit_once(" | ETA") {
-            Some((head, _)) => format!("{head} | took {}", HumanDuration(self.started.elapsed())),
+            Some((head, _)) => format!(
+                "{head} | took {}",
+                FormattedDuration(self.started.elapsed())
+            ),
             None => line,
         };
         if let Some(header) = &self.header {

@@ -228,7 +228,7 @@ pub struct SweepRun {
     pub dir: PathBuf,
     /// Episodes the run trains for, after `--episodes`.
     pub episodes: u64,
-    /// Threads the run uses: its trajectories per update.
+    /// Threads the run keeps busy ([`TrainingConfig::threads`]).
     pub threads: usize,
     /// The command that trains it, the program's absolute path first (always with
     /// `--resume`: a run's first start and its continuations are the same command).
@@ -325,7 +325,7 @@ impl Sweep {
                     seed,
                     dir,
                     episodes: config.episodes,
-                    threads: config.trajectories_per_update,
+                    threads: config.threads(),
                     command,
                 });
             }

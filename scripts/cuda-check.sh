@@ -1,0 +1,53 @@
+#!/usr/bin/env bash
+# The cuda backend, run for real on a machine with an NVIDIA GPU, in a few minutes: the build
+# (unless PIXEL_PERFECT_BIN names one built with `--no-default-features --features cuda`),
+# `bench`, and 2 minutes of PPO training on each gradient path, with the frames/s of each.
+# Everything it measures goes to $OUT (default artifacts/cuda-check): nvidia-smi.txt,
+# bench.json, bench.txt, the two runs and summary.txt.
+#
+#   scripts/cuda-check.sh                      # build here, then measure
+#   PIXEL_PERFECT_BIN=path/to/pixel-perfect scripts/cuda-check.sh
+#
+# A machine with no network (or no Rust toolchain) takes a binary built elsewhere:
+#   cargo build --release --no-default-features --features cuda
+# builds without CUDA installed; the GPU's driver and CUDA's runtime are needed where it runs.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+out=${OUT:-artifacts/cuda-check}
+minutes=${MINUTES:-2}
+mkdir -p "$out"
+
+if ! command -v nvidia-smi >/dev/null 2>&1 || ! nvidia-smi >"$out/nvidia-smi.txt" 2>&1; then
+  echo "cuda-check: no NVIDIA GPU here (nvidia-smi is missing or found no device)" >&2
+  exit 1
+fi
+
+bin=${PIXEL_PERFECT_BIN:-}
+if [ -z "$bin" ]; then
+  export CMAKE_POLICY_VERSION_MINIMUM=3.5
+  cargo build --release --no-default-features --features cuda
+  bin=target/release/pixel-perfect
+fi
+"$bin" --version
+
+# Every figure of `bench` (on this backend: the update of a 1,000- and a 5,000-step episode on
+# both gradient paths, training frames/s of each algorithm), as a table and as JSON.
+"$bin" bench --seconds 3 | tee "$out/bench.txt"
+"$bin" bench --seconds 3 --json >"$out/bench.json"
+
+# PPO (experiments/ppo.toml) on the written gradient and on Burn's autodiff, on the GPU.
+for gradient in written autodiff; do
+  "$bin" train --from ppo --gradient "$gradient" --seed 0 --max-minutes "$minutes" \
+    --out "$out/ppo-$gradient" --force
+done
+
+{
+  echo "$("$bin" --version), $(grep -o '"backend":"[^"]*"' "$out/bench.json")"
+  head -n 12 "$out/nvidia-smi.txt"
+  for gradient in written autodiff; do
+    # metrics.csv: total_frames is column 4, wall_clock_s column 10.
+    tail -n 1 "$out/ppo-$gradient/metrics.csv" | awk -F, -v g="$gradient" \
+      '{ printf "ppo, %s gradient: %d frames in %.0f s of training, %.0f frames/s\n", g, $4, $10, $4 / $10 }'
+  done
+} | tee "$out/summary.txt"
