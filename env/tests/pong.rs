@@ -162,26 +162,19 @@ fn actions_outside_the_set_are_errors() {
         }) => {}
         other => panic!("expected an invalid action error, got {other:?}"),
     }
-    let mut full = Pong::new(PongConfig {
-        action_set: ActionSet::Minimal,
-        ..PongConfig::default()
-    })
-    .unwrap();
-    assert_eq!(full.num_actions(), 6);
-    full.reset(Some(1)).unwrap();
-    full.step(5).unwrap();
-    assert!(full.step(6).is_err());
     // NOOP first, then the paper's two in their order.
     assert_eq!(ActionSet::PaperNoop.ale_actions(), [0, 3, 4]);
-    let mut three = Pong::new(PongConfig {
-        action_set: ActionSet::PaperNoop,
-        ..PongConfig::default()
-    })
-    .unwrap();
-    assert_eq!(three.num_actions(), 3);
-    three.reset(Some(1)).unwrap();
-    three.step(2).unwrap();
-    assert!(three.step(3).is_err());
+    for (action_set, count) in [(ActionSet::Minimal, 6), (ActionSet::PaperNoop, 3)] {
+        let mut env = Pong::new(PongConfig {
+            action_set,
+            ..PongConfig::default()
+        })
+        .unwrap();
+        assert_eq!(env.num_actions(), count);
+        env.reset(Some(1)).unwrap();
+        env.step(count - 1).unwrap();
+        assert!(env.step(count).is_err());
+    }
 }
 
 #[test]
