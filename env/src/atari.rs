@@ -106,6 +106,21 @@ impl FrameStack {
         self.images.push_back(image);
     }
 
+    /// Empties it: the next image starts a new episode's stack ([`FrameStack::reset`]).
+    pub fn clear(&mut self) {
+        self.images.clear();
+    }
+
+    /// Whether no image has been added since it was made or emptied.
+    pub fn is_empty(&self) -> bool {
+        self.images.is_empty()
+    }
+
+    /// The latest image.
+    pub fn newest(&self) -> Option<&[u8]> {
+        self.images.back().map(Vec::as_slice)
+    }
+
     /// The stack as one observation, oldest image first.
     pub fn stacked(&self) -> Vec<u8> {
         self.images.iter().flatten().copied().collect()

@@ -130,6 +130,14 @@ impl Emulator {
         unsafe { ale_sys::getScreen(self.ptr, indices.as_mut_ptr()) }
     }
 
+    /// Writes the screen's luminance into `gray` (at least 210 x 160 bytes): ALE's palette
+    /// grayscale, what [`crate::atari::grayscale`] gives of the RGB screen.
+    pub fn screen_grayscale(&mut self, gray: &mut [u8]) {
+        assert!(gray.len() >= crate::SCREEN_HEIGHT * crate::SCREEN_WIDTH);
+        // SAFETY: valid pointer; the buffer holds a whole screen, checked above.
+        unsafe { ale_sys::getScreenGrayscale(self.ptr, gray.as_mut_ptr()) }
+    }
+
     /// Writes the screen as RGB into `rgb` (at least 210 x 160 x 3 bytes).
     pub fn screen_rgb(&mut self, rgb: &mut [u8]) {
         assert!(rgb.len() >= crate::SCREEN_HEIGHT * crate::SCREEN_WIDTH * 3);

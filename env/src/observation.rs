@@ -10,7 +10,8 @@ const CROP_TOP: usize = 35;
 /// The two background reds of Pong's playfield.
 const BACKGROUND_REDS: [u8; 2] = [144, 109];
 
-/// An observation as the indices of its active (1.0) inputs, in increasing order.
+/// An observation as the indices of its active (1.0) inputs, in increasing order, or, for a
+/// convolutional policy ([`crate::ObservationKind::Atari`]), as a stack of gray images.
 ///
 /// Only a few dozen of Pong's 6,400 inputs are on in a frame, so this is both smaller and
 /// faster to feed to a network than the dense vector, which [`Observation::to_dense`] gives.
@@ -18,6 +19,8 @@ const BACKGROUND_REDS: [u8; 2] = [144, 109];
 pub struct Observation {
     active: Vec<u32>,
     size: usize,
+    /// The pixels of an image observation (empty for the sparse kinds).
+    pixels: Vec<u8>,
     frame: Option<Vec<u8>>,
 }
 
@@ -36,8 +39,29 @@ impl Observation {
         Self {
             active,
             size,
+            pixels: Vec::new(),
             frame: None,
         }
+    }
+
+    /// An image observation: its pixels (0..=255), as many inputs; none of them is "active".
+    pub fn from_pixels(pixels: Vec<u8>) -> Self {
+        Self {
+            active: Vec::new(),
+            size: pixels.len(),
+            pixels,
+            frame: None,
+        }
+    }
+
+    /// The pixels of an image observation; empty for a sparse one.
+    pub fn pixels(&self) -> &[u8] {
+        &self.pixels
+    }
+
+    /// Moves the pixels out.
+    pub fn into_pixels(self) -> Vec<u8> {
+        self.pixels
     }
 
     /// An observation from indices already sorted and unique (the preprocessing's output).
@@ -46,6 +70,7 @@ impl Observation {
         Self {
             active,
             size,
+            pixels: Vec::new(),
             frame: None,
         }
     }
@@ -71,8 +96,12 @@ impl Observation {
         self.size
     }
 
-    /// The dense input vector: 1.0 at the active indices, 0.0 elsewhere.
+    /// The dense input vector: 1.0 at the active indices, 0.0 elsewhere; an image's pixels as
+    /// they are.
     pub fn to_dense(&self) -> Vec<f32> {
+        if !self.pixels.is_empty() {
+            return self.pixels.iter().map(|&p| f32::from(p)).collect();
+        }
         let mut dense = vec![0.0; self.size];
         for &i in &self.active {
             dense[i as usize] = 1.0;

@@ -1,5 +1,6 @@
 //! ALE Pong with the defaults of Gymnasium's `ALE/Pong-v5`.
 
+use crate::atari::{max_of, resize_84, FrameStack, ATARI_INPUT_SIZE};
 use crate::emulator::{Emulator, EmulatorSettings, EmulatorState};
 use crate::observation::{preprocess_indexed, preprocess_into, Pixel};
 use crate::{EnvError, Environment, Info, Observation, Step, INPUT_SIZE};
@@ -60,6 +61,9 @@ pub enum ObservationKind {
     /// The change since the previous step's frame, 2 x 6,400 inputs (see
     /// [`crate::frame_difference`]); the first observation of an episode is empty.
     Difference,
+    /// The DQN and PPO Atari papers' pixels for a convolutional policy (see [`crate::atari`]):
+    /// the last four 84 x 84 gray images, each the maximum of its step's last two frames.
+    Atari,
 }
 
 impl ObservationKind {
@@ -68,6 +72,7 @@ impl ObservationKind {
         match self {
             ObservationKind::Frame => INPUT_SIZE,
             ObservationKind::Difference => 2 * INPUT_SIZE,
+            ObservationKind::Atari => ATARI_INPUT_SIZE,
         }
     }
 }
@@ -152,6 +157,8 @@ struct Start {
     observation: Observation,
     /// The preprocessed screen, for the first difference.
     frame: Option<Vec<u32>>,
+    /// The first 84 x 84 image, which fills the stack of an Atari observation.
+    image: Option<Vec<u8>>,
 }
 
 /// Atari Pong; the agent plays the right paddle.
@@ -170,6 +177,11 @@ pub struct Pong {
     palette: [Pixel; 256],
     /// The last preprocessed frame, for difference observations (`None` right after a reset).
     previous_frame: Option<Vec<u32>>,
+    /// Atari observations: the last images (empty right after a reset), and the gray screen
+    /// of the step's last frame but one (`None` when the step had a single frame).
+    images: FrameStack,
+    gray: Vec<u8>,
+    before_last: Option<Vec<u8>>,
     /// The state right after ALE's first reset, with the observation it gave. ALE's reset
     /// emulates about 70 frames and resets the whole machine (several ms); returning to this
     /// state takes microseconds and starts the same game (tested against ALE's reset). The
@@ -195,6 +207,9 @@ impl Pong {
             indices: vec![0; SCREEN_HEIGHT * SCREEN_WIDTH],
             palette: [Pixel::Unknown; 256],
             previous_frame: None,
+            images: FrameStack::default(),
+            gray: vec![0; SCREEN_HEIGHT * SCREEN_WIDTH],
+            before_last: None,
             start: None,
             frames_before_episode: 0,
             info: Info::default(),
@@ -229,6 +244,7 @@ impl Pong {
         self.begin_episode(seed);
         self.emulator.reset_game();
         self.previous_frame = None;
+        self.images.clear();
         let observation = self.observe();
         Ok((observation, self.episode_started()))
     }
@@ -242,6 +258,7 @@ impl Pong {
         // As ALE's reset does: the next sticky frame repeats nothing but a no-op.
         self.previous_action = NOOP;
         self.over = false;
+        self.before_last = None;
     }
 
     /// The info at the start of an episode, once the emulator is reset.
@@ -256,6 +273,9 @@ impl Pong {
     }
 
     fn observe(&mut self) -> Observation {
+        if self.config.observation == ObservationKind::Atari {
+            return self.observe_pixels();
+        }
         let mut active = Vec::with_capacity(64);
         let indexed = !self.config.keep_frame && {
             self.emulator.screen_indices(&mut self.indices);
@@ -281,12 +301,40 @@ impl Pong {
                 self.previous_frame = Some(active);
                 Observation::from_sorted_active(difference, 2 * INPUT_SIZE)
             }
+            ObservationKind::Atari => unreachable!("observed as pixels above"),
         };
         if self.config.keep_frame {
             observation.with_frame(self.screen.clone())
         } else {
             observation
         }
+    }
+
+    /// The Atari observation: the screen's luminance, its maximum with the step's frame
+    /// before (sprites flicker), shrunk to 84 x 84 and stacked on the last three.
+    fn observe_pixels(&mut self) -> Observation {
+        self.emulator.screen_grayscale(&mut self.gray);
+        let image = match self.before_last.take() {
+            Some(before) => resize_84(&max_of(&before, &self.gray), SCREEN_HEIGHT, SCREEN_WIDTH),
+            None => resize_84(&self.gray, SCREEN_HEIGHT, SCREEN_WIDTH),
+        };
+        if self.images.is_empty() {
+            self.images.reset(image);
+        } else {
+            self.images.push(image);
+        }
+        let observation = Observation::from_pixels(self.images.stacked());
+        if self.config.keep_frame {
+            self.emulator.screen_rgb(&mut self.screen);
+            observation.with_frame(self.screen.clone())
+        } else {
+            observation
+        }
+    }
+
+    /// The first image of an episode, while it is the whole stack.
+    fn first_image(&self) -> Option<Vec<u8>> {
+        self.images.newest().map(<[u8]>::to_vec)
     }
 }
 
@@ -322,16 +370,22 @@ impl Environment for Pong {
             Some(start) => {
                 self.emulator.restore_state(&start.state);
                 self.previous_frame = start.frame.clone();
+                match &start.image {
+                    Some(image) => self.images.reset(image.clone()),
+                    None => self.images.clear(),
+                }
                 start.observation.clone()
             }
             None => {
                 self.emulator.reset_game();
                 self.previous_frame = None;
+                self.images.clear();
                 let observation = self.observe();
                 self.start = Some(Start {
                     state: self.emulator.clone_state(),
                     observation: observation.clone(),
                     frame: self.previous_frame.clone(),
+                    image: self.first_image(),
                 });
                 observation
             }
@@ -353,13 +407,21 @@ impl Environment for Pong {
         // rule). A frame's Pong reward is the change in the score difference.
         let p = self.config.sticky_action_probability;
         let mut reward = 0;
-        for _ in 0..self.config.frameskip {
+        let atari = self.config.observation == ObservationKind::Atari;
+        for frame in 0..self.config.frameskip {
             if p == 0.0 || self.rng.random::<f32>() >= p {
                 self.previous_action = ale_action;
             }
             reward += self.emulator.act(self.previous_action);
             if self.emulator.is_game_over() {
                 break;
+            }
+            if atari && frame + 2 == self.config.frameskip {
+                // The frame before the step's last, for the maximum of the two.
+                let mut before = std::mem::take(&mut self.gray);
+                self.emulator.screen_grayscale(&mut before);
+                self.gray = vec![0; SCREEN_HEIGHT * SCREEN_WIDTH];
+                self.before_last = Some(before);
             }
         }
         match reward {

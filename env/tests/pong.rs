@@ -282,6 +282,69 @@ fn atari_preprocessing_of_real_frames() {
     assert_eq!(&stacked[3 * ATARI_SIDE * ATARI_SIDE..], later.as_slice());
 }
 
+/// `ObservationKind::Atari` against the preprocessing done by hand on the frames of an
+/// emulator playing one frame a step: each image is the 84 x 84 luminance of the maximum of a
+/// step's last two frames, the stack shifts by one image a step, a reset fills it with the
+/// first image, and the saved start gives back the first reset's stack.
+#[test]
+fn atari_observations_are_the_max_of_two_frames_resized_and_stacked() {
+    use pong_env::atari::{grayscale, max_of, resize_84, ATARI_INPUT_SIZE, ATARI_SIDE};
+    let image_size = ATARI_SIDE * ATARI_SIDE;
+    let images = |obs: &Observation| -> Vec<Vec<u8>> {
+        assert_eq!(obs.pixels().len(), ATARI_INPUT_SIZE);
+        obs.pixels()
+            .chunks(image_size)
+            .map(<[u8]>::to_vec)
+            .collect()
+    };
+    let still = PongConfig {
+        sticky_action_probability: 0.0,
+        ..PongConfig::default()
+    };
+    let mut atari = Pong::new(PongConfig {
+        observation: ObservationKind::Atari,
+        ..still.clone()
+    })
+    .unwrap();
+    assert_eq!(atari.observation_size(), ATARI_INPUT_SIZE);
+    let mut frames = Pong::new(PongConfig {
+        frameskip: 1,
+        keep_frame: true,
+        ..still
+    })
+    .unwrap();
+    let (first, _) = atari.reset(Some(1)).unwrap();
+    let (first_frame, _) = frames.reset(Some(1)).unwrap();
+    let gray = |obs: &Observation| grayscale(obs.frame().unwrap());
+    let start = resize_84(&gray(&first_frame), 210, 160);
+    assert_eq!(
+        images(&first),
+        vec![start.clone(); 4],
+        "a reset fills the stack"
+    );
+    let mut previous = images(&first);
+    for t in 0..40 {
+        let action = scrambled(t);
+        let step = atari.step(action).unwrap();
+        let mut last_two = Vec::new();
+        for _ in 0..4 {
+            last_two.push(gray(&frames.step(action).unwrap().observation));
+        }
+        let expected = resize_84(&max_of(&last_two[2], &last_two[3]), 210, 160);
+        let now = images(&step.observation);
+        assert_eq!(now[3], expected, "step {t}: the newest image");
+        assert_eq!(now[..3], previous[1..], "step {t}: the stack shifts by one");
+        previous = now;
+    }
+    // The ball and both paddles are in play: the images are not all one colour.
+    assert!(previous[3].iter().any(|&p| p != previous[3][0]));
+    let (again, _) = atari.reset(Some(1)).unwrap();
+    assert_eq!(
+        again, first,
+        "a later reset starts from the first one's stack"
+    );
+}
+
 #[test]
 fn a_seeded_reset_replays_an_episode_whatever_came_before() {
     let config = PongConfig {

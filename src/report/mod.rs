@@ -124,6 +124,7 @@ mod tests {
         let inputs = match observation {
             ObservationKind::Frame => 6400,
             ObservationKind::Difference => 12_800,
+            ObservationKind::Atari => unreachable!("an MLP run"),
         };
         PolicyConfig::new()
             .with_input_size(inputs)

@@ -110,6 +110,7 @@ fn channels(input_size: usize) -> Option<&'static [Channel]> {
     match observation_for(input_size).ok()? {
         ObservationKind::Frame => Some(FRAME),
         ObservationKind::Difference => Some(DIFFERENCE),
+        ObservationKind::Atari => None,
     }
 }
 
