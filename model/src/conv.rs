@@ -6,13 +6,19 @@
 //! Unlike the paper's network it has no written-out gradient: it trains through Burn's
 //! autodiff, on any backend.
 
+use std::path::{Path, PathBuf};
+
 use burn::module::Param;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
-use burn::nn::{Initializer, Linear, LinearConfig};
+use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
+use burn::record::Recorder;
 use burn::tensor::activation::{log_softmax, relu};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
-use crate::record::PolicyError;
+use crate::record::{read_record, record_stem, recorder, write_atomically, PolicyError};
+use crate::record::{CONFIG_EXTENSION, RECORD_EXTENSION};
 
 /// Sizes of the convolutional policy; the defaults are the Atari papers'.
 #[derive(Config, Debug, PartialEq, Eq)]
@@ -72,16 +78,43 @@ impl ConvPolicyConfig {
 
     /// The network initialised as CleanRL's `ppo_atari.py` does: orthogonal weights with gain
     /// sqrt(2), the action head's 0.01 and the value head's 1, zero biases. The draws come
-    /// from the backend's generator: seed it (`B::seed`) for a reproducible network.
-    pub fn init<B: Backend>(&self, device: &B::Device) -> ConvPolicy<B> {
+    /// from `seed` alone, so every backend starts from the same network.
+    pub fn init<B: Backend>(&self, seed: u64, device: &B::Device) -> ConvPolicy<B> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let gain = std::f64::consts::SQRT_2;
+        let mut network = self.layers(device);
+        for conv in [&mut network.conv1, &mut network.conv2, &mut network.conv3] {
+            // PyTorch's rule for a convolution: each filter flattened is a row.
+            let dims @ [filters, channels, kernel, _] = conv.weight.dims();
+            let weights = orthogonal(filters, channels * kernel * kernel, gain, &mut rng);
+            conv.weight = param(weights, dims, device);
+            conv.bias = Some(param(vec![0.0; filters], [filters], device));
+        }
+        for (layer, gain) in [
+            (&mut network.hidden, gain),
+            (&mut network.actor, 0.01),
+            (&mut network.critic, 1.0),
+        ] {
+            let [inputs, outputs] = layer.weight.dims();
+            // PyTorch's [outputs, inputs] weight, transposed into Burn's [inputs, outputs].
+            let torch = orthogonal(outputs, inputs, gain, &mut rng);
+            let burn: Vec<f32> = (0..inputs * outputs)
+                .map(|k| torch[(k % outputs) * inputs + k / outputs])
+                .collect();
+            layer.weight = param(burn, [inputs, outputs], device);
+            layer.bias = Some(param(vec![0.0; outputs], [outputs], device));
+        }
+        network
+    }
+
+    /// The layers of these sizes with Burn's default initialisation (quick): what a record
+    /// is loaded into.
+    fn layers<B: Backend>(&self, device: &B::Device) -> ConvPolicy<B> {
         let mut channels = self.frames;
         let [conv1, conv2, conv3] = CONVOLUTIONS.map(|(filters, kernel, stride)| {
-            let mut conv = Conv2dConfig::new([channels, filters], [kernel, kernel])
+            let conv = Conv2dConfig::new([channels, filters], [kernel, kernel])
                 .with_stride([stride, stride])
                 .init(device);
-            conv.weight = orthogonal(conv.weight.dims(), gain, device);
-            conv.bias = Some(zeros([filters], device));
             channels = filters;
             conv
         });
@@ -89,30 +122,61 @@ impl ConvPolicyConfig {
             conv1,
             conv2,
             conv3,
-            hidden: linear(self.feature_size(), self.hidden_size, gain, device),
-            actor: linear(self.hidden_size, self.num_actions, 0.01, device),
-            critic: linear(self.hidden_size, 1, 1.0, device),
+            hidden: LinearConfig::new(self.feature_size(), self.hidden_size).init(device),
+            actor: LinearConfig::new(self.hidden_size, self.num_actions).init(device),
+            critic: LinearConfig::new(self.hidden_size, 1).init(device),
         }
     }
 }
 
-fn orthogonal<B: Backend, const D: usize>(
+/// A `rows x columns` matrix, row-major, whose rows (or columns, whichever are fewer) are
+/// orthonormal, times `gain`: a Gaussian matrix orthonormalised by modified Gram-Schmidt in
+/// f64, which is its QR decomposition's Q with R's diagonal positive (PyTorch's
+/// `orthogonal_`). Burn's own orthogonal initializer takes a minute for the hidden layer.
+fn orthogonal(rows: usize, columns: usize, gain: f64, rng: &mut impl Rng) -> Vec<f32> {
+    let (long, short) = (rows.max(columns), rows.min(columns));
+    // `short` vectors of length `long`, each made orthogonal to those before it.
+    let mut q: Vec<Vec<f64>> = (0..short)
+        .map(|_| (0..long).map(|_| standard_normal(rng)).collect())
+        .collect();
+    for i in 0..short {
+        let (done, rest) = q.split_at_mut(i);
+        let v = &mut rest[0];
+        for u in done.iter() {
+            let dot: f64 = u.iter().zip(v.iter()).map(|(a, b)| a * b).sum();
+            v.iter_mut().zip(u).for_each(|(x, a)| *x -= dot * a);
+        }
+        let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        v.iter_mut().for_each(|x| *x /= norm);
+    }
+    let mut matrix = vec![0.0f32; rows * columns];
+    for (i, v) in q.iter().enumerate() {
+        for (j, &x) in v.iter().enumerate() {
+            // The vectors are the columns of a tall matrix, or the rows of a wide one.
+            let at = if rows >= columns {
+                j * columns + i
+            } else {
+                i * columns + j
+            };
+            matrix[at] = (gain * x) as f32;
+        }
+    }
+    matrix
+}
+
+/// A draw of N(0, 1), by Box and Muller's transform.
+fn standard_normal(rng: &mut impl Rng) -> f64 {
+    let u: f64 = 1.0 - rng.random::<f64>(); // in (0, 1]: its log is finite
+    let v: f64 = rng.random();
+    (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+}
+
+fn param<B: Backend, const D: usize>(
+    values: Vec<f32>,
     dims: [usize; D],
-    gain: f64,
     device: &B::Device,
 ) -> Param<Tensor<B, D>> {
-    Initializer::Orthogonal { gain }.init(dims, device)
-}
-
-fn zeros<B: Backend>(dims: [usize; 1], device: &B::Device) -> Param<Tensor<B, 1>> {
-    Initializer::Zeros.init(dims, device)
-}
-
-fn linear<B: Backend>(inputs: usize, outputs: usize, gain: f64, device: &B::Device) -> Linear<B> {
-    let mut layer = LinearConfig::new(inputs, outputs).init(device);
-    layer.weight = orthogonal([inputs, outputs], gain, device);
-    layer.bias = Some(zeros([outputs], device));
-    layer
+    Param::from_tensor(Tensor::from_data(TensorData::new(values, dims), device))
 }
 
 /// The convolutional policy and its value head.
@@ -143,6 +207,93 @@ impl<B: Backend> ConvPolicy<B> {
             self.hidden
                 .forward(x.reshape([batch, channels * height * width])),
         )
+    }
+
+    /// Action logits and state values of a batch: `[batch, actions]` and `[batch, 1]`, what
+    /// [`crate::ppo_loss`] takes.
+    pub fn logits_and_values(&self, pixels: Tensor<B, 4>) -> (Tensor<B, 2>, Tensor<B, 2>) {
+        let features = self.features(pixels);
+        (
+            self.actor.forward(features.clone()),
+            self.critic.forward(features),
+        )
+    }
+
+    /// The sizes this network was made with.
+    pub fn config(&self) -> ConvPolicyConfig {
+        let [_, frames, side_kernel, _] = self.conv1.weight.dims();
+        let [features, hidden_size] = self.hidden.weight.dims();
+        let [_, num_actions] = self.actor.weight.dims();
+        // The side whose features the hidden layer takes (the inverse of `feature_side`).
+        let feature_side = ((features / CONVOLUTIONS[2].0) as f64).sqrt().round() as usize;
+        let side = CONVOLUTIONS
+            .iter()
+            .rev()
+            .fold(feature_side, |side, &(_, k, s)| (side - 1) * s + k);
+        debug_assert_eq!(side_kernel, CONVOLUTIONS[0].1);
+        ConvPolicyConfig {
+            frames,
+            side,
+            hidden_size,
+            num_actions,
+        }
+    }
+
+    /// Saves the network as `<stem>.mpk` with its config as `<stem>.json` (see
+    /// [`record_stem`]), each written under a temporary name and renamed; returns the record's
+    /// path.
+    pub fn save(&self, path: &Path) -> Result<PathBuf, PolicyError> {
+        let stem = record_stem(path);
+        let record_path = stem.with_extension(RECORD_EXTENSION);
+        let bytes = recorder()
+            .record(self.clone().into_record(), ())
+            .map_err(|e| PolicyError::Write {
+                path: record_path.clone(),
+                source: std::io::Error::other(e.to_string()),
+            })?;
+        write_atomically(
+            &stem.with_extension(CONFIG_EXTENSION),
+            self.config().to_string().as_bytes(),
+        )?;
+        write_atomically(&record_path, &bytes)?;
+        Ok(record_path)
+    }
+
+    /// Loads a network saved by [`ConvPolicy::save`], checking its sizes against its config.
+    pub fn load(path: &Path, device: &B::Device) -> Result<Self, PolicyError> {
+        let stem = record_stem(path);
+        let record_path = stem.with_extension(RECORD_EXTENSION);
+        if !record_path.is_file() {
+            return Err(PolicyError::Missing {
+                path: path.to_path_buf(),
+            });
+        }
+        let config_path = stem.with_extension(CONFIG_EXTENSION);
+        let config = ConvPolicyConfig::load(&config_path).map_err(|e| PolicyError::BadConfig {
+            path: config_path.clone(),
+            reason: e.to_string(),
+        })?;
+        config.validate()?;
+        Self::load_with_config(&record_path, &config, device)
+    }
+
+    /// Loads the record at `record_path` into a network of `config`'s sizes.
+    pub fn load_with_config(
+        record_path: &Path,
+        config: &ConvPolicyConfig,
+        device: &B::Device,
+    ) -> Result<Self, PolicyError> {
+        let record = read_record::<ConvPolicyRecord<B>, B>(record_path, device)?;
+        let network = config.layers::<B>(device).load_record(record);
+        let found = network.config();
+        if &found != config {
+            return Err(PolicyError::SizeMismatch {
+                path: record_path.to_path_buf(),
+                expected: format!("{config:?}"),
+                found: format!("{found:?}"),
+            });
+        }
+        Ok(network)
     }
 
     /// Action log-probabilities and state values of a batch: `[batch, actions]` and `[batch]`.
@@ -198,14 +349,23 @@ mod tests {
         assert!(config.clone().with_num_actions(1).validate().is_err());
 
         let device = Default::default();
-        // A narrow hidden layer: Burn's orthogonal draw of the whole [3136, 512] takes a minute.
-        let policy = config.clone().with_hidden_size(16).init::<B>(&device);
+        let policy = config.init::<B>(0, &device);
         assert_eq!(policy.conv1.weight.dims(), [32, 4, 8, 8]);
         assert_eq!(policy.conv2.weight.dims(), [64, 32, 4, 4]);
         assert_eq!(policy.conv3.weight.dims(), [64, 64, 3, 3]);
-        assert_eq!(policy.hidden.weight.dims(), [3136, 16]);
-        assert_eq!(policy.actor.weight.dims(), [16, 2]);
-        assert_eq!(policy.critic.weight.dims(), [16, 1]);
+        assert_eq!(policy.hidden.weight.dims(), [3136, 512]);
+        assert_eq!(policy.actor.weight.dims(), [512, 2]);
+        assert_eq!(policy.critic.weight.dims(), [512, 1]);
+        assert_eq!(policy.config(), config);
+        assert_eq!(
+            config
+                .clone()
+                .with_side(36)
+                .init::<B>(0, &device)
+                .config()
+                .side,
+            36
+        );
 
         let stacks = [
             vec![0u8; 4 * 84 * 84],
@@ -233,7 +393,7 @@ mod tests {
         // A narrow hidden layer keeps the test quick; the shapes test inits the whole network.
         let policy = ConvPolicyConfig::new()
             .with_hidden_size(16)
-            .init::<B>(&device);
+            .init::<B>(0, &device);
         // The actor's [16, 2] weight has orthonormal columns times 0.01.
         let w = policy.actor.weight.val();
         let gram: Vec<f32> = w
@@ -268,13 +428,73 @@ mod tests {
     }
 
     #[test]
+    fn gram_schmidt_gives_orthonormal_rows_or_columns_from_the_seed_alone() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for (rows, columns) in [(3, 7), (7, 3), (4, 4)] {
+            let m = orthogonal(rows, columns, 2.0, &mut rng);
+            let (n, dot): (usize, Box<dyn Fn(usize, usize) -> f64>) = if rows < columns {
+                let m = m.clone();
+                let row = move |a: usize, b: usize| {
+                    (0..columns)
+                        .map(|j| (m[a * columns + j] * m[b * columns + j]) as f64)
+                        .sum()
+                };
+                (rows, Box::new(row))
+            } else {
+                let m = m.clone();
+                let column = move |a: usize, b: usize| {
+                    (0..rows)
+                        .map(|i| (m[i * columns + a] * m[i * columns + b]) as f64)
+                        .sum()
+                };
+                (columns, Box::new(column))
+            };
+            for a in 0..n {
+                for b in 0..n {
+                    let expected = if a == b { 4.0 } else { 0.0 };
+                    assert!((dot(a, b) - expected).abs() < 1e-5, "{rows}x{columns}");
+                }
+            }
+        }
+        let draw = |seed| orthogonal(5, 9, 1.0, &mut ChaCha8Rng::seed_from_u64(seed));
+        assert_eq!(draw(1), draw(1));
+        assert_ne!(draw(1), draw(2));
+    }
+
+    #[test]
+    fn a_saved_network_loads_back_and_a_wrong_file_is_named() {
+        let device = Default::default();
+        let dir = tempfile::tempdir().unwrap();
+        let config = ConvPolicyConfig::new().with_side(36).with_hidden_size(8);
+        let network = config.init::<B>(4, &device);
+        let path = network.save(&dir.path().join("model")).unwrap();
+        assert_eq!(path, dir.path().join("model.mpk"));
+        let loaded = ConvPolicy::<B>::load(dir.path(), &device).unwrap();
+        assert_eq!(loaded.config(), config);
+        let weights =
+            |n: &ConvPolicy<B>| -> Vec<f32> { n.conv1.weight.val().into_data().to_vec().unwrap() };
+        assert_eq!(weights(&loaded), weights(&network));
+        // A config of other sizes than the record's is refused by name.
+        config
+            .clone()
+            .with_hidden_size(9)
+            .save(dir.path().join("model.json"))
+            .unwrap();
+        let error = ConvPolicy::<B>::load(dir.path(), &device).unwrap_err();
+        assert!(matches!(error, PolicyError::SizeMismatch { .. }), "{error}");
+        assert!(matches!(
+            ConvPolicy::<B>::load(&dir.path().join("none"), &device),
+            Err(PolicyError::Missing { .. })
+        ));
+    }
+
+    #[test]
     fn autodiff_reaches_every_layer() {
         type A = Autodiff<NdArray>;
         let device = Default::default();
-        A::seed(&device, 3);
         // The smallest images the convolutions take, and a narrow hidden layer: quick.
         let config = ConvPolicyConfig::new().with_side(36).with_hidden_size(16);
-        let policy = config.init::<A>(&device);
+        let policy = config.init::<A>(3, &device);
         let stack: Vec<u8> = (0..4 * 36 * 36).map(|i| (i * 7 % 256) as u8).collect();
         let (log_probabilities, values) =
             policy.log_probabilities_and_values(ConvPolicy::pixels(&[&stack], 4, 36, &device));
