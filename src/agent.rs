@@ -1,20 +1,21 @@
 //! The agent being trained: the policy, its optimizer with its state, and a copy of its
 //! weights for sampling. An algorithm writes the gradient of its loss; the agent checks it,
 //! clips it and takes the optimizer's step. [`ActorCriticAgent`] does the same for the policy
-//! with a value head (A2C, PPO).
+//! with a value head (A2C, PPO), and [`ConvAgent`] for the convolutional network, whose
+//! gradient is Burn's autodiff and whose step is Burn's optimizer.
 
 use std::path::Path;
 use std::sync::Arc;
 
-use burn::module::{AutodiffModule, ParamId};
+use burn::module::{AutodiffModule, ModuleVisitor, Param};
 use burn::optim::adaptor::OptimizerAdaptor;
 use burn::optim::{Adam, AdamConfig, GradientsParams, Optimizer, RmsProp, RmsPropConfig};
 use burn::prelude::*;
 use burn::record::{FullPrecisionSettings, NamedMpkBytesRecorder, Recorder};
 use burn::tensor::backend::AutodiffBackend;
 use model::{
-    ActorCritic, ActorCriticGradient, ActorCriticSnapshot, InPlaceOptimizer, InPlaceRule, Policy,
-    PolicyGradient, PolicySnapshot,
+    ActorCritic, ActorCriticGradient, ActorCriticSnapshot, ConvPolicy, InPlaceOptimizer,
+    InPlaceRule, Policy, PolicyGradient, PolicySnapshot,
 };
 
 use crate::config::{OptimizerKind, ADAM_BETAS, ADAM_EPSILON, RMSPROP_DECAY, RMSPROP_EPSILON};
@@ -250,52 +251,69 @@ impl<B: AutodiffBackend> Agent<B> {
     }
 }
 
-/// The ids of a policy's weights (rank 2) and biases (rank 1).
-fn parameter_ids<B: Backend>(policy: &Policy<B>) -> ([ParamId; 2], Vec<ParamId>) {
-    let weights = [policy.hidden.weight.id, policy.output.weight.id];
-    let biases = [&policy.hidden.bias, &policy.output.bias]
-        .into_iter()
-        .flatten()
-        .map(|b| b.id)
-        .collect();
-    (weights, biases)
-}
-
 fn sum_of_squares<B: Backend, const D: usize>(tensor: Tensor<B, D>) -> f64 {
     (tensor.clone() * tensor).sum().into_scalar().elem::<f64>()
 }
 
-/// The L2 norm of `gradients` over every parameter of `policy` (NaN or infinite if any value is).
-fn gradient_norm<B: AutodiffBackend>(policy: &Policy<B>, gradients: &GradientsParams) -> f64 {
-    let (weights, biases) = parameter_ids(policy);
-    let weights = weights
-        .iter()
-        .filter_map(|&id| gradients.get::<B::InnerBackend, 2>(id))
-        .map(sum_of_squares);
-    let biases = biases
-        .iter()
-        .filter_map(|&id| gradients.get::<B::InnerBackend, 1>(id))
-        .map(sum_of_squares);
-    weights.chain(biases).sum::<f64>().sqrt()
+/// Sums the squares of the gradients of the parameters it visits.
+struct GradientSquares<'a> {
+    gradients: &'a GradientsParams,
+    sum: f64,
 }
 
-/// Multiplies every gradient of `policy`'s parameters by `factor`.
-fn scale_gradients<B: AutodiffBackend>(
-    policy: &Policy<B>,
+impl<B: AutodiffBackend> ModuleVisitor<B> for GradientSquares<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<B, D>>) {
+        if let Some(g) = self.gradients.get::<B::InnerBackend, D>(param.id) {
+            self.sum += sum_of_squares(g);
+        }
+    }
+}
+
+/// Multiplies the gradients of the parameters it visits by `factor`.
+struct ScaleGradients<'a> {
+    gradients: &'a mut GradientsParams,
+    factor: f32,
+}
+
+impl<B: AutodiffBackend> ModuleVisitor<B> for ScaleGradients<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<B, D>>) {
+        if let Some(g) = self.gradients.remove::<B::InnerBackend, D>(param.id) {
+            self.gradients.register(param.id, g.mul_scalar(self.factor));
+        }
+    }
+}
+
+/// Whether every parameter it visits is finite.
+struct AllFinite(bool);
+
+impl<B: Backend> ModuleVisitor<B> for AllFinite {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<B, D>>) {
+        // A NaN or an infinity anywhere makes the sum of magnitudes NaN or infinite.
+        let total = param.val().abs().sum().into_scalar().elem::<f64>();
+        self.0 &= total.is_finite();
+    }
+}
+
+/// The L2 norm of `gradients` over every parameter of `module` (NaN or infinite if any value is).
+fn gradient_norm<B: AutodiffBackend, M: AutodiffModule<B>>(
+    module: &M,
+    gradients: &GradientsParams,
+) -> f64 {
+    let mut squares = GradientSquares {
+        gradients,
+        sum: 0.0,
+    };
+    module.visit(&mut squares);
+    squares.sum.sqrt()
+}
+
+/// Multiplies every gradient of `module`'s parameters by `factor`.
+fn scale_gradients<B: AutodiffBackend, M: AutodiffModule<B>>(
+    module: &M,
     gradients: &mut GradientsParams,
     factor: f32,
 ) {
-    let (weights, biases) = parameter_ids(policy);
-    for id in weights {
-        if let Some(g) = gradients.remove::<B::InnerBackend, 2>(id) {
-            gradients.register(id, g.mul_scalar(factor));
-        }
-    }
-    for id in biases {
-        if let Some(g) = gradients.remove::<B::InnerBackend, 1>(id) {
-            gradients.register(id, g.mul_scalar(factor));
-        }
-    }
+    module.visit(&mut ScaleGradients { gradients, factor });
 }
 
 /// The policy and its value head being trained together (A2C, PPO), their optimizer, and
@@ -421,6 +439,95 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
     /// The current policy without autodiff, for evaluation and saving.
     pub fn inference_policy(&self) -> Policy<B::InnerBackend> {
         self.model().policy
+    }
+}
+
+/// The convolutional policy with its value head being trained (A2C, PPO), and Burn's optimizer
+/// with its state: the gradient of each step is Burn's autodiff through the network, on the
+/// backend, its global norm clipped to `max_grad_norm`.
+pub struct ConvAgent<B: AutodiffBackend> {
+    /// Always `Some` but during a step, which takes the network by value so that the backend
+    /// may update the parameters it solely owns in place.
+    network: Option<ConvPolicy<B>>,
+    optimizer: AgentOptimizer<B, ConvPolicy<B>>,
+    kind: OptimizerKind,
+    max_grad_norm: Option<f64>,
+}
+
+impl<B: AutodiffBackend> ConvAgent<B> {
+    pub fn new(network: ConvPolicy<B>, kind: OptimizerKind, max_grad_norm: Option<f64>) -> Self {
+        Self {
+            network: Some(network),
+            optimizer: AgentOptimizer::new(kind),
+            kind,
+            max_grad_norm,
+        }
+    }
+
+    /// The network being trained.
+    pub fn network(&self) -> &ConvPolicy<B> {
+        self.network
+            .as_ref()
+            .expect("the network is back after each step")
+    }
+
+    /// The current network without autodiff: what the emulators play with and what is saved.
+    pub fn inference_network(&self) -> ConvPolicy<B::InnerBackend> {
+        self.network().valid()
+    }
+
+    /// The optimizer's state, as saved in checkpoints.
+    pub fn optimizer_state(&self) -> anyhow::Result<Vec<u8>> {
+        self.optimizer.state_bytes()
+    }
+
+    /// Replaces the network and the optimizer's state with saved ones.
+    pub fn restore(
+        &mut self,
+        network: ConvPolicy<B>,
+        optimizer_state: Vec<u8>,
+        device: &B::Device,
+    ) -> anyhow::Result<()> {
+        let blank = std::mem::replace(&mut self.optimizer, AgentOptimizer::new(self.kind));
+        self.optimizer = blank.with_state_bytes(optimizer_state, device)?;
+        self.network = Some(network);
+        Ok(())
+    }
+
+    /// One optimizer step with `learning_rate` along the gradient of the loss that `loss_of`
+    /// gives of the network (with what it returns besides), returning that and the gradient's
+    /// norm before clipping. A loss, gradient or resulting parameter that is not a finite
+    /// number is an error.
+    pub fn step_autodiff<T>(
+        &mut self,
+        learning_rate: f64,
+        loss_of: impl FnOnce(&ConvPolicy<B>) -> (Tensor<B, 1>, T),
+    ) -> Result<(T, f64), NotFinite> {
+        let network = self
+            .network
+            .take()
+            .expect("the network is back after each step");
+        let (loss, out) = loss_of(&network);
+        let value = loss.clone().into_scalar().elem::<f32>();
+        let mut gradients = GradientsParams::from_grads(loss.backward(), &network);
+        let norm = gradient_norm(&network, &gradients);
+        if !value.is_finite() || !norm.is_finite() {
+            self.network = Some(network);
+            return Err(NotFinite::Gradient { loss: value });
+        }
+        if let Some(max) = self.max_grad_norm {
+            if norm > max {
+                scale_gradients(&network, &mut gradients, (max / norm) as f32);
+            }
+        }
+        let network = self.optimizer.step(learning_rate, network, gradients);
+        let mut finite = AllFinite(true);
+        network.visit(&mut finite);
+        self.network = Some(network);
+        if !finite.0 {
+            return Err(NotFinite::Parameters);
+        }
+        Ok((out, norm))
     }
 }
 

@@ -13,10 +13,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use burn::tensor::backend::AutodiffBackend;
 use burn::tensor::Device;
-use model::{ActorCritic, Policy, Value};
+use model::{ActorCritic, ConvPolicy, Policy, Value};
 use serde::{Deserialize, Serialize};
 
-use crate::agent::{ActorCriticAgent, Agent};
+use crate::agent::{ActorCriticAgent, Agent, ConvAgent};
 use crate::files::{checksum, write_atomically};
 
 const KEEP: usize = 2;
@@ -62,8 +62,9 @@ pub trait Checkpointed {
     fn write_files(&self, dir: &Path) -> Result<Vec<&'static str>>;
     /// Reads back what [`Checkpointed::write_files`] wrote in `dir`, replacing its state.
     fn read_files(&mut self, dir: &Path, device: &Device<Self::Backend>) -> Result<()>;
-    /// The policy without autodiff, saved beside the checkpoints as the run's model.
-    fn policy_to_save(&self) -> Policy<<Self::Backend as AutodiffBackend>::InnerBackend>;
+    /// Saves the policy (as `<path>.mpk` with its config beside it): the run's model beside
+    /// the checkpoints, and its snapshots.
+    fn save_policy(&self, path: &Path) -> Result<()>;
 }
 
 /// The device of a learner's backend.
@@ -94,8 +95,9 @@ impl<B: AutodiffBackend> Checkpointed for Agent<B> {
             .with_context(|| format!("{} is unreadable", path.display()))
     }
 
-    fn policy_to_save(&self) -> Policy<B::InnerBackend> {
-        self.inference_policy()
+    fn save_policy(&self, path: &Path) -> Result<()> {
+        self.inference_policy().save(path)?;
+        Ok(())
     }
 }
 
@@ -126,8 +128,33 @@ impl<B: AutodiffBackend> Checkpointed for ActorCriticAgent<B> {
             .with_context(|| format!("{} is unreadable", path.display()))
     }
 
-    fn policy_to_save(&self) -> Policy<B::InnerBackend> {
-        self.inference_policy()
+    fn save_policy(&self, path: &Path) -> Result<()> {
+        self.inference_policy().save(path)?;
+        Ok(())
+    }
+}
+
+/// The convolutional network's: the network with its value head and Burn's optimizer state.
+impl<B: AutodiffBackend> Checkpointed for ConvAgent<B> {
+    type Backend = B;
+
+    fn write_files(&self, dir: &Path) -> Result<Vec<&'static str>> {
+        self.inference_network().save(&dir.join("model"))?;
+        write_atomically(&dir.join("optimizer.mpk"), &self.optimizer_state()?)?;
+        Ok(FILES.to_vec())
+    }
+
+    fn read_files(&mut self, dir: &Path, device: &B::Device) -> Result<()> {
+        let config = self.network().config();
+        let network = ConvPolicy::<B>::load_with_config(&dir.join("model.mpk"), &config, device)?;
+        let (path, bytes) = read_optimizer_state(dir)?;
+        self.restore(network, bytes, device)
+            .with_context(|| format!("{} is unreadable", path.display()))
+    }
+
+    fn save_policy(&self, path: &Path) -> Result<()> {
+        self.inference_network().save(path)?;
+        Ok(())
     }
 }
 

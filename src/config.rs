@@ -63,6 +63,18 @@ pub enum GradientPath {
     Autodiff,
 }
 
+/// The network of the policy (and of its value).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Network {
+    /// The paper's: one hidden layer of `hidden_size` ReLU units on the sparse inputs.
+    #[default]
+    Mlp,
+    /// The Atari papers' three convolutions and `hidden_size` units on 4 x 84 x 84 pixels
+    /// (`observation = "atari"`), trained with A2C or PPO through Burn's autodiff.
+    Conv,
+}
+
 /// Where the learned value V(s) of A2C and PPO reads its features.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
@@ -234,6 +246,10 @@ settings! {
     value_head: ValueHead = "ValueHead::Shared",
     /// a2c/ppo: hidden units of the value's own layer (value_head = separate).
     value_hidden_size: usize = 200,
+    /// The policy's network: the paper's on sparse inputs (mlp), or the Atari papers'
+    /// convolutions on pixels (conv: observation = atari, algorithm a2c or ppo, gradient =
+    /// autodiff).
+    network: Network = "Network::Mlp",
 }
 
 /// How a value given for a field sets it.
@@ -266,6 +282,7 @@ plain_settings!(
     ActionSet,
     Algorithm,
     ValueHead,
+    Network,
     GradientPath
 );
 
@@ -436,7 +453,47 @@ impl TrainingConfig {
                 .into(),
         );
         self.actor_critic_problems(&mut check);
+        self.network_problems(&mut check);
         problems
+    }
+
+    /// The checks of the network against what it sees and how it learns.
+    fn network_problems(&self, check: &mut impl FnMut(bool, String)) {
+        let atari = self.observation == ObservationKind::Atari;
+        match self.network {
+            Network::Mlp => check(
+                !atari,
+                "observation = atari: those pixels are for network = conv; the paper's network \
+                 sees frame or difference"
+                    .into(),
+            ),
+            Network::Conv => {
+                check(
+                    atari,
+                    "network = conv: it sees pixels, set observation = atari".into(),
+                );
+                check(
+                    self.algorithm != Algorithm::Reinforce,
+                    "network = conv: it has a value head, set algorithm = ppo or a2c".into(),
+                );
+                check(
+                    self.gradient == GradientPath::Autodiff,
+                    "network = conv: its gradient is Burn's, set gradient = autodiff".into(),
+                );
+                check(
+                    self.value_head == ValueHead::Shared,
+                    "value_head = separate with network = conv: its value reads the shared \
+                     hidden layer"
+                        .into(),
+                );
+                check(
+                    self.eval_every.is_none(),
+                    "eval_every with network = conv: evaluate its snapshots with `report` or \
+                     `eval` instead"
+                        .into(),
+                );
+            }
+        }
     }
 
     /// The checks of the settings of A2C and PPO (made whatever the algorithm, so that a file

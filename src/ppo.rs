@@ -9,12 +9,16 @@
 //! the same loop with one epoch, one minibatch and no clipping.
 //!
 //! As in REINFORCE, the policy's first layer touches only the active inputs and the gradient
-//! is written out ([`model::ActorCriticSnapshot::accumulate_ppo_gradient`]). The run's
+//! is written out ([`model::ActorCriticSnapshot::accumulate_ppo_gradient`]), or Burn's
+//! autodiff differentiates the same loss ([`model::ppo_loss`]). The convolutional network
+//! (`network = "conv"`) trains through the same loop on pixels, its gradient Burn's and its
+//! rollouts sampled from a copy of it on the backend ([`Learner`]). The run's
 //! bookkeeping is REINFORCE's: `metrics.csv` a row per episode (written after the update that
 //! follows its end, with that update's loss), plus `updates.csv` a row per update; checkpoints
 //! hold both heads, the optimizer's state and where each emulator is in its episode, so that a
 //! resumed run goes on exactly as an uninterrupted one.
 
+mod conv;
 mod emulators;
 
 use std::path::Path;
@@ -27,16 +31,17 @@ use model::{
     ppo_loss, ActiveInputs, ActorCritic, ActorCriticConfig, ActorCriticGradient,
     ActorCriticSnapshot, PolicyConfig, PpoLoss, PpoSample, PpoTargets, PpoTerms,
 };
-use pong_env::{EnvError, Environment};
+use pong_env::{EnvError, Environment, Observation};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-pub use emulators::{Emulators, Finished, Segment};
+pub use conv::ConvSampler;
+pub use emulators::{Emulators, Finished, RolloutPolicy, Segment};
 
-use crate::agent::{ActorCriticAgent, NotFinite};
+use crate::agent::{ActorCriticAgent, ConvAgent, NotFinite};
 use crate::checkpoint::{Checkpointed, Counters};
-use crate::config::{Algorithm, GradientPath, TrainingConfig};
+use crate::config::{Algorithm, GradientPath, Network, TrainingConfig};
 use crate::gae;
 use crate::metrics::{CsvLog, EpisodeRecord, UpdateRecord};
 use crate::progress::AgentProgress;
@@ -60,20 +65,103 @@ pub fn train<B: AutodiffBackend, E: Environment>(
     stop: &dyn StopRequest,
     device: &B::Device,
 ) -> Result<TrainingSummary> {
-    // The policy and its value head (their own hidden layer, or the policy's), and Adam.
     let probe = make_env()?;
-    let policy = PolicyConfig::new()
-        .with_input_size(probe.observation_size())
-        .with_hidden_size(config.hidden_size)
-        .with_num_actions(probe.num_actions());
+    let (inputs, actions) = (probe.observation_size(), probe.num_actions());
     drop(probe);
-    let network = ActorCriticConfig::new(policy).with_value_hidden_size(config.value_hidden());
-    let fresh = ActorCriticAgent::new(
-        network.init::<B>(config.seed, device),
-        config.optimizer,
-        config.max_grad_norm,
-        device,
-    );
+    match config.network {
+        // The policy and its value head (their own hidden layer, or the policy's).
+        Network::Mlp => {
+            let policy = PolicyConfig::new()
+                .with_input_size(inputs)
+                .with_hidden_size(config.hidden_size)
+                .with_num_actions(actions);
+            let network =
+                ActorCriticConfig::new(policy).with_value_hidden_size(config.value_hidden());
+            let fresh = ActorCriticAgent::new(
+                network.init::<B>(config.seed, device),
+                config.optimizer,
+                config.max_grad_norm,
+                device,
+            );
+            train_learner(config, make_env, out, mode, progress, stop, device, fresh)
+        }
+        Network::Conv => {
+            let network = conv::network_config(inputs, actions, config.hidden_size)?;
+            let fresh = ConvAgent::new(
+                network.init::<B>(config.seed, device),
+                config.optimizer,
+                config.max_grad_norm,
+            );
+            train_learner(config, make_env, out, mode, progress, stop, device, fresh)
+        }
+    }
+}
+
+/// What A2C and PPO train: a policy with a value head and the optimizer that steps it.
+pub trait Learner: Checkpointed {
+    /// What the emulators' threads play a rollout with.
+    type Rollout: RolloutPolicy;
+    /// The current policy, for a rollout.
+    fn rollout_policy(&self) -> Self::Rollout;
+    /// One optimizer step with `learning_rate` on the mean `loss` over a minibatch, its
+    /// gradient computed as `gradient` says; returns the loss terms' means and the gradient's
+    /// norm before clipping.
+    fn step(
+        &mut self,
+        learning_rate: f64,
+        minibatch: &Minibatch,
+        loss: &PpoLoss,
+        gradient: GradientPath,
+    ) -> Result<(PpoTerms, f64), NotFinite>;
+    /// The policy's written-out weights, for the evaluations during training; `None` where
+    /// there are none (those are refused by the config).
+    fn evaluation_policy(&self) -> Option<&model::PolicySnapshot>;
+}
+
+/// The network on sparse inputs: its gradient written out or by Burn's autodiff.
+impl<B: AutodiffBackend> Learner for ActorCriticAgent<B> {
+    type Rollout = std::sync::Arc<ActorCriticSnapshot>;
+
+    fn rollout_policy(&self) -> Self::Rollout {
+        self.shared_snapshot().clone()
+    }
+
+    fn step(
+        &mut self,
+        learning_rate: f64,
+        minibatch: &Minibatch,
+        loss: &PpoLoss,
+        gradient: GradientPath,
+    ) -> Result<(PpoTerms, f64), NotFinite> {
+        let samples = &minibatch.samples;
+        match gradient {
+            GradientPath::Written => self.step_with(learning_rate, |snapshot, g| {
+                let terms = minibatch_gradient(snapshot, samples, loss, g);
+                (terms.loss, terms)
+            }),
+            GradientPath::Autodiff => {
+                self.step_autodiff(learning_rate, |model| minibatch_loss(model, samples, loss))
+            }
+        }
+    }
+
+    fn evaluation_policy(&self) -> Option<&model::PolicySnapshot> {
+        Some(&self.shared_snapshot().policy)
+    }
+}
+
+/// Trains `fresh` (or the learner its last checkpoint holds) with A2C or PPO.
+#[allow(clippy::too_many_arguments)]
+fn train_learner<L: Learner, E: Environment>(
+    config: &TrainingConfig,
+    make_env: &(dyn Fn() -> Result<E, EnvError> + Sync),
+    out: &Path,
+    mode: StartMode,
+    progress: &mut AgentProgress,
+    stop: &dyn StopRequest,
+    device: &crate::checkpoint::DeviceOf<L>,
+    fresh: L,
+) -> Result<TrainingSummary> {
     let run = RunDir::new(out);
     let _lock = run.lock()?;
     let (mut agent, mut counters) = run.prepare(config, mode, fresh, device)?;
@@ -123,7 +211,7 @@ pub fn train<B: AutodiffBackend, E: Environment>(
 
             // The rollout: T steps on each of the N emulators with the current policy, its
             // log-probabilities and values kept.
-            let rollout = emulators.rollout(agent.shared_snapshot(), config.rollout_steps)?;
+            let rollout = emulators.rollout(&agent.rollout_policy(), config.rollout_steps)?;
 
             // Advantages by GAE and the value targets, returns = A + V.
             let batch = Batch::new(&rollout, config.gamma as f32, config.gae_lambda as f32);
@@ -138,16 +226,8 @@ pub fn train<B: AutodiffBackend, E: Environment>(
                 order.shuffle(&mut rng);
                 for m in 0..minibatches {
                     let indices = minibatch(&order, m, minibatches);
-                    let samples = batch.samples(indices, config.normalize_advantages);
-                    let stepped = match config.gradient {
-                        GradientPath::Written => agent.step_with(learning_rate, |snapshot, g| {
-                            let terms = minibatch_gradient(snapshot, &samples, &loss, g);
-                            (terms.loss, terms)
-                        }),
-                        GradientPath::Autodiff => agent.step_autodiff(learning_rate, |model| {
-                            minibatch_loss(model, &samples, &loss)
-                        }),
-                    };
+                    let minibatch = batch.minibatch(indices, config.normalize_advantages);
+                    let stepped = agent.step(learning_rate, &minibatch, &loss, config.gradient);
                     let (terms, norm) = stepped.map_err(|e| {
                         stopped_on(e, update, checkpointed_episodes, &run.checkpoints())
                     })?;
@@ -195,11 +275,10 @@ pub fn train<B: AutodiffBackend, E: Environment>(
             updates.append(&record)?;
             events.update(&record)?;
 
-            snapshots.take_due(&run.snapshots(), &counters, || agent.policy_to_save())?;
+            snapshots.take_due(&run.snapshots(), &counters, |path| agent.save_policy(path))?;
             let crossed = |every: u64| counters.episodes / every > episodes_before / every;
             if let (Some(every), Some(log)) = (config.eval_every, evaluations.as_mut()) {
-                if crossed(every) {
-                    let policy = &agent.shared_snapshot().policy;
+                if let (true, Some(policy)) = (crossed(every), agent.evaluation_policy()) {
                     evaluate_during_training(policy, config, &counters, threads, log, &mut events)?;
                 }
             }
@@ -261,7 +340,7 @@ fn minibatch(order: &[usize], m: usize, count: usize) -> &[usize] {
 /// The rollout's steps, emulator after emulator, with their advantages and value targets.
 #[derive(Debug, Default)]
 struct Batch<'a> {
-    observations: Vec<&'a [u32]>,
+    observations: Vec<&'a Observation>,
     actions: Vec<usize>,
     log_probabilities: Vec<f32>,
     values: Vec<f32>,
@@ -277,9 +356,7 @@ impl<'a> Batch<'a> {
                 gae::advantages(&s.rewards, &s.values, &s.nexts, s.bootstrap, gamma, lambda);
             batch.returns.extend(gae::returns(&advantages, &s.values));
             batch.advantages.extend(advantages);
-            batch
-                .observations
-                .extend(s.observations.iter().map(Vec::as_slice));
+            batch.observations.extend(s.observations.iter());
             batch.actions.extend(&s.actions);
             batch.log_probabilities.extend(&s.log_probabilities);
             batch.values.extend(&s.values);
@@ -292,7 +369,21 @@ impl<'a> Batch<'a> {
     }
 }
 
+/// The steps of a minibatch: their observations, and what the loss takes of each.
+pub struct Minibatch<'a> {
+    pub observations: Vec<&'a Observation>,
+    pub samples: Vec<PpoSample<'a>>,
+}
+
 impl Batch<'_> {
+    /// The steps `indices` of the batch, as [`Batch::samples`] gives them.
+    fn minibatch(&self, indices: &[usize], normalize: bool) -> Minibatch<'_> {
+        Minibatch {
+            observations: indices.iter().map(|&i| self.observations[i]).collect(),
+            samples: self.samples(indices, normalize),
+        }
+    }
+
     /// The steps `indices` of the batch as the loss sees them. With `normalize`, their
     /// advantages are scaled to zero mean and unit (sample) standard deviation first.
     fn samples(&self, indices: &[usize], normalize: bool) -> Vec<PpoSample<'_>> {
@@ -304,7 +395,7 @@ impl Batch<'_> {
             .iter()
             .zip(advantages)
             .map(|(&i, advantage)| PpoSample {
-                active: self.observations[i],
+                active: self.observations[i].active(),
                 action: self.actions[i],
                 old_log_probability: self.log_probabilities[i],
                 old_value: self.values[i],

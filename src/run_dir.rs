@@ -215,7 +215,7 @@ impl RunDir {
     /// Writes a checkpoint of `agent` and `counters`, and the latest policy beside it.
     pub fn save_checkpoint<A: Checkpointed>(&self, agent: &A, counters: &Counters) -> Result<()> {
         checkpoint::save(&self.checkpoints(), agent, counters)?;
-        agent.policy_to_save().save(&self.model())?;
+        agent.save_policy(&self.model())?;
         Ok(())
     }
 }

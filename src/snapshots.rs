@@ -10,8 +10,6 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use burn::tensor::backend::Backend;
-use model::Policy;
 use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::Counters;
@@ -62,14 +60,14 @@ impl SnapshotTaker {
         }
     }
 
-    /// Saves `policy()` as the snapshot of the latest mark that `counters.elapsed_s` has
+    /// Saves the policy (by `save_policy(path)`) as the snapshot of the latest mark that `counters.elapsed_s` has
     /// passed, if it is one not taken yet. An update that passes several marks at once (marks
     /// closer than an update) takes only the latest: one save per update at most.
-    pub fn take_due<B: Backend>(
+    pub fn take_due(
         &mut self,
         root: &Path,
         counters: &Counters,
-        policy: impl FnOnce() -> Policy<B>,
+        save_policy: impl FnOnce(&Path) -> Result<()>,
     ) -> Result<()> {
         let Some(every) = self.every_minutes else {
             return Ok(());
@@ -80,7 +78,7 @@ impl SnapshotTaker {
         }
         // Rounded to a microminute, so that the third mark of 0.1 is called 0.3.
         let minute = (passed as f64 * every * 1e6).round() / 1e6;
-        save(root, &policy(), minute, counters)?;
+        save(root, save_policy, minute, counters)?;
         self.next = passed + 1;
         Ok(())
     }
@@ -91,9 +89,9 @@ fn folder(root: &Path, minute: f64) -> PathBuf {
     root.join(format!("minute-{minute}"))
 }
 
-fn save<B: Backend>(
+fn save(
     root: &Path,
-    policy: &Policy<B>,
+    save_policy: impl FnOnce(&Path) -> Result<()>,
     minute: f64,
     counters: &Counters,
 ) -> Result<()> {
@@ -105,7 +103,7 @@ fn save<B: Backend>(
         std::fs::remove_file(&info_path)
             .with_context(|| format!("could not replace {}", info_path.display()))?;
     }
-    policy.save(&dir.join(MODEL_STEM))?;
+    save_policy(&dir.join(MODEL_STEM))?;
     let info = SnapshotInfo {
         minute,
         episodes: counters.episodes,
@@ -141,7 +139,7 @@ pub fn find(root: &Path) -> Result<Vec<Snapshot>> {
 mod tests {
     use super::*;
     use burn::backend::NdArray;
-    use model::PolicyConfig;
+    use model::{Policy, PolicyConfig};
 
     fn counters(elapsed_s: f64) -> Counters {
         Counters {
@@ -152,12 +150,14 @@ mod tests {
         }
     }
 
-    fn policy() -> Policy<NdArray> {
+    fn policy(path: &Path) -> Result<()> {
         PolicyConfig::new()
             .with_input_size(8)
             .with_hidden_size(3)
             .with_num_actions(2)
-            .init(0, &Default::default())
+            .init::<NdArray>(0, &Default::default())
+            .save(path)?;
+        Ok(())
     }
 
     #[test]

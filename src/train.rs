@@ -176,7 +176,7 @@ pub fn train<B: AutodiffBackend, E: Environment>(
                 events.episode(&record)?;
                 progress.episode(&record);
             }
-            snapshots.take_due(&run.snapshots(), &counters, || agent.policy_to_save())?;
+            snapshots.take_due(&run.snapshots(), &counters, |path| agent.save_policy(path))?;
             let crossed = |every: u64| counters.episodes / every > first / every;
             if let (Some(every), Some(log)) = (config.eval_every, evaluations.as_mut()) {
                 if crossed(every) {

@@ -9,15 +9,17 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 
 use burn::backend::NdArray;
-use common::{train_in, train_until, without_wall_clock, Lights};
+use common::{train_in, train_until, without_wall_clock, Lights, PixelLights};
 use pixel_perfect::checkpoint::EmulatorState;
-use pixel_perfect::config::{Algorithm, TrainingConfig, ValueHead};
+use pixel_perfect::config::{
+    Algorithm, GradientPath, Network, ObservationKind, TrainingConfig, ValueHead,
+};
 use pixel_perfect::metrics::{read_metrics, read_rows, EpisodeRecord, UpdateRecord};
 use pixel_perfect::ppo::Emulators;
 use pixel_perfect::run_dir::StartMode;
 use pixel_perfect::snapshots;
 use pixel_perfect::train::{StopAfter, StopRequest};
-use pong_env::{EnvError, Pong};
+use pong_env::{EnvError, Environment, Pong};
 
 fn mean_reward(rows: &[EpisodeRecord]) -> f32 {
     rows.iter().map(|r| r.total_reward).sum::<f32>() / rows.len() as f32
@@ -39,9 +41,25 @@ fn lights_config(algorithm: Algorithm) -> TrainingConfig {
         .with_checkpoint_every(50)
 }
 
+/// [`lights_config`] for the convolutional network, on [`PixelLights`].
+fn pixel_lights_config(algorithm: Algorithm) -> TrainingConfig {
+    lights_config(algorithm)
+        .with_network(Network::Conv)
+        .with_observation(ObservationKind::Atari)
+        .with_gradient(GradientPath::Autodiff)
+        .with_learning_rate(2e-3)
+}
+
 fn learns_the_lights(config: TrainingConfig) {
+    learns(config, &|| Ok(Lights::new()));
+}
+
+fn learns<E: Environment>(
+    config: TrainingConfig,
+    make_env: &(dyn Fn() -> Result<E, EnvError> + Sync),
+) {
     let dir = tempfile::tempdir().unwrap();
-    train_in(&config, &|| Ok(Lights::new()), dir.path(), StartMode::New).unwrap();
+    train_in(&config, make_env, dir.path(), StartMode::New).unwrap();
     let rows = read_metrics(&dir.path().join("metrics.csv")).unwrap();
     assert!(rows.len() >= 200, "{} episodes", rows.len());
     // The first episode of each emulator is played by the initial policy, before any update.
@@ -63,8 +81,8 @@ fn learns_the_lights(config: TrainingConfig) {
         assert!(u.policy_loss.is_finite() && u.value_loss.is_finite() && u.entropy >= 0.0);
         assert!(u.clip_fraction >= 0.0 && u.clip_fraction <= 1.0);
     }
-    assert_eq!(updates[0].learning_rate, 1e-2);
-    assert!(updates.last().unwrap().learning_rate < 0.1 * 1e-2);
+    assert_eq!(updates[0].learning_rate, config.learning_rate);
+    assert!(updates.last().unwrap().learning_rate < 0.1 * config.learning_rate);
     assert_eq!(updates.last().unwrap().episodes, rows.len() as u64);
 }
 
@@ -76,6 +94,13 @@ fn ppo_learns_an_environment_with_a_known_best_policy() {
 #[test]
 fn ppo_with_a_value_of_its_own_learns_it_too() {
     learns_the_lights(lights_config(Algorithm::Ppo).with_value_head(ValueHead::Separate));
+}
+
+#[test]
+fn ppo_trains_the_convolutional_network_on_pixels_through_autodiff() {
+    learns(pixel_lights_config(Algorithm::Ppo), &|| {
+        Ok(PixelLights::new())
+    });
 }
 
 #[test]
@@ -114,18 +139,50 @@ fn updates_without_wall_clock(dir: &Path) -> Vec<UpdateRecord> {
 
 #[test]
 fn a_resumed_ppo_run_writes_the_metrics_of_an_uninterrupted_one() {
+    let load = |dir: &Path| {
+        let policy = model::Policy::<NdArray>::load(dir, &Default::default()).unwrap();
+        format!("{:?}", policy.snapshot())
+    };
+    resumes_exactly(lights_config(Algorithm::Ppo), &|| Ok(Lights::new()), &load);
+}
+
+#[test]
+fn a_resumed_run_of_the_convolutional_network_is_exact_too() {
+    let load = |dir: &Path| {
+        let network = model::ConvPolicy::<NdArray>::load(dir, &Default::default()).unwrap();
+        let weights = |t: burn::tensor::TensorData| t.to_vec::<f32>().unwrap();
+        format!(
+            "{:?} {:?} {:?}",
+            weights(network.conv1.weight.val().into_data()),
+            weights(network.hidden.weight.val().into_data()),
+            weights(network.critic.weight.val().into_data())
+        )
+    };
+    resumes_exactly(
+        pixel_lights_config(Algorithm::Ppo),
+        &|| Ok(PixelLights::new()),
+        &load,
+    );
+}
+
+/// A run of `config` stopped, its last checkpoint lost, and resumed, writes what an
+/// uninterrupted one does and ends with the same network (as `load` reads it).
+fn resumes_exactly<E: Environment>(
+    config: TrainingConfig,
+    lights: &(dyn Fn() -> Result<E, EnvError> + Sync),
+    load: &dyn Fn(&Path) -> String,
+) {
     // 3 emulators, 7 steps each per update: every checkpoint falls inside episodes, which the
     // resumed run replays.
-    let config = lights_config(Algorithm::Ppo)
+    let config = config
         .with_episodes(12)
         .with_num_envs(3)
         .with_rollout_steps(7)
         .with_checkpoint_every(2)
         .with_seed(5);
-    let lights = || -> Result<Lights, EnvError> { Ok(Lights::new()) };
 
     let whole = tempfile::tempdir().unwrap();
-    train_in(&config, &lights, whole.path(), StartMode::New).unwrap();
+    train_in(&config, lights, whole.path(), StartMode::New).unwrap();
     let expected = without_wall_clock(read_metrics(&whole.path().join("metrics.csv")).unwrap());
     assert!(expected.len() >= 12);
 
@@ -136,19 +193,23 @@ fn a_resumed_ppo_run_writes_the_metrics_of_an_uninterrupted_one() {
         after: 6,
         asked: AtomicU64::new(0),
     };
-    let summary = train_until(&config, &lights, parts.path(), StartMode::New, &stop).unwrap();
+    let summary = train_until(&config, lights, parts.path(), StartMode::New, &stop).unwrap();
     assert!(summary.stopped);
     assert_eq!(summary.counters.updates, 6);
     let mut checkpoints = common::checkpoint_names(parts.path());
     let last = checkpoints.pop().unwrap();
-    assert!(parts
-        .path()
-        .join("checkpoints")
-        .join(&last)
-        .join("value.mpk")
-        .is_file());
+    let holds = |file: &str| {
+        parts
+            .path()
+            .join("checkpoints")
+            .join(&last)
+            .join(file)
+            .is_file()
+    };
+    assert!(holds("optimizer.mpk"));
+    assert_eq!(holds("value.mpk"), config.network == Network::Mlp);
     std::fs::remove_dir_all(parts.path().join("checkpoints").join(&last)).unwrap();
-    train_in(&config, &lights, parts.path(), StartMode::Resume).unwrap();
+    train_in(&config, lights, parts.path(), StartMode::Resume).unwrap();
 
     let resumed = without_wall_clock(read_metrics(&parts.path().join("metrics.csv")).unwrap());
     assert_eq!(resumed, expected);
@@ -156,11 +217,6 @@ fn a_resumed_ppo_run_writes_the_metrics_of_an_uninterrupted_one() {
         updates_without_wall_clock(parts.path()),
         updates_without_wall_clock(whole.path())
     );
-    let load = |dir: &Path| {
-        model::Policy::<NdArray>::load(dir, &Default::default())
-            .unwrap()
-            .snapshot()
-    };
     assert_eq!(load(whole.path()), load(parts.path()));
 }
 

@@ -1,5 +1,7 @@
 //! The N emulators of A2C and PPO, spread over threads, each playing its own stream of
-//! episodes, T steps per rollout, with the policy of the update.
+//! episodes, T steps per rollout, with the policy of the update. A thread's emulators play in
+//! step: the policy evaluates all their observations at once (a batch for a network on the
+//! backend, [`RolloutPolicy`]), then each takes its action.
 //!
 //! Emulator k's j-th episode (from 0) is episode `j N + k` of the run's seeds
 //! ([`episode_seeds`]): its sticky actions and its action sampling depend on the run's seed, k
@@ -12,7 +14,7 @@ use std::sync::Arc;
 
 use anyhow::{anyhow, bail, Result};
 use model::{Activations, ActorCriticSnapshot};
-use pong_env::{EnvError, Environment, Info};
+use pong_env::{EnvError, Environment, Info, Observation};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -24,7 +26,7 @@ use crate::rollout::{choose_action, episode_seeds, ActionChoice};
 /// V_old(s_t), r_t and how the step ended.
 #[derive(Debug, Clone, Default)]
 pub struct Segment {
-    pub observations: Vec<Vec<u32>>,
+    pub observations: Vec<Observation>,
     pub actions: Vec<usize>,
     pub log_probabilities: Vec<f32>,
     pub values: Vec<f32>,
@@ -50,6 +52,22 @@ pub struct Finished {
     pub info: Info,
 }
 
+/// The policy a rollout plays, as each emulator thread holds it: for a batch of observations,
+/// each one's action probabilities and log-probabilities (into its [`Activations`]) and its
+/// value V(s).
+pub trait RolloutPolicy: Clone + Send + 'static {
+    fn evaluate(&self, observations: &[&Observation], out: &mut [Activations], values: &mut [f32]);
+}
+
+/// The written-out network: one sparse forward pass per observation.
+impl RolloutPolicy for Arc<ActorCriticSnapshot> {
+    fn evaluate(&self, observations: &[&Observation], out: &mut [Activations], values: &mut [f32]) {
+        for ((observation, out), value) in observations.iter().zip(out).zip(values) {
+            *value = self.forward(observation.active(), out);
+        }
+    }
+}
+
 /// One emulator with its episode in progress.
 struct Emulator<E> {
     env: E,
@@ -61,12 +79,11 @@ struct Emulator<E> {
     started: u64,
     /// The action sampling of the episode in progress.
     rng: ChaCha8Rng,
-    observation: Vec<u32>,
+    observation: Observation,
     /// The episode's actions, steps and reward so far.
     actions: Vec<u8>,
     steps: u64,
     reward: f32,
-    activations: Activations,
 }
 
 impl<E: Environment> Emulator<E> {
@@ -86,11 +103,10 @@ impl<E: Environment> Emulator<E> {
             count,
             started: 0,
             rng: ChaCha8Rng::seed_from_u64(0),
-            observation: Vec::new(),
+            observation: Observation::default(),
             actions: Vec::new(),
             steps: 0,
             reward: 0.0,
-            activations: Activations::default(),
         };
         match state {
             Some(state) if state.started > 0 => {
@@ -109,7 +125,7 @@ impl<E: Environment> Emulator<E> {
             episode_seeds(self.seed, self.started * self.count + self.index);
         self.rng = ChaCha8Rng::seed_from_u64(sampling_seed);
         let (observation, _) = self.env.reset(Some(env_seed))?;
-        self.observation = observation.into_active();
+        self.observation = observation;
         self.started += 1;
         self.actions.clear();
         self.steps = 0;
@@ -133,81 +149,135 @@ impl<E: Environment> Emulator<E> {
             self.actions.push(action);
             self.steps += 1;
             self.reward += step.reward;
-            self.observation = step.observation.into_active();
+            self.observation = step.observation;
         }
         Ok(())
     }
 
-    /// Plays `steps` steps with `policy`, going on into new episodes as episodes end.
-    fn play(&mut self, policy: &ActorCriticSnapshot, steps: usize) -> Result<Segment> {
-        let mut segment = Segment::default();
-        for t in 0..steps {
-            let value = policy.forward(&self.observation, &mut self.activations);
-            let action = choose_action(
-                &self.activations.probabilities,
-                ActionChoice::Sample,
-                &mut self.rng,
-            );
-            let log_probability = self.activations.log_probabilities[action];
-            let step = self.env.step(action)?;
-            segment
-                .observations
-                .push(std::mem::take(&mut self.observation));
-            segment.actions.push(action);
-            segment.log_probabilities.push(log_probability);
-            segment.values.push(value);
-            segment.rewards.push(step.reward);
-            self.actions.push(action as u8);
-            self.steps += 1;
-            self.reward += step.reward;
-            let (done, terminated, info) = (step.done(), step.terminated, step.info);
-            let observation = step.observation.into_active();
-            if done {
-                // A game's end has no value after it; a cut episode bootstraps from V of its
-                // last observation.
-                segment.nexts.push(if terminated {
-                    Next::Terminated
-                } else {
-                    Next::Truncated(policy.forward(&observation, &mut self.activations))
-                });
-                segment.finished.push(Finished {
-                    step: t,
-                    steps: self.steps,
-                    total_reward: self.reward,
-                    info,
-                });
-                self.begin_episode()?;
+    /// Takes step `t` of the rollout into `segment` with the action the policy's `evaluation`
+    /// of the current observation samples; goes on into a new episode when this one ends.
+    /// `value_of` gives V of the last observation of a cut episode, to bootstrap from.
+    fn step(
+        &mut self,
+        t: usize,
+        evaluation: &Activations,
+        value: f32,
+        segment: &mut Segment,
+        value_of: impl FnOnce(&Observation) -> f32,
+    ) -> Result<()> {
+        let action = choose_action(
+            &evaluation.probabilities,
+            ActionChoice::Sample,
+            &mut self.rng,
+        );
+        let step = self.env.step(action)?;
+        let (done, terminated, info) = (step.done(), step.terminated, step.info);
+        segment
+            .observations
+            .push(std::mem::replace(&mut self.observation, step.observation));
+        segment.actions.push(action);
+        segment
+            .log_probabilities
+            .push(evaluation.log_probabilities[action]);
+        segment.values.push(value);
+        segment.rewards.push(step.reward);
+        self.actions.push(action as u8);
+        self.steps += 1;
+        self.reward += step.reward;
+        if done {
+            // A game's end has no value after it; a cut episode bootstraps from V of its last
+            // observation.
+            segment.nexts.push(if terminated {
+                Next::Terminated
             } else {
-                segment.nexts.push(Next::Continues);
-                self.observation = observation;
-            }
+                Next::Truncated(value_of(&self.observation))
+            });
+            segment.finished.push(Finished {
+                step: t,
+                steps: self.steps,
+                total_reward: self.reward,
+                info,
+            });
+            self.begin_episode()?;
+        } else {
+            segment.nexts.push(Next::Continues);
         }
-        segment.bootstrap = policy.forward(&self.observation, &mut self.activations);
-        segment.state = EmulatorState {
+        Ok(())
+    }
+
+    /// Where it stands, for a checkpoint.
+    fn state(&self) -> EmulatorState {
+        EmulatorState {
             started: self.started,
             actions: self.actions.clone(),
-        };
-        Ok(segment)
+        }
     }
+}
+
+/// Plays `steps` steps on each of a thread's `emulators` in step with `policy`, going on into
+/// new episodes as episodes end.
+fn play<E: Environment, P: RolloutPolicy>(
+    emulators: &mut [(usize, Emulator<E>)],
+    policy: &P,
+    steps: usize,
+) -> Result<Vec<(usize, Segment)>> {
+    let n = emulators.len();
+    let mut segments = vec![Segment::default(); n];
+    let mut evaluations = vec![Activations::default(); n];
+    let mut values = vec![0.0; n];
+    let evaluate_all = |emulators: &[(usize, Emulator<E>)],
+                        evaluations: &mut [Activations],
+                        values: &mut [f32]| {
+        let observations: Vec<&Observation> =
+            emulators.iter().map(|(_, e)| &e.observation).collect();
+        policy.evaluate(&observations, evaluations, values);
+    };
+    let mut single = [Activations::default()];
+    let value_of = |observation: &Observation, single: &mut [Activations; 1]| {
+        let mut value = [0.0];
+        policy.evaluate(&[observation], single, &mut value);
+        value[0]
+    };
+    for t in 0..steps {
+        evaluate_all(emulators, &mut evaluations, &mut values);
+        for (((_, emulator), segment), (evaluation, &value)) in emulators
+            .iter_mut()
+            .zip(&mut segments)
+            .zip(evaluations.iter().zip(&values))
+        {
+            emulator.step(t, evaluation, value, segment, |o| value_of(o, &mut single))?;
+        }
+    }
+    evaluate_all(emulators, &mut evaluations, &mut values);
+    Ok(emulators
+        .iter()
+        .zip(segments)
+        .zip(values)
+        .map(|(((k, emulator), mut segment), value)| {
+            segment.bootstrap = value;
+            segment.state = emulator.state();
+            (*k, segment)
+        })
+        .collect())
 }
 
 /// What a thread sends back for a rollout: each of its emulators' segments, by index.
 type Played = Result<Vec<(usize, Segment)>>;
 
 /// A rollout request: T steps with this policy.
-struct Job {
-    policy: Arc<ActorCriticSnapshot>,
+struct Job<P> {
+    policy: P,
     steps: usize,
 }
 
 /// Threads that each own some of the N emulators (emulator k on thread k mod threads) and play
 /// a rollout on each when asked.
-pub struct Emulators {
-    jobs: Vec<Sender<Job>>,
+pub struct Emulators<P> {
+    jobs: Vec<Sender<Job<P>>>,
     results: Vec<Receiver<Played>>,
 }
 
-impl Emulators {
+impl<P: RolloutPolicy> Emulators<P> {
     /// Starts `threads` threads in `scope` holding `count` emulators made by `make_env`, each
     /// at the start of its first episode or where `states` (from a checkpoint; empty for a new
     /// run) leaves it, and waits until every emulator is ready. An emulator that could not be
@@ -228,7 +298,7 @@ impl Emulators {
                 .step_by(threads)
                 .map(|k| (k, states.get(k).cloned()))
                 .collect();
-            let (job_tx, job_rx) = channel::<Job>();
+            let (job_tx, job_rx) = channel::<Job<P>>();
             let (result_tx, result_rx) = channel::<Played>();
             let ready_tx = ready_tx.clone();
             scope.spawn(move || {
@@ -258,10 +328,7 @@ impl Emulators {
                     }
                 };
                 for Job { policy, steps } in job_rx {
-                    let result = emulators
-                        .iter_mut()
-                        .map(|(k, e)| e.play(&policy, steps).map(|s| (*k, s)))
-                        .collect::<Result<Vec<_>>>();
+                    let result = play(&mut emulators, &policy, steps);
                     // Let go of the weights before answering, so that the optimizer can step
                     // them in place instead of copying them.
                     drop(policy);
@@ -283,10 +350,10 @@ impl Emulators {
     }
 
     /// A rollout of `steps` steps with `policy` on every emulator, in emulator order.
-    pub fn rollout(&self, policy: &Arc<ActorCriticSnapshot>, steps: usize) -> Result<Vec<Segment>> {
+    pub fn rollout(&self, policy: &P, steps: usize) -> Result<Vec<Segment>> {
         for job in &self.jobs {
             job.send(Job {
-                policy: Arc::clone(policy),
+                policy: policy.clone(),
                 steps,
             })
             .map_err(|_| anyhow!("an emulator thread stopped"))?;

@@ -57,7 +57,7 @@ fn rollout(policy: &ActorCriticSnapshot) -> Vec<Segment> {
                 let v = policy.forward(&active, &mut activations);
                 s.log_probabilities
                     .push(activations.log_probabilities[action]);
-                s.observations.push(active);
+                s.observations.push(Observation::from_active(active, 10));
                 s.actions.push(action);
                 s.values.push(v);
             }
@@ -96,7 +96,7 @@ fn the_batch_holds_each_emulators_gae_in_emulator_order() {
             &gae::returns(&a, &s.values),
             0.0,
         );
-        assert_eq!(batch.observations[k * 4 + 1], s.observations[1].as_slice());
+        assert_eq!(batch.observations[k * 4 + 1], &s.observations[1]);
     }
 }
 

@@ -102,6 +102,48 @@ impl Environment for Lights {
     }
 }
 
+/// Side of [`PixelLights`]' images: the smallest the convolutional network takes.
+pub const PIXEL_SIDE: usize = 36;
+
+/// [`Lights`] seen as pixels, for the convolutional network: four dark 36 x 36 images with a
+/// bright square in the left half for light 0, in the right half for light 1.
+pub struct PixelLights(Lights);
+
+impl PixelLights {
+    pub fn new() -> Self {
+        Self(Lights::new())
+    }
+
+    fn pixels(&self) -> Observation {
+        let mut image = vec![10u8; PIXEL_SIDE * PIXEL_SIDE];
+        let left = if self.0.light == 0 { 4 } else { 20 };
+        for row in 12..24 {
+            image[row * PIXEL_SIDE + left..row * PIXEL_SIDE + left + 12].fill(240);
+        }
+        Observation::from_pixels(image.repeat(4))
+    }
+}
+
+impl Environment for PixelLights {
+    fn reset(&mut self, seed: Option<u64>) -> Result<(Observation, Info), EnvError> {
+        let (_, info) = self.0.reset(seed)?;
+        Ok((self.pixels(), info))
+    }
+    fn step(&mut self, action: usize) -> Result<Step, EnvError> {
+        let step = self.0.step(action)?;
+        Ok(Step {
+            observation: self.pixels(),
+            ..step
+        })
+    }
+    fn num_actions(&self) -> usize {
+        2
+    }
+    fn observation_size(&self) -> usize {
+        4 * PIXEL_SIDE * PIXEL_SIDE
+    }
+}
+
 /// Trains `config` in the environments `make_env` makes into `out`, with plain progress lines.
 pub fn train_in<E: Environment>(
     config: &TrainingConfig,

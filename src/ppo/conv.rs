@@ -1,0 +1,133 @@
+//! The convolutional network in A2C and PPO: its rollouts sampled from a copy of it on the
+//! backend, a batch of each thread's emulators at a time, and its minibatch loss
+//! differentiated by Burn's autodiff.
+
+use anyhow::{bail, Result};
+use burn::tensor::activation::log_softmax;
+use burn::tensor::backend::{AutodiffBackend, Backend};
+use burn::tensor::Tensor;
+use model::{
+    ppo_loss, Activations, ConvPolicy, ConvPolicyConfig, PolicySnapshot, PpoLoss, PpoTargets,
+    PpoTerms,
+};
+use pong_env::Observation;
+
+use super::{Learner, Minibatch, RolloutPolicy};
+use crate::agent::{ConvAgent, NotFinite};
+use crate::config::GradientPath;
+
+/// Images in an observation: the Atari papers' four.
+const FRAMES: usize = 4;
+
+/// The network for observations of `inputs` pixels (four square images) and `actions`
+/// actions, with `hidden_size` units after the convolutions.
+pub fn network_config(
+    inputs: usize,
+    actions: usize,
+    hidden_size: usize,
+) -> Result<ConvPolicyConfig> {
+    let side = ((inputs / FRAMES) as f64).sqrt().round() as usize;
+    if FRAMES * side * side != inputs {
+        bail!(
+            "network = conv takes observations of {FRAMES} square images; this environment's \
+             have {inputs} inputs (observation = atari gives {FRAMES} x 84 x 84)"
+        );
+    }
+    let config = ConvPolicyConfig::new()
+        .with_frames(FRAMES)
+        .with_side(side)
+        .with_hidden_size(hidden_size)
+        .with_num_actions(actions);
+    config.validate()?;
+    Ok(config)
+}
+
+/// The observations' pixels as the network's `[batch, frames, side, side]` input.
+fn pixels<B: Backend>(
+    config: &ConvPolicyConfig,
+    observations: &[&Observation],
+    device: &B::Device,
+) -> Tensor<B, 4> {
+    let stacks: Vec<&[u8]> = observations.iter().map(|o| o.pixels()).collect();
+    ConvPolicy::pixels(&stacks, config.frames, config.side, device)
+}
+
+/// A copy of the network without autodiff, on the backend, for the emulators' threads.
+#[derive(Debug, Clone)]
+pub struct ConvSampler<B: Backend> {
+    network: ConvPolicy<B>,
+    config: ConvPolicyConfig,
+}
+
+impl<B: Backend> ConvSampler<B> {
+    pub fn new(network: ConvPolicy<B>) -> Self {
+        let config = network.config();
+        Self { network, config }
+    }
+}
+
+impl<B: Backend> RolloutPolicy for ConvSampler<B> {
+    fn evaluate(&self, observations: &[&Observation], out: &mut [Activations], values: &mut [f32]) {
+        let device = self.network.hidden.weight.device();
+        let input = pixels(&self.config, observations, &device);
+        let (logits, value) = self.network.logits_and_values(input);
+        let log_probabilities = read(log_softmax(logits, 1));
+        let actions = self.config.num_actions;
+        for (out, row) in out.iter_mut().zip(log_probabilities.chunks(actions)) {
+            out.log_probabilities.clear();
+            out.log_probabilities.extend_from_slice(row);
+            out.probabilities.clear();
+            out.probabilities.extend(row.iter().map(|l| l.exp()));
+        }
+        values.copy_from_slice(&read(value));
+    }
+}
+
+fn read<B: Backend, const D: usize>(tensor: Tensor<B, D>) -> Vec<f32> {
+    tensor
+        .into_data()
+        .convert::<f32>()
+        .to_vec()
+        .expect("converted to f32")
+}
+
+/// The mean loss over a minibatch through the network, to differentiate; with the terms'
+/// means.
+pub fn minibatch_loss<B: Backend>(
+    network: &ConvPolicy<B>,
+    config: &ConvPolicyConfig,
+    minibatch: &Minibatch,
+    loss: &PpoLoss,
+) -> (Tensor<B, 1>, PpoTerms) {
+    let device = network.hidden.weight.device();
+    let input = pixels(config, &minibatch.observations, &device);
+    let (logits, values) = network.logits_and_values(input);
+    let targets = PpoTargets::new(&minibatch.samples, &device);
+    ppo_loss(logits, values, &targets, loss)
+}
+
+impl<B: AutodiffBackend> Learner for ConvAgent<B> {
+    type Rollout = ConvSampler<B::InnerBackend>;
+
+    fn rollout_policy(&self) -> Self::Rollout {
+        ConvSampler::new(self.inference_network())
+    }
+
+    /// Always Burn's autodiff (the config refuses a written gradient for this network).
+    fn step(
+        &mut self,
+        learning_rate: f64,
+        minibatch: &Minibatch,
+        loss: &PpoLoss,
+        _gradient: GradientPath,
+    ) -> Result<(PpoTerms, f64), NotFinite> {
+        let config = self.network().config();
+        self.step_autodiff(learning_rate, |network| {
+            minibatch_loss(network, &config, minibatch, loss)
+        })
+    }
+
+    fn evaluation_policy(&self) -> Option<&PolicySnapshot> {
+        None
+    }
+}
