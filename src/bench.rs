@@ -47,6 +47,10 @@ pub struct BenchReport {
     /// gradient paths), whose emulators play on every core; each ratio is to raw emulators on
     /// every core.
     pub actor_critic: Vec<TrainingFigure>,
+    /// Training frames/s of PPO with the convolutional network (the built-in `ppo-conv`
+    /// experiment's settings on shorter rollouts), one measurement; its ratio is to raw
+    /// emulators on every core.
+    pub conv_training: TrainingFigure,
     /// Two agents (agents 1 and 2's configs, experiment 1) trained at once, frames/s together.
     pub parallel_training_frames_per_s: f64,
     /// That, over the mean of the same two agents trained alone in the same rounds.
@@ -119,6 +123,23 @@ fn actor_critic_configs() -> Result<Vec<(&'static str, TrainingConfig)>> {
         ("a2c: the same, one epoch of one minibatch", a2c),
         ("ppo, gradient by Burn's autodiff", autodiff),
     ])
+}
+
+/// The built-in `ppo-conv` experiment with 16-step rollouts (its updates are 8 times shorter)
+/// and episodes cut at 16 steps, one ending in each rollout, so that a figure sees whole
+/// episodes after one update even where the network is slow.
+fn conv_config() -> Result<(&'static str, TrainingConfig)> {
+    let conv = crate::experiment::load("ppo-conv", std::path::Path::new("/nonexistent"))?
+        .configs(&[], &Default::default())?
+        .remove(0)
+        .1
+        .with_rollout_steps(16)
+        .with_max_steps(Some(16))
+        .with_checkpoint_every(1_000_000);
+    Ok((
+        "ppo-conv: the ppo-conv experiment, 8 x 16 steps an update",
+        conv,
+    ))
 }
 
 /// Trains `config` in Pong for about `seconds`; returns frames/s of the run.
@@ -367,6 +388,18 @@ pub fn run<B: AutodiffBackend>(
         });
     }
 
+    let (name, config) = conv_config()?;
+    say(&format!("training, {name}"));
+    let (fps, ratio) = against(
+        || raw_on_every_core(cores, reference),
+        || training_frames_per_s::<B>(&config, round_seconds, device),
+    )?;
+    let conv_training = TrainingFigure {
+        config: name.to_string(),
+        frames_per_s: fps,
+        ratio_to_emulator: ratio,
+    };
+
     say("two agents at once");
     let configs = paper_configs();
     let (parallel, parallel_over_one_agent) = paired(|| {
@@ -429,6 +462,7 @@ pub fn run<B: AutodiffBackend>(
         training_frames_per_s: training[0].frames_per_s,
         training,
         actor_critic,
+        conv_training,
         parallel_training_frames_per_s: parallel,
         parallel_over_one_agent,
         batched_training_frames_per_s: batched,
@@ -497,7 +531,7 @@ pub fn print(report: &BenchReport) {
             Some(t.ratio_to_emulator),
         );
     }
-    for t in &report.actor_critic {
+    for t in report.actor_critic.iter().chain([&report.conv_training]) {
         row(
             &format!("training {}, frames/s", t.config),
             format!("{:.0}", t.frames_per_s),

@@ -7,16 +7,148 @@ use std::sync::Mutex;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use model::PolicySnapshot;
-use pong_env::{ActionSet, ObservationKind, Pong, PongConfig};
+use burn::tensor::backend::Backend;
+use model::{Activations, ConvPolicy, Policy, PolicyError, PolicySnapshot};
+use pong_env::{ActionSet, Environment, Info, ObservationKind, Pong, PongConfig};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::backend::{self, Compute};
 use crate::config::TrainingConfig;
+use crate::ppo::{ConvSampler, RolloutPolicy};
 use crate::run_dir::CONFIG_FILE;
 
-use crate::rollout::{episode_seeds, sample_trajectory, ActionChoice, Keep};
+use crate::rollout::{choose_action, episode_seeds, sample_trajectory, ActionChoice, Keep};
+
+/// What plays an evaluation's games: the paper's network from its weights, or the
+/// convolutional network on the backend.
+pub trait GamePolicy: Sync {
+    fn num_actions(&self) -> usize;
+    /// Inputs of an observation it takes.
+    fn input_size(&self) -> usize;
+    /// Plays one whole game from a reset with `env_seed`; returns the info after its last step.
+    fn play(
+        &self,
+        env: &mut Pong,
+        choice: ActionChoice,
+        rng: &mut ChaCha8Rng,
+        env_seed: u64,
+    ) -> Result<Info>;
+}
+
+impl GamePolicy for PolicySnapshot {
+    fn num_actions(&self) -> usize {
+        PolicySnapshot::num_actions(self)
+    }
+
+    fn input_size(&self) -> usize {
+        PolicySnapshot::input_size(self)
+    }
+
+    fn play(
+        &self,
+        env: &mut Pong,
+        choice: ActionChoice,
+        rng: &mut ChaCha8Rng,
+        env_seed: u64,
+    ) -> Result<Info> {
+        Ok(sample_trajectory(env, self, choice, rng, Some(env_seed), Keep::Outcome)?.info)
+    }
+}
+
+impl<B: Backend> GamePolicy for ConvSampler<B>
+where
+    ConvSampler<B>: Sync,
+{
+    fn num_actions(&self) -> usize {
+        self.config().num_actions
+    }
+
+    fn input_size(&self) -> usize {
+        let config = self.config();
+        config.frames * config.side * config.side
+    }
+
+    fn play(
+        &self,
+        env: &mut Pong,
+        choice: ActionChoice,
+        rng: &mut ChaCha8Rng,
+        env_seed: u64,
+    ) -> Result<Info> {
+        let (mut observation, _) = env.reset(Some(env_seed))?;
+        let mut evaluation = [Activations::default()];
+        let mut value = [0.0];
+        loop {
+            self.evaluate(&[&observation], &mut evaluation, &mut value);
+            let action = choose_action(&evaluation[0].probabilities, choice, rng);
+            let step = env.step(action)?;
+            if step.done() {
+                return Ok(step.info);
+            }
+            observation = step.observation;
+        }
+    }
+}
+
+/// A policy saved by a run: the paper's network, or the convolutional one.
+pub enum SavedPolicy {
+    Mlp(PolicySnapshot),
+    Conv(ConvSampler<Compute>),
+}
+
+impl SavedPolicy {
+    /// The policy saved at `path` (a record, or a folder holding `model.mpk`), of whichever
+    /// network its config beside it describes.
+    pub fn load(path: &Path) -> Result<Self, PolicyError> {
+        let device = backend::device();
+        let config = model::record_stem(path).with_extension("json");
+        let conv = std::fs::read_to_string(&config).is_ok_and(|text| text.contains("\"side\""));
+        Ok(if conv {
+            Self::Conv(ConvSampler::new(ConvPolicy::load(path, &device)?))
+        } else {
+            Self::Mlp(Policy::<Compute>::load(path, &device)?.snapshot())
+        })
+    }
+
+    /// The paper's network's weights, to draw; `None` for the convolutional network.
+    pub fn mlp(&self) -> Option<&PolicySnapshot> {
+        match self {
+            Self::Mlp(policy) => Some(policy),
+            Self::Conv(_) => None,
+        }
+    }
+}
+
+impl GamePolicy for SavedPolicy {
+    fn num_actions(&self) -> usize {
+        match self {
+            Self::Mlp(p) => GamePolicy::num_actions(p),
+            Self::Conv(p) => p.num_actions(),
+        }
+    }
+
+    fn input_size(&self) -> usize {
+        match self {
+            Self::Mlp(p) => GamePolicy::input_size(p),
+            Self::Conv(p) => p.input_size(),
+        }
+    }
+
+    fn play(
+        &self,
+        env: &mut Pong,
+        choice: ActionChoice,
+        rng: &mut ChaCha8Rng,
+        env_seed: u64,
+    ) -> Result<Info> {
+        match self {
+            Self::Mlp(p) => p.play(env, choice, rng, env_seed),
+            Self::Conv(p) => p.play(env, choice, rng, env_seed),
+        }
+    }
+}
 
 /// How the emulator plays besides the policy: an agent is evaluated under the rules it was
 /// trained with.
@@ -223,19 +355,26 @@ pub fn action_set_for(num_actions: usize) -> Result<ActionSet> {
 
 /// What a policy with `inputs` inputs was trained to see.
 pub fn observation_for(inputs: usize) -> Result<ObservationKind> {
-    [ObservationKind::Frame, ObservationKind::Difference]
-        .into_iter()
-        .find(|kind| kind.size() == inputs)
-        .with_context(|| {
-            format!("the policy has {inputs} inputs; Pong's observations have 6400 (a frame) or 12800 (a frame difference)")
-        })
+    [
+        ObservationKind::Frame,
+        ObservationKind::Difference,
+        ObservationKind::Atari,
+    ]
+    .into_iter()
+    .find(|kind| kind.size() == inputs)
+    .with_context(|| {
+        format!(
+            "the policy has {inputs} inputs; Pong's observations have 6400 (a frame), 12800 \
+             (a frame difference) or 28224 (4 x 84 x 84 pixels)"
+        )
+    })
 }
 
 /// Plays `games` whole games with `policy` under `rules` on `threads` emulators (one per
 /// thread). Game `i` is seeded from `seed` and `i` alone, so the result does not depend on the
 /// thread count.
 pub fn evaluate(
-    policy: &PolicySnapshot,
+    policy: &(impl GamePolicy + ?Sized),
     rules: GameRules,
     games: u64,
     seed: u64,
@@ -263,18 +402,11 @@ pub fn evaluate(
                         }
                         let (sampling_seed, env_seed) = episode_seeds(seed, game);
                         let mut rng = ChaCha8Rng::seed_from_u64(sampling_seed);
-                        let t = sample_trajectory(
-                            &mut env,
-                            policy,
-                            choice,
-                            &mut rng,
-                            Some(env_seed),
-                            Keep::Outcome,
-                        )?;
+                        let info = policy.play(&mut env, choice, &mut rng, env_seed)?;
                         outcomes.lock().expect("no panics").push((
-                            t.info.agent_points,
-                            t.info.computer_points,
-                            t.info.episode_frames,
+                            info.agent_points,
+                            info.computer_points,
+                            info.episode_frames,
                         ));
                     }
                 })

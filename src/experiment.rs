@@ -25,6 +25,7 @@ const BUILT_IN: &[(&str, &str)] = &[
     ("agent4", include_str!("../experiments/agent4.toml")),
     ("fast", include_str!("../experiments/fast.toml")),
     ("ppo", include_str!("../experiments/ppo.toml")),
+    ("ppo-conv", include_str!("../experiments/ppo-conv.toml")),
     (
         "fast-variants",
         include_str!("../experiments/fast-variants.toml"),

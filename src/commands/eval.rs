@@ -3,9 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Result};
-use model::Policy;
-use pixel_perfect::backend::{self, Compute};
-use pixel_perfect::eval::evaluate;
+use pixel_perfect::eval::{evaluate, SavedPolicy};
 
 use super::{action_choice, cores, RulesFlags};
 
@@ -37,11 +35,11 @@ pub fn run(args: Args) -> Result<()> {
     if args.games == 0 {
         bail!("--games must be at least 1");
     }
-    let policy = Policy::<Compute>::load(&args.model, &backend::device())?;
+    let policy = SavedPolicy::load(&args.model)?;
     let (rules, rules_source) = args.rules.rules(&args.model)?;
     let threads = args.threads.unwrap_or_else(cores);
     let result = evaluate(
-        &policy.snapshot(),
+        &policy,
         rules,
         args.games,
         args.seed,

@@ -64,6 +64,15 @@ impl<B: Backend> ConvSampler<B> {
         let config = network.config();
         Self { network, config }
     }
+
+    /// The network's sizes.
+    pub fn config(&self) -> &ConvPolicyConfig {
+        &self.config
+    }
+
+    pub fn network(&self) -> &ConvPolicy<B> {
+        &self.network
+    }
 }
 
 impl<B: Backend> RolloutPolicy for ConvSampler<B> {

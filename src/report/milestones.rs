@@ -7,14 +7,13 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::Result;
-use model::Policy;
 use serde::Serialize;
 
 use super::runs::{AgentRun, SweepAgent};
 use super::sweep::{across_seeds, across_seeds_cells, AcrossSeeds};
 use super::win_rates::{evaluate_saved, score_with_interval, win_rate_with_interval};
 use super::ReportOptions;
-use crate::backend::{self, Compute};
+use crate::eval::SavedPolicy;
 use crate::files::write_atomically;
 use crate::metrics::EpisodeRecord;
 use crate::run_dir::RunDir;
@@ -229,7 +228,7 @@ fn write_at_training_times(
         for snapshot in snapshots::find(&RunDir::new(&run.dir).snapshots())? {
             let minute = snapshot.info.minute;
             let name = format!("{} at {minute} min", run.name);
-            let policy = Policy::<Compute>::load(&snapshot.dir, &backend::device())?.snapshot();
+            let policy = SavedPolicy::load(&snapshot.dir)?;
             let saved = evaluate_saved(&name, &snapshot.dir, &policy, options)?;
             let e = &saved.evaluation;
             writeln!(

@@ -23,9 +23,8 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use model::Policy;
 
-use crate::backend::{self, Compute};
+use crate::eval::SavedPolicy;
 
 pub use statistics::{smooth, summarize, Summary};
 pub use weights::structure;
@@ -77,14 +76,19 @@ fn write_runs_report(
     weights::write_intro(&mut md)?;
     let mut win_rows = Vec::new();
     for run in runs {
-        let policy = match Policy::<Compute>::load(&run.dir, &backend::device()) {
-            Ok(p) => p.snapshot(),
+        let policy = match SavedPolicy::load(&run.dir) {
+            Ok(p) => p,
             Err(e) => {
                 writeln!(md, "{}: no model to draw or evaluate ({e}).\n", run.name)?;
                 continue;
             }
         };
-        weights::write_run_weights(&mut md, run, &policy, out)?;
+        match &policy {
+            SavedPolicy::Mlp(snapshot) => weights::write_run_weights(&mut md, run, snapshot, out)?,
+            SavedPolicy::Conv(sampler) => {
+                weights::write_conv_filters(&mut md, run, sampler.network(), out)?
+            }
+        }
         win_rows.push((run, win_rates::win_rate(run, &policy, options)?));
     }
     win_rates::write_win_rate_table(&mut md, &win_rows)?;
@@ -99,10 +103,11 @@ mod tests {
     use std::path::Path;
 
     use burn::config::Config as _;
-    use model::PolicyConfig;
+    use model::{ConvPolicyConfig, Policy, PolicyConfig};
 
     use super::*;
-    use crate::config::{ObservationKind, TrainingConfig};
+    use crate::backend::{self, Compute};
+    use crate::config::{Algorithm, GradientPath, Network, ObservationKind, TrainingConfig};
     use crate::run_dir::{CONFIG_FILE, METRICS_FILE, MODEL_STEM};
     use win_rates::{model_modified_s, SavedEvaluation};
 
@@ -120,17 +125,29 @@ mod tests {
         let config = TrainingConfig::new()
             .with_seed(1)
             .with_observation(observation);
+        let config = match observation {
+            ObservationKind::Atari => config
+                .with_network(Network::Conv)
+                .with_algorithm(Algorithm::Ppo)
+                .with_gradient(GradientPath::Autodiff),
+            _ => config,
+        };
         config.save(dir.join(CONFIG_FILE)).unwrap();
+        let device = backend::device();
+        let stem = dir.join(MODEL_STEM);
         let inputs = match observation {
             ObservationKind::Frame => 6400,
             ObservationKind::Difference => 12_800,
-            ObservationKind::Atari => unreachable!("an MLP run"),
+            ObservationKind::Atari => {
+                let network = ConvPolicyConfig::new().with_hidden_size(8);
+                network.init::<Compute>(7, &device).save(&stem).unwrap();
+                0
+            }
         };
-        PolicyConfig::new()
-            .with_input_size(inputs)
-            .init::<Compute>(7, &backend::device())
-            .save(&dir.join(MODEL_STEM))
-            .unwrap();
+        if inputs > 0 {
+            let policy = PolicyConfig::new().with_input_size(inputs);
+            policy.init::<Compute>(7, &device).save(&stem).unwrap();
+        }
         let saved = SavedEvaluation {
             model_modified_s: model_modified_s(dir),
             seed: 0,
@@ -155,6 +172,59 @@ mod tests {
             serde_json::to_string_pretty(&saved).unwrap(),
         )
         .unwrap();
+    }
+
+    #[test]
+    fn a_convolutional_run_gets_its_filters_and_their_change_drawn() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("conv");
+        make_run(&run, ObservationKind::Atari);
+        let options = ReportOptions {
+            games: 1,
+            seed: 0,
+            threads: 1,
+            fresh_eval: false,
+        };
+        let out = write_report(run.to_str().unwrap(), &options).unwrap();
+        let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+        assert!(md.contains("32 filters of its first convolution"), "{md}");
+        let network = model::ConvPolicy::<Compute>::load(&run, &backend::device()).unwrap();
+        let weights: Vec<f32> = network.conv1.weight.val().into_data().to_vec().unwrap();
+        for (file, expected) in [
+            ("weights_conv_filters.png", weights.clone()),
+            ("change_conv_filters.png", {
+                // Made from seed 7, the config says 1: the change is the difference of two
+                // initialisations.
+                let initial = ConvPolicyConfig::new()
+                    .with_hidden_size(8)
+                    .init::<Compute>(1, &backend::device());
+                let w0: Vec<f32> = initial.conv1.weight.val().into_data().to_vec().unwrap();
+                weights.iter().zip(w0).map(|(w, w0)| w - w0).collect()
+            }),
+        ] {
+            assert!(
+                md.contains(&format!("({file})")),
+                "{file} is not linked: {md}"
+            );
+            let drawn = image::open(out.join(file)).unwrap().to_luma8();
+            assert!(drawn == weights::filter_grid(&expected, 4, 8), "{file}");
+            // 8 filters a row, 4 rows; each filter 4 images of 8 x 6 pixels.
+            assert_eq!(drawn.dimensions(), (8 * (4 * 49 + 4), 4 * (48 + 4)));
+        }
+        // Filter 0's first weight is drawn at its sign: the largest magnitude of its filter is
+        // pure black or white.
+        let drawn = image::open(out.join("weights_conv_filters.png"))
+            .unwrap()
+            .to_luma8();
+        let filter0 = &weights[..256];
+        let max = filter0.iter().fold(0f32, |m, w| m.max(w.abs()));
+        let at = filter0.iter().position(|w| w.abs() == max).unwrap();
+        let (frame, row, column) = (at / 64, at / 8 % 8, at % 8);
+        let pixel = drawn.get_pixel(
+            2 + frame as u32 * 49 + column as u32 * 6,
+            2 + row as u32 * 6,
+        )[0];
+        assert_eq!(pixel, if filter0[at] > 0.0 { 255 } else { 0 });
     }
 
     #[test]

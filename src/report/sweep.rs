@@ -7,7 +7,6 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
-use model::Policy;
 use serde::Serialize;
 
 use super::markdown::{self, hours};
@@ -20,7 +19,7 @@ use super::win_rates::{
     paper_win_rate, score_with_interval, win_rate, win_rate_with_interval, SavedEvaluation,
 };
 use super::{milestones, sweep_curves, ReportOptions};
-use crate::backend::{self, Compute};
+use crate::eval::SavedPolicy;
 use crate::files::write_atomically;
 
 /// The file of the across-seed numbers in the report folder.
@@ -218,8 +217,8 @@ fn evaluate_seeds<'a>(
 ) -> Result<Vec<(u64, &'a AgentRun, SavedEvaluation)>> {
     let mut evaluated = Vec::new();
     for (seed, run) in &agent.seeds {
-        let policy = match Policy::<Compute>::load(&run.dir, &backend::device()) {
-            Ok(p) => p.snapshot(),
+        let policy = match SavedPolicy::load(&run.dir) {
+            Ok(p) => p,
             Err(e) => {
                 writeln!(md, "{}: no model to evaluate ({e}); left out.\n", run.name)?;
                 continue;

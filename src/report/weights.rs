@@ -177,6 +177,97 @@ pub(super) fn write_run_weights(
     Ok(())
 }
 
+/// How much the convolutional network's filters are scaled up, and filters per row.
+const FILTER_SCALE: u32 = 6;
+const FILTER_COLUMNS: usize = 8;
+
+/// Draws the first convolution's filters of `run`'s convolutional network into `out`, with
+/// the change training made to them (the network's initialisation is its seed's alone), and
+/// writes their paragraph.
+pub(super) fn write_conv_filters<B: burn::tensor::backend::Backend>(
+    md: &mut String,
+    run: &AgentRun,
+    network: &model::ConvPolicy<B>,
+    out: &Path,
+) -> Result<()> {
+    let weights = filter_weights(network);
+    let [filters, frames, kernel, _] = network.conv1.weight.dims();
+    let file = format!("weights_{}_filters.png", run.name);
+    save(&filter_grid(&weights, frames, kernel), out, &file)?;
+    let mut line = format!(
+        "**{}** (the convolutional network): the {filters} filters of its first convolution, \
+         each {kernel} x {kernel} over the {frames} stacked images (oldest left), scaled up \
+         {FILTER_SCALE} times, each filter on its own scale: [{file}]({file})",
+        run.name
+    );
+    let config = TrainingConfig::read(&run.dir.join(CONFIG_FILE)).ok();
+    if let Some(config) = config {
+        let initial = network
+            .config()
+            .init::<Compute>(config.seed, &backend::device());
+        let change: Vec<f32> = weights
+            .iter()
+            .zip(filter_weights(&initial))
+            .map(|(w, w0)| w - w0)
+            .collect();
+        let file = format!("change_{}_filters.png", run.name);
+        save(&filter_grid(&change, frames, kernel), out, &file)?;
+        write!(line, "; the change training made to them: [{file}]({file})")?;
+    }
+    writeln!(md, "{line}.\n")?;
+    Ok(())
+}
+
+/// The first convolution's weights, `[filters, frames, kernel, kernel]` row-major.
+fn filter_weights<B: burn::tensor::backend::Backend>(network: &model::ConvPolicy<B>) -> Vec<f32> {
+    network
+        .conv1
+        .weight
+        .val()
+        .into_data()
+        .convert::<f32>()
+        .to_vec()
+        .expect("converted to f32")
+}
+
+/// Filters (each `frames` images of `kernel x kernel` side by side) in a grid of
+/// [`FILTER_COLUMNS`], white gaps between images and wider ones between filters.
+pub(super) fn filter_grid(weights: &[f32], frames: usize, kernel: usize) -> image::GrayImage {
+    let per_filter = frames * kernel * kernel;
+    let filters = weights.len() / per_filter;
+    let rows = filters.div_ceil(FILTER_COLUMNS);
+    let side = kernel as u32 * FILTER_SCALE;
+    let tile_width = frames as u32 * (side + 1);
+    let (cell_width, cell_height) = (tile_width + 4, side + 4);
+    let mut grid = image::GrayImage::from_pixel(
+        FILTER_COLUMNS as u32 * cell_width,
+        rows as u32 * cell_height,
+        image::Luma([255]),
+    );
+    for (f, filter) in weights.chunks(per_filter).enumerate() {
+        let max = filter
+            .iter()
+            .fold(0f32, |m, w| m.max(w.abs()))
+            .max(f32::MIN_POSITIVE);
+        let (x0, y0) = (
+            (f % FILTER_COLUMNS) as u32 * cell_width + 2,
+            (f / FILTER_COLUMNS) as u32 * cell_height + 2,
+        );
+        for (i, w) in filter.iter().enumerate() {
+            let (frame, row, column) = (i / (kernel * kernel), i / kernel % kernel, i % kernel);
+            let gray = (127.5 + 127.5 * w / max).round().clamp(0.0, 255.0) as u8;
+            let x = x0 + frame as u32 * (side + 1) + column as u32 * FILTER_SCALE;
+            let y = y0 + row as u32 * FILTER_SCALE;
+            for dy in 0..FILTER_SCALE {
+                for dx in 0..FILTER_SCALE {
+                    grid.put_pixel(x + dx, y + dy, image::Luma([gray]));
+                }
+            }
+        }
+    }
+    grid
+}
+
 /// `name` between `before` and `after`, or nothing if `name` is empty.
 fn labelled(before: &str, name: &str, after: &str) -> String {
     if name.is_empty() {

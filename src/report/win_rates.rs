@@ -5,8 +5,8 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
+use crate::eval::SavedPolicy;
 use anyhow::Result;
-use model::PolicySnapshot;
 use serde::{Deserialize, Serialize};
 
 use super::markdown::hours;
@@ -60,7 +60,7 @@ pub(super) fn model_modified_s(dir: &Path) -> u64 {
 /// options (and `fresh_eval` is not asked for), else a new evaluation, which is saved.
 pub(super) fn win_rate(
     run: &AgentRun,
-    policy: &PolicySnapshot,
+    policy: &SavedPolicy,
     options: &ReportOptions,
 ) -> Result<SavedEvaluation> {
     evaluate_saved(&run.name, &run.dir, policy, options)
@@ -71,7 +71,7 @@ pub(super) fn win_rate(
 pub(super) fn evaluate_saved(
     name: &str,
     dir: &Path,
-    policy: &PolicySnapshot,
+    policy: &SavedPolicy,
     options: &ReportOptions,
 ) -> Result<SavedEvaluation> {
     let path = dir.join(EVAL_FILE);
