@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The cuda backend, run for real on a machine with an NVIDIA GPU, in a few minutes: the build
 # (unless PIXEL_PERFECT_BIN names one built with `--no-default-features --features cuda`),
-# `bench`, and 2 minutes of PPO training on each gradient path, with the frames/s of each.
+# `bench`, and 2 minutes of PPO training on each gradient path and with the convolutional
+# network (experiments/ppo-conv.toml), with the frames/s of each.
 # Everything it measures goes to $OUT (default artifacts/cuda-check): nvidia-smi.txt,
-# bench.json, bench.txt, the two runs and summary.txt.
+# bench.json, bench.txt, the three runs and summary.txt.
 #
 #   scripts/cuda-check.sh                      # build here, then measure
 #   PIXEL_PERFECT_BIN=path/to/pixel-perfect scripts/cuda-check.sh
@@ -41,13 +42,15 @@ for gradient in written autodiff; do
   "$bin" train --from ppo --gradient "$gradient" --seed 0 --max-minutes "$minutes" \
     --out "$out/ppo-$gradient" --force
 done
+# The Atari papers' convolutional network on 84 x 84 pixels, which only autodiff trains.
+"$bin" train --from ppo-conv --seed 0 --max-minutes "$minutes" --out "$out/ppo-conv" --force
 
 {
   echo "$("$bin" --version), $(grep -o '"backend":"[^"]*"' "$out/bench.json")"
   head -n 12 "$out/nvidia-smi.txt"
-  for gradient in written autodiff; do
+  for run in ppo-written ppo-autodiff ppo-conv; do
     # metrics.csv: total_frames is column 4, wall_clock_s column 10.
-    tail -n 1 "$out/ppo-$gradient/metrics.csv" | awk -F, -v g="$gradient" \
-      '{ printf "ppo, %s gradient: %d frames in %.0f s of training, %.0f frames/s\n", g, $4, $10, $4 / $10 }'
+    tail -n 1 "$out/$run/metrics.csv" | awk -F, -v r="$run" \
+      '$10 > 0 { printf "%s: %d frames in %.0f s of training, %.0f frames/s\n", r, $4, $10, $4 / $10 }'
   done
 } | tee "$out/summary.txt"

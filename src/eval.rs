@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use burn::tensor::backend::Backend;
 use model::{Activations, ConvPolicy, Policy, PolicyError, PolicySnapshot};
-use pong_env::{ActionSet, Environment, Info, ObservationKind, Pong, PongConfig};
+use pong_env::{ActionSet, Environment, Info, Observation, ObservationKind, Pong, PongConfig};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -27,6 +27,8 @@ pub trait GamePolicy: Sync {
     fn num_actions(&self) -> usize;
     /// Inputs of an observation it takes.
     fn input_size(&self) -> usize;
+    /// pi(. | s) of one observation.
+    fn probabilities(&self, observation: &Observation) -> Vec<f32>;
     /// Plays one whole game from a reset with `env_seed`; returns the info after its last step.
     fn play(
         &self,
@@ -44,6 +46,13 @@ impl GamePolicy for PolicySnapshot {
 
     fn input_size(&self) -> usize {
         PolicySnapshot::input_size(self)
+    }
+
+    fn probabilities(&self, observation: &Observation) -> Vec<f32> {
+        let mut probabilities = vec![0.0; PolicySnapshot::num_actions(self)];
+        let mut scratch = model::Scratch::default();
+        self.probabilities_into(observation.active(), &mut scratch, &mut probabilities);
+        probabilities
     }
 
     fn play(
@@ -68,6 +77,12 @@ where
     fn input_size(&self) -> usize {
         let config = self.config();
         config.frames * config.side * config.side
+    }
+
+    fn probabilities(&self, observation: &Observation) -> Vec<f32> {
+        let mut evaluation = [Activations::default()];
+        self.evaluate(&[observation], &mut evaluation, &mut [0.0]);
+        std::mem::take(&mut evaluation[0].probabilities)
     }
 
     fn play(
@@ -133,6 +148,13 @@ impl GamePolicy for SavedPolicy {
         match self {
             Self::Mlp(p) => GamePolicy::input_size(p),
             Self::Conv(p) => p.input_size(),
+        }
+    }
+
+    fn probabilities(&self, observation: &Observation) -> Vec<f32> {
+        match self {
+            Self::Mlp(p) => GamePolicy::probabilities(p, observation),
+            Self::Conv(p) => p.probabilities(observation),
         }
     }
 

@@ -5,12 +5,12 @@ use std::fs::File;
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use model::PolicySnapshot;
+
 use pong_env::{Environment, Pong, PongConfig, SCREEN_HEIGHT, SCREEN_WIDTH};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::eval::{action_set_for, observation_for, GameRules};
+use crate::eval::{action_set_for, observation_for, GamePolicy, GameRules};
 use crate::files::write_through;
 use crate::rollout::{choose_action, ActionChoice};
 
@@ -41,7 +41,11 @@ pub struct RecordOptions {
 
 /// Plays `options.games` games with `policy` and writes them to `out` as an animated GIF. Only
 /// the part of each frame that changed is stored, which keeps a whole game to about a megabyte.
-pub fn record(policy: &PolicySnapshot, out: &Path, options: &RecordOptions) -> Result<Recording> {
+pub fn record(
+    policy: &(impl GamePolicy + ?Sized),
+    out: &Path,
+    options: &RecordOptions,
+) -> Result<Recording> {
     let config = PongConfig {
         frameskip: options.rules.frameskip,
         sticky_action_probability: options.rules.sticky_action_probability,
@@ -64,8 +68,6 @@ pub fn record(policy: &PolicySnapshot, out: &Path, options: &RecordOptions) -> R
         let mut encoder = None;
         let mut previous: Option<Vec<u8>> = None;
         let mut steps = 0u64;
-        let mut probabilities = vec![0.0; policy.num_actions()];
-        let mut scratch = model::Scratch::default();
         // Atari frames come at 60 Hz; a GIF delay is in hundredths of a second.
         let delay = ((4 * options.stride.max(1)) as f64 * 100.0 / 60.0).round() as u16;
         'games: for game in 0..options.games {
@@ -91,7 +93,7 @@ pub fn record(policy: &PolicySnapshot, out: &Path, options: &RecordOptions) -> R
                     previous = Some(scaled);
                     frames += 1;
                 }
-                policy.probabilities_into(observation.active(), &mut scratch, &mut probabilities);
+                let probabilities = policy.probabilities(&observation);
                 let step = env.step(choose_action(&probabilities, options.choice, &mut rng))?;
                 steps += 1;
                 if step.done() || steps >= options.max_steps {

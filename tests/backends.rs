@@ -1,6 +1,8 @@
 //! Every backend this build has trains for real, with REINFORCE and with PPO, on both gradient
 //! paths (written out, and by Burn's autodiff on the backend): each learns the lights, and the
 //! first updates of one seeded run give the same weights on all of them, to float rounding.
+//! The convolutional network's first update, through Burn's autodiff and optimizer, is the same
+//! on all of them too.
 //!
 //! `cargo test --release --test backends` runs `ndarray`. With `--features flex,wgpu` the
 //! same test also runs `flex` and `wgpu` (which needs a Vulkan driver: on a machine without a
@@ -15,8 +17,8 @@ use std::sync::atomic::AtomicBool;
 
 use burn::backend::{Autodiff, NdArray};
 use burn::tensor::backend::AutodiffBackend;
-use common::{metrics, Lights};
-use pixel_perfect::config::{Algorithm, GradientPath, TrainingConfig};
+use common::{metrics, Lights, PixelLights};
+use pixel_perfect::config::{Algorithm, GradientPath, Network, ObservationKind, TrainingConfig};
 use pixel_perfect::progress::ProgressBoard;
 use pixel_perfect::run_dir::StartMode;
 use pixel_perfect::train::train;
@@ -190,6 +192,125 @@ fn every_backend_built_learns_the_lights_and_agrees_on_the_first_updates() {
              to {worst:e} (relative)",
             outcome.name,
             reference.name
+        );
+    }
+}
+
+/// The convolutional network's first update (4 emulators x 32 steps of the pixel lights, 4
+/// epochs of 4 minibatches, through Burn's autodiff and Burn's Adam) on backend `B`: the
+/// first convolution's and the value's weights after it, and the loss of the update.
+fn conv_first_update<B: AutodiffBackend>(device: &B::Device) -> (Vec<f32>, f32) {
+    let dir = tempfile::tempdir().unwrap();
+    let config = TrainingConfig::new()
+        .with_algorithm(Algorithm::Ppo)
+        .with_network(Network::Conv)
+        .with_observation(ObservationKind::Atari)
+        .with_gradient(GradientPath::Autodiff)
+        .with_learning_rate(2e-3)
+        .with_hidden_size(16)
+        .with_gamma(0.5)
+        .with_num_envs(4)
+        .with_rollout_steps(32)
+        .with_normalize_advantages(true)
+        .with_max_grad_norm(Some(0.5))
+        .with_seed(7)
+        .with_episodes(4);
+    let mut progress = ProgressBoard::plain().agent("backend", 0, config.episodes);
+    train::<B, PixelLights>(
+        &config,
+        &|| Ok(PixelLights::new()),
+        dir.path(),
+        StartMode::New,
+        &mut progress,
+        &AtomicBool::new(false),
+        device,
+    )
+    .unwrap();
+    let network = model::ConvPolicy::<NdArray>::load(dir.path(), &Default::default())
+        .expect("the run saved its network");
+    let weights = [network.conv1.weight.val().flatten::<1>(0, 3)]
+        .into_iter()
+        .chain([network.critic.weight.val().flatten::<1>(0, 1)])
+        .flat_map(|t| t.into_data().convert::<f32>().to_vec::<f32>().unwrap())
+        .collect();
+    let updates: Vec<pixel_perfect::metrics::UpdateRecord> =
+        pixel_perfect::metrics::read_rows(&dir.path().join("updates.csv")).unwrap();
+    (weights, updates[0].policy_loss + updates[0].value_loss)
+}
+
+#[test]
+fn the_convolutional_network_takes_the_same_first_update_on_every_backend() {
+    let reference = conv_first_update::<Autodiff<NdArray>>(&Default::default());
+    #[cfg_attr(
+        not(any(feature = "flex", feature = "wgpu", feature = "tch")),
+        allow(unused_mut)
+    )]
+    let mut others: Vec<(&str, (Vec<f32>, f32))> = Vec::new();
+    #[cfg(feature = "flex")]
+    others.push((
+        "flex",
+        conv_first_update::<Autodiff<burn::backend::Flex>>(&Default::default()),
+    ));
+    #[cfg(feature = "wgpu")]
+    others.push((
+        "wgpu",
+        conv_first_update::<Autodiff<burn::backend::Wgpu>>(&Default::default()),
+    ));
+    #[cfg(feature = "tch")]
+    others.push((
+        "tch",
+        conv_first_update::<Autodiff<burn::backend::LibTorch>>(
+            &burn::backend::libtorch::LibTorchDevice::Cpu,
+        ),
+    ));
+    // The update moved the network: its weights are not the initial ones.
+    let initial = model::ConvPolicyConfig::new()
+        .with_side(common::PIXEL_SIDE)
+        .with_hidden_size(16)
+        .init::<NdArray>(7, &Default::default());
+    let w0 = initial
+        .conv1
+        .weight
+        .val()
+        .into_data()
+        .to_vec::<f32>()
+        .unwrap();
+    let moved = reference
+        .0
+        .iter()
+        .zip(&w0)
+        .filter(|(w, w0)| w != w0)
+        .count();
+    assert!(
+        moved > w0.len() / 2,
+        "only {moved} of {} weights moved",
+        w0.len()
+    );
+    for (name, (weights, loss)) in others {
+        assert_eq!(weights.len(), reference.0.len());
+        // Adam's first steps are about the learning rate times the sign of each gradient, so
+        // the weights are compared against the step's size: a convolution summed in another
+        // order may flip the sign of a gradient that is near 0, nothing more.
+        let differences: Vec<f32> = weights
+            .iter()
+            .zip(&reference.0)
+            .map(|(a, b)| (a - b).abs())
+            .collect();
+        let differ = differences.iter().filter(|&&d| d > 1e-4).count();
+        let worst = differences.iter().fold(0.0f32, |m, &d| m.max(d));
+        // A flipped sign moves a weight by at most twice Adam's step, 2 x 2e-3 a step.
+        assert!(worst < 1.6e-2, "{name}: a weight differs by {worst}");
+        eprintln!("{name}: {differ} of {} weights differ from ndarray's by more than 1e-4, loss {loss} against {}", weights.len(), reference.1);
+        assert!(
+            differ * 100 <= weights.len(),
+            "{name}'s convolutional network after its first update differs from ndarray's in \
+             {differ} of {} weights",
+            weights.len()
+        );
+        assert!(
+            (loss - reference.1).abs() <= 1e-3 * reference.1.abs().max(1.0),
+            "{name}'s first loss {loss} against ndarray's {}",
+            reference.1
         );
     }
 }

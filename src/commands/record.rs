@@ -3,8 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Result};
-use model::Policy;
-use pixel_perfect::backend::{self, Compute};
+use pixel_perfect::eval::SavedPolicy;
 use pixel_perfect::record::{record, RecordOptions};
 
 use super::{action_choice, RulesFlags};
@@ -48,7 +47,7 @@ pub fn run(args: Args) -> Result<()> {
     if args.out.extension().is_none_or(|e| e != "gif") {
         bail!("--out must name a .gif file (got {})", args.out.display());
     }
-    let policy = Policy::<Compute>::load(&args.model, &backend::device())?;
+    let policy = SavedPolicy::load(&args.model)?;
     let (rules, _) = args.rules.rules(&args.model)?;
     let options = RecordOptions {
         rules,
@@ -59,7 +58,7 @@ pub fn run(args: Args) -> Result<()> {
         stride: args.stride,
         max_steps: args.max_steps,
     };
-    let r = record(&policy.snapshot(), &args.out, &options)?;
+    let r = record(&policy, &args.out, &options)?;
     println!(
         "{}: {} frames of {} x {}, {:.1} MB",
         args.out.display(),
