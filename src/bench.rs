@@ -136,10 +136,7 @@ fn conv_config() -> Result<(&'static str, TrainingConfig)> {
         .with_rollout_steps(16)
         .with_max_steps(Some(16))
         .with_checkpoint_every(1_000_000);
-    Ok((
-        "ppo-conv: the ppo-conv experiment, 8 x 16 steps an update",
-        conv,
-    ))
+    Ok(("ppo-conv, 8 x 16 steps an update", conv))
 }
 
 /// Trains `config` in Pong for about `seconds`; returns frames/s of the run.

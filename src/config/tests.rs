@@ -30,3 +30,43 @@ fn threads_are_the_trajectories_of_reinforce_and_the_emulators_of_a2c_and_ppo() 
         assert_eq!(config.clone().with_algorithm(algorithm).threads(), 16);
     }
 }
+
+#[test]
+fn the_convolutional_network_needs_pixels_a_value_and_autodiff_and_pixels_need_it() {
+    let conv = TrainingConfig::new()
+        .with_network(Network::Conv)
+        .with_observation(ObservationKind::Atari)
+        .with_algorithm(Algorithm::Ppo)
+        .with_gradient(GradientPath::Autodiff);
+    assert_eq!(conv.problems(), Vec::<String>::new());
+    assert_eq!(
+        conv.clone().with_algorithm(Algorithm::A2c).problems(),
+        Vec::<String>::new()
+    );
+    let refused = |config: TrainingConfig, field: &str| {
+        let problems = config.problems();
+        assert_eq!(problems.len(), 1, "{problems:?}");
+        assert!(problems[0].contains(field), "{problems:?}");
+    };
+    refused(
+        conv.clone().with_observation(ObservationKind::Difference),
+        "observation = atari",
+    );
+    refused(
+        conv.clone().with_algorithm(Algorithm::Reinforce),
+        "algorithm = ppo or a2c",
+    );
+    refused(
+        conv.clone().with_gradient(GradientPath::Written),
+        "gradient = autodiff",
+    );
+    refused(
+        conv.clone().with_value_head(ValueHead::Separate),
+        "value_head = separate",
+    );
+    refused(conv.clone().with_eval_every(Some(10)), "eval_every");
+    refused(
+        TrainingConfig::new().with_observation(ObservationKind::Atari),
+        "network = conv",
+    );
+}
