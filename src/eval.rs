@@ -110,7 +110,8 @@ where
 /// A policy saved by a run: the paper's network, or the convolutional one.
 pub enum SavedPolicy {
     Mlp(PolicySnapshot),
-    Conv(ConvSampler<Compute>),
+    /// Boxed: a Burn module is kilobytes of parameter handles.
+    Conv(Box<ConvSampler<Compute>>),
 }
 
 impl SavedPolicy {
@@ -121,7 +122,7 @@ impl SavedPolicy {
         let config = model::record_stem(path).with_extension("json");
         let conv = std::fs::read_to_string(&config).is_ok_and(|text| text.contains("\"side\""));
         Ok(if conv {
-            Self::Conv(ConvSampler::new(ConvPolicy::load(path, &device)?))
+            Self::Conv(Box::new(ConvSampler::new(ConvPolicy::load(path, &device)?)))
         } else {
             Self::Mlp(Policy::<Compute>::load(path, &device)?.snapshot())
         })
