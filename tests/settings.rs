@@ -40,10 +40,26 @@ fn changed_value(field: &str, default: &Value) -> Value {
     }
 }
 
-/// The default config with `field` set to `value`.
+/// The other settings a field's changed value needs to be valid: the convolutional network
+/// sees pixels and trains with PPO through autodiff.
+fn companions(field: &str) -> Vec<(&'static str, Value)> {
+    match field {
+        "network" => vec![
+            ("observation", Value::from("atari")),
+            ("algorithm", Value::from("ppo")),
+            ("gradient", Value::from("autodiff")),
+        ],
+        _ => Vec::new(),
+    }
+}
+
+/// The default config with `field` set to `value`, and its companions.
 fn expected(field: &str, value: &Value) -> TrainingConfig {
     let mut config = serde_json::to_value(TrainingConfig::new()).unwrap();
     config[field] = value.clone();
+    for (other, value) in companions(field) {
+        config[other] = value;
+    }
     serde_json::from_value(config).unwrap()
 }
 
@@ -71,17 +87,26 @@ fn every_field_is_set_by_an_experiment_file_and_by_a_flag_and_survives_config_js
         assert_ne!(wanted, TrainingConfig::new(), "{field} did not change");
 
         // value.to_string() is JSON, which is also TOML for numbers, booleans and strings.
-        let text = format!("[[agents]]\nname = \"a\"\n{field} = {value}\n");
+        let mut text = format!("[[agents]]\nname = \"a\"\n{field} = {value}\n");
+        let mut args = vec![
+            "train".to_string(),
+            format!("--{}", field.replace('_', "-")),
+            flag_text(&value),
+        ];
+        for (other, value) in companions(field) {
+            text.push_str(&format!("{other} = {value}\n"));
+            args.push(format!("--{}", other.replace('_', "-")));
+            args.push(flag_text(&value));
+        }
         let from_file = parse("t", "t.toml", &text)
             .and_then(|e| e.configs(&[], &Settings::default()))
             .unwrap_or_else(|e| panic!("{field} from a file: {e:#}"));
         assert_eq!(from_file[0].1, wanted, "{field} from a file");
 
-        let flag = format!("--{}", field.replace('_', "-"));
-        let flags = Flags::try_parse_from(["train", &flag, &flag_text(&value)])
-            .unwrap_or_else(|e| panic!("{field} from a flag: {e}"));
+        let flags =
+            Flags::try_parse_from(&args).unwrap_or_else(|e| panic!("{field} from a flag: {e}"));
         let from_flag = resolve(&[&flags.settings]).unwrap();
-        assert_eq!(from_flag, wanted, "{field} from {flag}");
+        assert_eq!(from_flag, wanted, "{field} from {args:?}");
 
         let path = dir.path().join("config.json");
         std::fs::write(&path, wanted.to_string()).unwrap();
