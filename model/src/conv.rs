@@ -12,13 +12,11 @@ use burn::module::Param;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
-use burn::record::Recorder;
 use burn::tensor::activation::{log_softmax, relu};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::record::{read_record, record_stem, recorder, write_atomically, PolicyError};
-use crate::record::{CONFIG_EXTENSION, RECORD_EXTENSION};
+use crate::record::{read_config, read_record, save_with_config, PolicyError};
 
 /// Sizes of the convolutional policy; the defaults are the Atari papers'.
 #[derive(Config, Debug, PartialEq, Eq)]
@@ -243,36 +241,12 @@ impl<B: Backend> ConvPolicy<B> {
     /// [`record_stem`]), each written under a temporary name and renamed; returns the record's
     /// path.
     pub fn save(&self, path: &Path) -> Result<PathBuf, PolicyError> {
-        let stem = record_stem(path);
-        let record_path = stem.with_extension(RECORD_EXTENSION);
-        let bytes = recorder()
-            .record(self.clone().into_record(), ())
-            .map_err(|e| PolicyError::Write {
-                path: record_path.clone(),
-                source: std::io::Error::other(e.to_string()),
-            })?;
-        write_atomically(
-            &stem.with_extension(CONFIG_EXTENSION),
-            self.config().to_string().as_bytes(),
-        )?;
-        write_atomically(&record_path, &bytes)?;
-        Ok(record_path)
+        save_with_config(self, &self.config(), path)
     }
 
     /// Loads a network saved by [`ConvPolicy::save`], checking its sizes against its config.
     pub fn load(path: &Path, device: &B::Device) -> Result<Self, PolicyError> {
-        let stem = record_stem(path);
-        let record_path = stem.with_extension(RECORD_EXTENSION);
-        if !record_path.is_file() {
-            return Err(PolicyError::Missing {
-                path: path.to_path_buf(),
-            });
-        }
-        let config_path = stem.with_extension(CONFIG_EXTENSION);
-        let config = ConvPolicyConfig::load(&config_path).map_err(|e| PolicyError::BadConfig {
-            path: config_path.clone(),
-            reason: e.to_string(),
-        })?;
+        let (record_path, config) = read_config::<ConvPolicyConfig>(path)?;
         config.validate()?;
         Self::load_with_config(&record_path, &config, device)
     }

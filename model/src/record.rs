@@ -93,6 +93,49 @@ pub fn record_stem(path: &Path) -> PathBuf {
     }
 }
 
+/// Saves `module` as `<stem>.mpk` with `config` as `<stem>.json` (see [`record_stem`]), each
+/// written to a temporary name first and renamed, so that a crash never leaves a half-written
+/// file under the final name. Returns the record's path.
+pub(crate) fn save_with_config<B: Backend, M: Module<B>>(
+    module: &M,
+    config: &(impl burn::config::Config + std::fmt::Display),
+    path: &Path,
+) -> Result<PathBuf, PolicyError> {
+    let stem = record_stem(path);
+    let record_path = stem.with_extension(RECORD_EXTENSION);
+    let bytes = recorder()
+        .record(module.clone().into_record(), ())
+        .map_err(|e| PolicyError::Write {
+            path: record_path.clone(),
+            source: std::io::Error::other(e.to_string()),
+        })?;
+    write_atomically(
+        &stem.with_extension(CONFIG_EXTENSION),
+        config.to_string().as_bytes(),
+    )?;
+    write_atomically(&record_path, &bytes)?;
+    Ok(record_path)
+}
+
+/// The record's path for `path` (see [`record_stem`]) and the config saved beside it.
+pub(crate) fn read_config<C: burn::config::Config>(
+    path: &Path,
+) -> Result<(PathBuf, C), PolicyError> {
+    let stem = record_stem(path);
+    let record_path = stem.with_extension(RECORD_EXTENSION);
+    if !record_path.is_file() {
+        return Err(PolicyError::Missing {
+            path: path.to_path_buf(),
+        });
+    }
+    let config_path = stem.with_extension(CONFIG_EXTENSION);
+    let config = C::load(&config_path).map_err(|e| PolicyError::BadConfig {
+        path: config_path.clone(),
+        reason: e.to_string(),
+    })?;
+    Ok((record_path, config))
+}
+
 fn shapes(config: &PolicyConfig) -> String {
     format!(
         "{} inputs, {} hidden, {} actions",
@@ -105,37 +148,13 @@ impl<B: Backend> Policy<B> {
     /// temporary name first and renamed, so that a crash never leaves a half-written file
     /// under the final name. Returns the record's path.
     pub fn save(&self, path: &Path) -> Result<PathBuf, PolicyError> {
-        let stem = record_stem(path);
-        let record_path = stem.with_extension(RECORD_EXTENSION);
-        let bytes = recorder()
-            .record(self.clone().into_record(), ())
-            .map_err(|e| PolicyError::Write {
-                path: record_path.clone(),
-                source: std::io::Error::other(e.to_string()),
-            })?;
-        write_atomically(
-            &stem.with_extension(CONFIG_EXTENSION),
-            self.config().to_string().as_bytes(),
-        )?;
-        write_atomically(&record_path, &bytes)?;
-        Ok(record_path)
+        save_with_config(self, &self.config(), path)
     }
 
     /// Loads a policy saved by [`Policy::save`] from `path` (see [`record_stem`]), checking that
     /// the record's tensors have the sizes its config gives.
     pub fn load(path: &Path, device: &B::Device) -> Result<Self, PolicyError> {
-        let stem = record_stem(path);
-        let record_path = stem.with_extension(RECORD_EXTENSION);
-        if !record_path.is_file() {
-            return Err(PolicyError::Missing {
-                path: path.to_path_buf(),
-            });
-        }
-        let config_path = stem.with_extension(CONFIG_EXTENSION);
-        let config = PolicyConfig::load(&config_path).map_err(|e| PolicyError::BadConfig {
-            path: config_path.clone(),
-            reason: e.to_string(),
-        })?;
+        let (record_path, config) = read_config::<PolicyConfig>(path)?;
         config.validate()?;
         Self::load_with_config(&record_path, &config, device)
     }
