@@ -521,8 +521,9 @@ impl<B: AutodiffBackend> ConvAgent<B> {
             }
         }
         let network = self.optimizer.step(learning_rate, network, gradients);
+        // Checked without autodiff: no graph is recorded for it.
         let mut finite = AllFinite(true);
-        network.visit(&mut finite);
+        network.valid().visit(&mut finite);
         self.network = Some(network);
         if !finite.0 {
             return Err(NotFinite::Parameters);

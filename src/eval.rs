@@ -128,35 +128,26 @@ impl SavedPolicy {
         })
     }
 
-    /// The paper's network's weights, to draw; `None` for the convolutional network.
-    pub fn mlp(&self) -> Option<&PolicySnapshot> {
+    /// Whichever network it holds, as what plays games.
+    fn game(&self) -> &dyn GamePolicy {
         match self {
-            Self::Mlp(policy) => Some(policy),
-            Self::Conv(_) => None,
+            Self::Mlp(policy) => policy,
+            Self::Conv(sampler) => sampler.as_ref(),
         }
     }
 }
 
 impl GamePolicy for SavedPolicy {
     fn num_actions(&self) -> usize {
-        match self {
-            Self::Mlp(p) => GamePolicy::num_actions(p),
-            Self::Conv(p) => p.num_actions(),
-        }
+        self.game().num_actions()
     }
 
     fn input_size(&self) -> usize {
-        match self {
-            Self::Mlp(p) => GamePolicy::input_size(p),
-            Self::Conv(p) => p.input_size(),
-        }
+        self.game().input_size()
     }
 
     fn probabilities(&self, observation: &Observation) -> Vec<f32> {
-        match self {
-            Self::Mlp(p) => GamePolicy::probabilities(p, observation),
-            Self::Conv(p) => p.probabilities(observation),
-        }
+        self.game().probabilities(observation)
     }
 
     fn play(
@@ -166,10 +157,7 @@ impl GamePolicy for SavedPolicy {
         rng: &mut ChaCha8Rng,
         env_seed: u64,
     ) -> Result<Info> {
-        match self {
-            Self::Mlp(p) => p.play(env, choice, rng, env_seed),
-            Self::Conv(p) => p.play(env, choice, rng, env_seed),
-        }
+        self.game().play(env, choice, rng, env_seed)
     }
 }
 

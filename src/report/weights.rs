@@ -255,7 +255,7 @@ pub(super) fn filter_grid(weights: &[f32], frames: usize, kernel: usize) -> imag
         );
         for (i, w) in filter.iter().enumerate() {
             let (frame, row, column) = (i / (kernel * kernel), i / kernel % kernel, i % kernel);
-            let gray = (127.5 + 127.5 * w / max).round().clamp(0.0, 255.0) as u8;
+            let gray = gray_of(*w, max);
             let x = x0 + frame as u32 * (side + 1) + column as u32 * FILTER_SCALE;
             let y = y0 + row as u32 * FILTER_SCALE;
             for dy in 0..FILTER_SCALE {
@@ -361,8 +361,14 @@ pub(super) fn weight_image(weights: &[f32], scale: u32) -> image::GrayImage {
     let side = SIDE as u32;
     image::GrayImage::from_fn(side * scale, side * scale, |x, y| {
         let w = weights[((y / scale) * side + x / scale) as usize];
-        image::Luma([(127.5 + 127.5 * w / max).round().clamp(0.0, 255.0) as u8])
+        image::Luma([gray_of(w, max)])
     })
+}
+
+/// A weight's gray on the scale of `max`, the largest magnitude: 0 is mid-gray, `max` white,
+/// `-max` black.
+fn gray_of(w: f32, max: f32) -> u8 {
+    (127.5 + 127.5 * w / max).round().clamp(0.0, 255.0) as u8
 }
 
 /// Every hidden unit's weights of input channel `channel` in a grid, `columns` wide, 2-pixel
