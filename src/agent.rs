@@ -442,9 +442,9 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
     }
 }
 
-/// The convolutional policy with its value head being trained (A2C, PPO), and Burn's optimizer
-/// with its state: the gradient of each step is Burn's autodiff through the network, on the
-/// backend, its global norm clipped to `max_grad_norm`.
+/// The convolutional policy with its value head being trained (A2C, PPO; REINFORCE trains the
+/// policy alone), and Burn's optimizer with its state: the gradient of each step is Burn's
+/// autodiff through the network, on the backend, its global norm clipped to `max_grad_norm`.
 pub struct ConvAgent<B: AutodiffBackend> {
     /// Always `Some` but during a step, which takes the network by value so that the backend
     /// may update the parameters it solely owns in place.
@@ -503,13 +503,29 @@ impl<B: AutodiffBackend> ConvAgent<B> {
         learning_rate: f64,
         loss_of: impl FnOnce(&ConvPolicy<B>) -> (Tensor<B, 1>, T),
     ) -> Result<(T, f64), NotFinite> {
+        self.step_gradients(learning_rate, |network| {
+            let (loss, out) = loss_of(network);
+            let value = loss.clone().into_scalar().elem::<f32>();
+            (
+                value,
+                GradientsParams::from_grads(loss.backward(), network),
+                out,
+            )
+        })
+    }
+
+    /// [`ConvAgent::step_autodiff`] along gradients that `gradients_of` has already taken (of a
+    /// loss summed over several backward passes, say), with that loss's value.
+    pub fn step_gradients<T>(
+        &mut self,
+        learning_rate: f64,
+        gradients_of: impl FnOnce(&ConvPolicy<B>) -> (f32, GradientsParams, T),
+    ) -> Result<(T, f64), NotFinite> {
         let network = self
             .network
             .take()
             .expect("the network is back after each step");
-        let (loss, out) = loss_of(&network);
-        let value = loss.clone().into_scalar().elem::<f32>();
-        let mut gradients = GradientsParams::from_grads(loss.backward(), &network);
+        let (value, mut gradients, out) = gradients_of(&network);
         let norm = gradient_norm(&network, &gradients);
         if !value.is_finite() || !norm.is_finite() {
             self.network = Some(network);

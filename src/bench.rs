@@ -312,7 +312,9 @@ pub fn run<B: AutodiffBackend>(
         let mut calls = 0u64;
         while start.elapsed() < duration / 4 {
             for s in &trajectory.observations {
-                agent.snapshot().forward_into(s, &mut hidden, &mut probs);
+                agent
+                    .snapshot()
+                    .forward_into(s.active(), &mut hidden, &mut probs);
             }
             calls += trajectory.observations.len() as u64;
         }

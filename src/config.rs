@@ -473,10 +473,6 @@ impl TrainingConfig {
                     "network = conv: it sees pixels, set observation = atari".into(),
                 );
                 check(
-                    self.algorithm != Algorithm::Reinforce,
-                    "network = conv: it has a value head, set algorithm = ppo or a2c".into(),
-                );
-                check(
                     self.gradient == GradientPath::Autodiff,
                     "network = conv: its gradient is Burn's, set gradient = autodiff".into(),
                 );

@@ -8,18 +8,18 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use burn::tensor::backend::Backend;
-use model::{Activations, ConvPolicy, Policy, PolicyError, PolicySnapshot};
-use pong_env::{ActionSet, Environment, Info, Observation, ObservationKind, Pong, PongConfig};
+use model::{ConvPolicy, Policy, PolicyError, PolicySnapshot};
+use pong_env::{ActionSet, Info, Observation, ObservationKind, Pong, PongConfig};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::backend::{self, Compute};
 use crate::config::TrainingConfig;
-use crate::ppo::{ConvSampler, RolloutPolicy};
+use crate::ppo::ConvSampler;
 use crate::run_dir::CONFIG_FILE;
 
-use crate::rollout::{choose_action, episode_seeds, sample_trajectory, ActionChoice, Keep};
+use crate::rollout::{episode_seeds, sample_trajectory, ActionChoice, EpisodePolicy, Keep};
 
 /// What plays an evaluation's games: the paper's network from its weights, or the
 /// convolutional network on the backend.
@@ -80,9 +80,9 @@ where
     }
 
     fn probabilities(&self, observation: &Observation) -> Vec<f32> {
-        let mut evaluation = [Activations::default()];
-        self.evaluate(&[observation], &mut evaluation, &mut [0.0]);
-        std::mem::take(&mut evaluation[0].probabilities)
+        let mut probabilities = vec![0.0; self.config().num_actions];
+        self.forward(observation, &mut [], &mut probabilities);
+        probabilities
     }
 
     fn play(
@@ -92,18 +92,7 @@ where
         rng: &mut ChaCha8Rng,
         env_seed: u64,
     ) -> Result<Info> {
-        let (mut observation, _) = env.reset(Some(env_seed))?;
-        let mut evaluation = [Activations::default()];
-        let mut value = [0.0];
-        loop {
-            self.evaluate(&[&observation], &mut evaluation, &mut value);
-            let action = choose_action(&evaluation[0].probabilities, choice, rng);
-            let step = env.step(action)?;
-            if step.done() {
-                return Ok(step.info);
-            }
-            observation = step.observation;
-        }
+        Ok(sample_trajectory(env, self, choice, rng, Some(env_seed), Keep::Outcome)?.info)
     }
 }
 

@@ -18,7 +18,7 @@
 //! hold both heads, the optimizer's state and where each emulator is in its episode, so that a
 //! resumed run goes on exactly as an uninterrupted one.
 
-mod conv;
+pub mod conv;
 mod emulators;
 
 use std::path::Path;

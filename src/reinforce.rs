@@ -1,34 +1,137 @@
 //! REINFORCE as the paper states it (Algorithm 1, one iteration): sample trajectories with the
 //! current policy, compute their reward-to-go (Algorithm 2), subtract a baseline, and take one
 //! optimizer step on L = sum_t -log pi(a_t | s_t) * (R_t - b). The loop around it, with the
-//! run's bookkeeping, is [`crate::train::train`].
+//! run's bookkeeping, is [`crate::train::train`]. The policy is the paper's network (its
+//! gradient written out, or Burn's autodiff) or the convolutional one (Burn's autodiff), each
+//! a [`ReinforceLearner`].
+
+use std::sync::Arc;
 
 use anyhow::Result;
 use burn::optim::{GradientsAccumulator, GradientsParams};
 use burn::prelude::*;
+use burn::tensor::activation::log_softmax;
 use burn::tensor::backend::AutodiffBackend;
-use model::{ActiveInputs, Policy, PolicyGradient, PolicySnapshot};
-use pong_env::Environment;
+use model::{ActiveInputs, ConvPolicy, ConvPolicyConfig, Policy, PolicyGradient, PolicySnapshot};
+use pong_env::{Environment, Observation};
 
-use crate::agent::{Agent, NotFinite};
+use crate::agent::{Agent, ConvAgent, NotFinite};
+use crate::checkpoint::Checkpointed;
 use crate::config::{Baseline, GradientPath, TrainingConfig};
-use crate::rollout::{sample_batch, Trajectory, Workers};
+use crate::ppo::ConvSampler;
+use crate::rollout::{sample_batch, EpisodePolicy, Trajectory, Workers};
+
+/// What REINFORCE trains: a policy, the copy of it that samples the episodes, and the optimizer
+/// that steps it.
+pub trait ReinforceLearner: Checkpointed {
+    /// What the sampling threads play episodes with.
+    type Sampler: EpisodePolicy;
+    /// The current policy, for sampling.
+    fn sampler(&self) -> Arc<Self::Sampler>;
+    /// One optimizer step on the summed loss of `batch` (trajectories sampled with the current
+    /// policy, each with its advantages), with `config`'s learning rate and gradient path;
+    /// returns each trajectory's loss.
+    fn update(
+        &mut self,
+        config: &TrainingConfig,
+        batch: &[(&Trajectory, &[f32])],
+    ) -> Result<Vec<f32>, NotFinite>;
+    /// The policy's written-out weights, for the evaluations during training; `None` where
+    /// there are none (those are refused by the config).
+    fn evaluation_policy(&self) -> Option<&PolicySnapshot>;
+}
+
+/// The paper's network: its gradient written out, or by Burn's autodiff.
+impl<B: AutodiffBackend> ReinforceLearner for Agent<B> {
+    type Sampler = PolicySnapshot;
+
+    fn sampler(&self) -> Arc<PolicySnapshot> {
+        Arc::clone(self.shared_snapshot())
+    }
+
+    fn update(
+        &mut self,
+        config: &TrainingConfig,
+        batch: &[(&Trajectory, &[f32])],
+    ) -> Result<Vec<f32>, NotFinite> {
+        match config.gradient {
+            GradientPath::Written => update(self, batch),
+            GradientPath::Autodiff => update_autodiff(self, batch),
+        }
+    }
+
+    fn evaluation_policy(&self) -> Option<&PolicySnapshot> {
+        Some(self.snapshot())
+    }
+}
+
+/// The convolutional network: Burn's autodiff through it, [`AUTODIFF_CHUNK`] steps a pass. Its
+/// value head has no part in this loss and keeps its initial weights.
+impl<B: AutodiffBackend> ReinforceLearner for ConvAgent<B> {
+    type Sampler = ConvSampler<B::InnerBackend>;
+
+    fn sampler(&self) -> Arc<Self::Sampler> {
+        Arc::new(ConvSampler::new(self.inference_network()))
+    }
+
+    fn update(
+        &mut self,
+        config: &TrainingConfig,
+        batch: &[(&Trajectory, &[f32])],
+    ) -> Result<Vec<f32>, NotFinite> {
+        if batch.is_empty() {
+            return Ok(Vec::new());
+        }
+        let sizes = self.network().config();
+        let step = self.step_gradients(config.learning_rate, |network| {
+            let mut gradients = GradientsAccumulator::new();
+            let losses: Vec<f32> = batch
+                .iter()
+                .map(|(trajectory, advantages)| {
+                    let mut loss = 0.0;
+                    for start in (0..trajectory.len()).step_by(AUTODIFF_CHUNK) {
+                        let end = (start + AUTODIFF_CHUNK).min(trajectory.len());
+                        let chunk = conv_policy_loss(
+                            network,
+                            &sizes,
+                            &trajectory.observations[start..end],
+                            &trajectory.actions[start..end],
+                            &advantages[start..end],
+                        );
+                        loss += chunk.clone().into_scalar().elem::<f32>();
+                        gradients.accumulate(
+                            network,
+                            GradientsParams::from_grads(chunk.backward(), network),
+                        );
+                    }
+                    loss
+                })
+                .collect();
+            (losses.iter().sum(), gradients.grads(), losses)
+        });
+        step.map(|(losses, _norm)| losses)
+    }
+
+    fn evaluation_policy(&self) -> Option<&PolicySnapshot> {
+        None
+    }
+}
 
 /// One update from episodes `first..first + n` of the run: the first played on `env`, the
 /// others on the `workers`' emulators. The paper samples one trajectory per update; with
 /// `n > 1` the update sums their losses (the gradient of n episodes; Adam's step size does not
 /// grow with it). Returns each trajectory with its loss; a loss or parameter that is not a
 /// finite number is a [`NotFinite`] error.
-pub fn iteration<B: AutodiffBackend>(
+pub fn iteration<L: ReinforceLearner>(
     config: &TrainingConfig,
     env: &mut impl Environment,
-    workers: &Workers,
-    agent: &mut Agent<B>,
+    workers: &Workers<L::Sampler>,
+    agent: &mut L,
     first: u64,
     n: usize,
 ) -> Result<Vec<(Trajectory, f32)>> {
     // Sample trajectories tau = (s_0, a_0, r_1, ..., s_T) with the current policy.
-    let trajectories = sample_batch(config.seed, env, workers, agent.shared_snapshot(), first, n)?;
+    let trajectories = sample_batch(config.seed, env, workers, &agent.sampler(), first, n)?;
     // Reward-to-go R_t (Algorithm 2), minus the baseline b.
     let mut advantages: Vec<Vec<f32>> = trajectories
         .iter()
@@ -43,10 +146,7 @@ pub fn iteration<B: AutodiffBackend>(
         .zip(&advantages)
         .map(|(t, a)| (t, a.as_slice()))
         .collect();
-    let losses = match config.gradient {
-        GradientPath::Written => update(agent, &batch)?,
-        GradientPath::Autodiff => update_autodiff(agent, &batch)?,
-    };
+    let losses = agent.update(config, &batch)?;
     Ok(trajectories.into_iter().zip(losses).collect())
 }
 
@@ -162,7 +262,14 @@ pub fn add_loss_gradient(
         .zip(trajectory.probabilities.chunks_exact(a))
         .zip(trajectory.actions.iter().zip(advantages));
     for (((s, hidden), probabilities), (&action, &advantage)) in steps {
-        loss += policy.accumulate_gradient(gradient, s, hidden, probabilities, action, advantage);
+        loss += policy.accumulate_gradient(
+            gradient,
+            s.active(),
+            hidden,
+            probabilities,
+            action,
+            advantage,
+        );
     }
     loss
 }
@@ -194,19 +301,44 @@ pub const AUTODIFF_CHUNK: usize = 512;
 /// form, the rows of the active inputs): sum_t -log pi(a_t | s_t) * advantage_t.
 pub fn policy_loss<B: Backend>(
     policy: &Policy<B>,
-    observations: &[Vec<u32>],
+    observations: &[Observation],
     actions: &[usize],
     advantages: &[f32],
 ) -> Tensor<B, 1> {
     let device = policy.hidden.weight.device();
+    let batch = ActiveInputs::new(observations.iter().map(Observation::active), &device);
+    weighted_log_probability_loss(policy.log_probabilities_sparse(&batch), actions, advantages)
+}
+
+/// The same loss through the convolutional network, on its pixels.
+pub fn conv_policy_loss<B: Backend>(
+    network: &ConvPolicy<B>,
+    sizes: &ConvPolicyConfig,
+    observations: &[Observation],
+    actions: &[usize],
+    advantages: &[f32],
+) -> Tensor<B, 1> {
+    let device = network.hidden.weight.device();
+    let stacks: Vec<&[u8]> = observations.iter().map(Observation::pixels).collect();
+    let pixels = ConvPolicy::pixels(&stacks, sizes.frames, sizes.side, &device);
+    weighted_log_probability_loss(log_softmax(network.logits(pixels), 1), actions, advantages)
+}
+
+/// sum_t -log_probabilities[t, a_t] * advantage_t, from `[steps, actions]` log-probabilities.
+fn weighted_log_probability_loss<B: Backend>(
+    log_probabilities: Tensor<B, 2>,
+    actions: &[usize],
+    advantages: &[f32],
+) -> Tensor<B, 1> {
+    let device = log_probabilities.device();
     let n = actions.len();
-    let batch = ActiveInputs::new(observations.iter().map(Vec::as_slice), &device);
     let actions: Vec<i64> = actions.iter().map(|&a| a as i64).collect();
     let actions = Tensor::<B, 2, Int>::from_data(TensorData::new(actions, [n, 1]), &device);
     let advantages =
         Tensor::<B, 2>::from_data(TensorData::new(advantages.to_vec(), [n, 1]), &device);
-    let log_probabilities = policy.log_probabilities_sparse(&batch).gather(1, actions);
-    (log_probabilities * advantages).sum().neg()
+    (log_probabilities.gather(1, actions) * advantages)
+        .sum()
+        .neg()
 }
 
 /// The loss of `trajectory` and its gradient by Burn's autodiff on the policy's backend,

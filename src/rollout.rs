@@ -1,20 +1,22 @@
 //! Playing episodes with a policy: the trajectories that training learns from and the games
 //! that evaluation counts, seeded per episode, on one emulator or on several threads at once.
+//! The policy is the paper's network's weight copy or any [`EpisodePolicy`] (the convolutional
+//! network on the backend).
 
 use std::sync::mpsc::{channel, Receiver, Sender};
 use std::sync::Arc;
 
 use anyhow::Result;
 use model::PolicySnapshot;
-use pong_env::{EnvError, Environment, Info};
+use pong_env::{EnvError, Environment, Info, Observation};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// One episode played by the policy: what the update needs, and how it ended.
 #[derive(Debug, Clone, Default)]
 pub struct Trajectory {
-    /// s_t as active inputs, for t = 0..T.
-    pub observations: Vec<Vec<u32>>,
+    /// s_t, for t = 0..T.
+    pub observations: Vec<Observation>,
     /// a_t, indices into the action set.
     pub actions: Vec<usize>,
     /// r_{t+1}, the reward that followed a_t.
@@ -81,6 +83,31 @@ pub fn choose_action(probabilities: &[f32], choice: ActionChoice, rng: &mut impl
     }
 }
 
+/// A policy that episodes are sampled with, as the sampling threads share it: pi(. | s) of one
+/// observation, with the hidden activations a written-out gradient needs.
+pub trait EpisodePolicy: Send + Sync + 'static {
+    fn num_actions(&self) -> usize;
+    /// Hidden activations kept per step for the update (0 where the update recomputes them).
+    fn kept_hidden(&self) -> usize;
+    /// pi(. | s) into `probabilities`, and the kept activations into `hidden`.
+    fn forward(&self, observation: &Observation, hidden: &mut [f32], probabilities: &mut [f32]);
+}
+
+/// The paper's network: its sparse forward pass, its hidden layer kept for the written gradient.
+impl EpisodePolicy for PolicySnapshot {
+    fn num_actions(&self) -> usize {
+        PolicySnapshot::num_actions(self)
+    }
+
+    fn kept_hidden(&self) -> usize {
+        self.hidden_size()
+    }
+
+    fn forward(&self, observation: &Observation, hidden: &mut [f32], probabilities: &mut [f32]) {
+        self.forward_into(observation.active(), hidden, probabilities);
+    }
+}
+
 /// What [`sample_trajectory`] keeps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Keep {
@@ -94,7 +121,7 @@ pub enum Keep {
 /// or the environment cuts it off, choosing each action from `policy`.
 pub fn sample_trajectory(
     env: &mut impl Environment,
-    policy: &PolicySnapshot,
+    policy: &(impl EpisodePolicy + ?Sized),
     choice: ActionChoice,
     rng: &mut impl Rng,
     env_seed: Option<u64>,
@@ -102,15 +129,15 @@ pub fn sample_trajectory(
 ) -> Result<Trajectory, EnvError> {
     let (mut observation, _) = env.reset(env_seed)?;
     let mut trajectory = Trajectory::default();
-    let mut hidden = vec![0.0; policy.hidden_size()];
+    let mut hidden = vec![0.0; policy.kept_hidden()];
     let mut probabilities = vec![0.0; policy.num_actions()];
     loop {
-        policy.forward_into(observation.active(), &mut hidden, &mut probabilities);
+        policy.forward(&observation, &mut hidden, &mut probabilities);
         let action = choose_action(&probabilities, choice, rng);
         let step = env.step(action)?;
         trajectory.rewards.push(step.reward);
         if keep == Keep::Trajectory {
-            trajectory.observations.push(observation.into_active());
+            trajectory.observations.push(observation);
             trajectory.actions.push(action);
             trajectory.hidden.extend_from_slice(&hidden);
             trajectory.probabilities.extend_from_slice(&probabilities);
@@ -143,7 +170,7 @@ pub fn play_episode(
     seed: u64,
     episode: u64,
     env: &mut impl Environment,
-    policy: &PolicySnapshot,
+    policy: &(impl EpisodePolicy + ?Sized),
 ) -> Result<Trajectory, EnvError> {
     let (sampling_seed, env_seed) = episode_seeds(seed, episode);
     let mut rng = ChaCha8Rng::seed_from_u64(sampling_seed);
@@ -159,11 +186,11 @@ pub fn play_episode(
 
 /// Episodes `first..first + n` of a run seeded `seed`, played with `policy`: the first on this
 /// thread's emulator, the others on the workers'.
-pub fn sample_batch(
+pub fn sample_batch<P: EpisodePolicy>(
     seed: u64,
     env: &mut impl Environment,
-    workers: &Workers,
-    policy: &Arc<PolicySnapshot>,
+    workers: &Workers<P>,
+    policy: &Arc<P>,
     first: u64,
     n: usize,
 ) -> Result<Vec<Trajectory>> {
@@ -176,7 +203,7 @@ pub fn sample_batch(
             })
             .map_err(|_| anyhow::anyhow!("a sampling thread stopped"))?;
     }
-    let mut trajectories = vec![play_episode(seed, first, env, policy)?];
+    let mut trajectories = vec![play_episode(seed, first, env, policy.as_ref())?];
     for worker in workers.results.iter().take(n - 1) {
         let result = worker
             .recv()
@@ -187,19 +214,19 @@ pub fn sample_batch(
 }
 
 /// A request to a sampling thread: play this episode with this policy.
-struct Job {
+struct Job<P> {
     seed: u64,
     episode: u64,
-    policy: Arc<PolicySnapshot>,
+    policy: Arc<P>,
 }
 
 /// Threads that each own an emulator and play the episodes they are sent.
-pub struct Workers {
-    jobs: Vec<Sender<Job>>,
+pub struct Workers<P> {
+    jobs: Vec<Sender<Job<P>>>,
     results: Vec<Receiver<Result<Trajectory>>>,
 }
 
-impl Workers {
+impl<P: EpisodePolicy> Workers<P> {
     /// Starts `count` threads in `scope`, each with an emulator made by `make_env`, and waits
     /// until every emulator is made.
     pub fn start<'scope, E: Environment>(
@@ -210,7 +237,7 @@ impl Workers {
         let (mut jobs, mut results) = (Vec::new(), Vec::new());
         let (ready_tx, ready_rx) = channel::<()>();
         for _ in 0..count {
-            let (job_tx, job_rx) = channel::<Job>();
+            let (job_tx, job_rx) = channel::<Job<P>>();
             let (result_tx, result_rx) = channel();
             let ready_tx = ready_tx.clone();
             scope.spawn(move || {
@@ -220,7 +247,7 @@ impl Workers {
                 drop(ready_tx);
                 for job in job_rx {
                     let result = match &mut env {
-                        Ok(env) => play_episode(job.seed, job.episode, env, &job.policy)
+                        Ok(env) => play_episode(job.seed, job.episode, env, &*job.policy)
                             .map_err(Into::into),
                         Err(e) => Err(anyhow::anyhow!("could not start an emulator: {e}")),
                     };

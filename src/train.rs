@@ -11,13 +11,14 @@ use burn::tensor::backend::AutodiffBackend;
 use model::{PolicyConfig, PolicySnapshot};
 use pong_env::{EnvError, Environment};
 
-use crate::agent::{Agent, NotFinite};
+use crate::agent::{Agent, ConvAgent, NotFinite};
 use crate::checkpoint::{Checkpointed, Counters};
-use crate::config::{Algorithm, TrainingConfig};
+use crate::config::{Algorithm, Network, TrainingConfig};
 use crate::eval::{evaluate, GameRules};
 use crate::metrics::{CsvLog, EpisodeRecord, EvaluationRecord, MetricsWriter};
+use crate::ppo::conv;
 use crate::progress::AgentProgress;
-use crate::reinforce;
+use crate::reinforce::{self, ReinforceLearner};
 use crate::rollout::{ActionChoice, Trajectory, Workers};
 use crate::run_dir::{RunDir, StartMode};
 use crate::snapshots::SnapshotTaker;
@@ -111,17 +112,52 @@ pub fn train<B: AutodiffBackend, E: Environment>(
     if config.algorithm != Algorithm::Reinforce {
         return crate::ppo::train::<B, E>(config, make_env, out, mode, progress, stop, device);
     }
-    let mut env = make_env()?;
-    let policy_config = PolicyConfig::new()
-        .with_input_size(env.observation_size())
-        .with_hidden_size(config.hidden_size)
-        .with_num_actions(env.num_actions());
-    let fresh = Agent::with_optimizer(
-        policy_config.init::<B>(config.seed, device),
-        config.learning_rate,
-        config.optimizer,
-        config.max_grad_norm,
-    );
+    let env = make_env()?;
+    let (inputs, actions) = (env.observation_size(), env.num_actions());
+    match config.network {
+        Network::Mlp => {
+            let policy = PolicyConfig::new()
+                .with_input_size(inputs)
+                .with_hidden_size(config.hidden_size)
+                .with_num_actions(actions);
+            let fresh = Agent::with_optimizer(
+                policy.init::<B>(config.seed, device),
+                config.learning_rate,
+                config.optimizer,
+                config.max_grad_norm,
+            );
+            train_learner(
+                config, env, make_env, out, mode, progress, stop, device, fresh,
+            )
+        }
+        Network::Conv => {
+            let network = conv::network_config(inputs, actions, config.hidden_size)?;
+            let fresh = ConvAgent::new(
+                network.init::<B>(config.seed, device),
+                config.optimizer,
+                config.max_grad_norm,
+            );
+            train_learner(
+                config, env, make_env, out, mode, progress, stop, device, fresh,
+            )
+        }
+    }
+}
+
+/// Trains `fresh` (or the learner its last checkpoint holds) with REINFORCE, its first
+/// trajectory of each update played on `env`.
+#[allow(clippy::too_many_arguments)]
+fn train_learner<L: ReinforceLearner, E: Environment>(
+    config: &TrainingConfig,
+    mut env: E,
+    make_env: &(dyn Fn() -> Result<E, EnvError> + Sync),
+    out: &Path,
+    mode: StartMode,
+    progress: &mut AgentProgress,
+    stop: &dyn StopRequest,
+    device: &crate::checkpoint::DeviceOf<L>,
+    fresh: L,
+) -> Result<TrainingSummary> {
     let run = RunDir::new(out);
     let _lock = run.lock()?;
     let (mut agent, mut counters) = run.prepare(config, mode, fresh, device)?;
@@ -135,7 +171,8 @@ pub fn train<B: AutodiffBackend, E: Environment>(
     let mut snapshots = SnapshotTaker::new(config.snapshot_every_minutes, counters.elapsed_s);
 
     std::thread::scope(|scope| -> Result<TrainingSummary> {
-        let workers = Workers::start(scope, make_env, config.trajectories_per_update - 1);
+        let workers =
+            Workers::<L::Sampler>::start(scope, make_env, config.trajectories_per_update - 1);
         // Training time counts from when every emulator is ready (loading one takes ~0.1 s).
         let started = Instant::now();
         // The episodes of the newest checkpoint: a resumed run starts from one.
@@ -178,10 +215,14 @@ pub fn train<B: AutodiffBackend, E: Environment>(
             }
             snapshots.take_due(&run.snapshots(), &counters, |path| agent.save_policy(path))?;
             let crossed = |every: u64| counters.episodes / every > first / every;
-            if let (Some(every), Some(log)) = (config.eval_every, evaluations.as_mut()) {
+            if let (Some(every), Some(log), Some(policy)) = (
+                config.eval_every,
+                evaluations.as_mut(),
+                agent.evaluation_policy(),
+            ) {
                 if crossed(every) {
                     evaluate_during_training(
-                        agent.snapshot(),
+                        policy,
                         config,
                         &counters,
                         config.trajectories_per_update,

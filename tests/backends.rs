@@ -2,7 +2,7 @@
 //! paths (written out, and by Burn's autodiff on the backend): each learns the lights, and the
 //! first updates of one seeded run give the same weights on all of them, to float rounding.
 //! The convolutional network's first update, through Burn's autodiff and optimizer, is the same
-//! on all of them too.
+//! on all of them too, with PPO and with REINFORCE.
 //!
 //! `cargo test --release --test backends` runs `ndarray`. With `--features flex,wgpu` the
 //! same test also runs `flex` and `wgpu` (which needs a Vulkan driver: on a machine without a
@@ -196,13 +196,22 @@ fn every_backend_built_learns_the_lights_and_agrees_on_the_first_updates() {
     }
 }
 
-/// The convolutional network's first update (4 emulators x 32 steps of the pixel lights, 4
-/// epochs of 4 minibatches, through Burn's autodiff and Burn's Adam) on backend `B`: the
-/// first convolution's and the value's weights after it, and the loss of the update.
-fn conv_first_update<B: AutodiffBackend>(device: &B::Device) -> (Vec<f32>, f32) {
+/// The convolutional network's first update through Burn's autodiff and Burn's Adam on
+/// backend `B` (PPO: 4 emulators x 32 steps of the pixel lights, 4 epochs of 4 minibatches;
+/// REINFORCE: one episode of 20 steps): the first convolution's, the policy's and the value's
+/// weights after it, and the loss of the update.
+fn conv_first_update<B: AutodiffBackend>(
+    algorithm: Algorithm,
+    device: &B::Device,
+) -> (Vec<f32>, f32) {
     let dir = tempfile::tempdir().unwrap();
+    let episodes = if algorithm == Algorithm::Reinforce {
+        1
+    } else {
+        4
+    };
     let config = TrainingConfig::new()
-        .with_algorithm(Algorithm::Ppo)
+        .with_algorithm(algorithm)
         .with_network(Network::Conv)
         .with_observation(ObservationKind::Atari)
         .with_gradient(GradientPath::Autodiff)
@@ -214,7 +223,7 @@ fn conv_first_update<B: AutodiffBackend>(device: &B::Device) -> (Vec<f32>, f32) 
         .with_normalize_advantages(true)
         .with_max_grad_norm(Some(0.5))
         .with_seed(7)
-        .with_episodes(4);
+        .with_episodes(episodes);
     let mut progress = ProgressBoard::plain().agent("backend", 0, config.episodes);
     train::<B, PixelLights>(
         &config,
@@ -230,17 +239,31 @@ fn conv_first_update<B: AutodiffBackend>(device: &B::Device) -> (Vec<f32>, f32) 
         .expect("the run saved its network");
     let weights = [network.conv1.weight.val().flatten::<1>(0, 3)]
         .into_iter()
-        .chain([network.critic.weight.val().flatten::<1>(0, 1)])
+        .chain([
+            network.actor.weight.val().flatten::<1>(0, 1),
+            network.critic.weight.val().flatten::<1>(0, 1),
+        ])
         .flat_map(|t| t.into_data().convert::<f32>().to_vec::<f32>().unwrap())
         .collect();
-    let updates: Vec<pixel_perfect::metrics::UpdateRecord> =
-        pixel_perfect::metrics::read_rows(&dir.path().join("updates.csv")).unwrap();
-    (weights, updates[0].policy_loss + updates[0].value_loss)
+    let loss = if algorithm == Algorithm::Reinforce {
+        metrics(dir.path())[0].loss
+    } else {
+        let updates: Vec<pixel_perfect::metrics::UpdateRecord> =
+            pixel_perfect::metrics::read_rows(&dir.path().join("updates.csv")).unwrap();
+        updates[0].policy_loss + updates[0].value_loss
+    };
+    (weights, loss)
 }
 
 #[test]
 fn the_convolutional_network_takes_the_same_first_update_on_every_backend() {
-    let reference = conv_first_update::<Autodiff<NdArray>>(&Default::default());
+    for algorithm in [Algorithm::Ppo, Algorithm::Reinforce] {
+        same_first_conv_update(algorithm);
+    }
+}
+
+fn same_first_conv_update(algorithm: Algorithm) {
+    let reference = conv_first_update::<Autodiff<NdArray>>(algorithm, &Default::default());
     #[cfg_attr(
         not(any(feature = "flex", feature = "wgpu", feature = "tch")),
         allow(unused_mut)
@@ -249,17 +272,18 @@ fn the_convolutional_network_takes_the_same_first_update_on_every_backend() {
     #[cfg(feature = "flex")]
     others.push((
         "flex",
-        conv_first_update::<Autodiff<burn::backend::Flex>>(&Default::default()),
+        conv_first_update::<Autodiff<burn::backend::Flex>>(algorithm, &Default::default()),
     ));
     #[cfg(feature = "wgpu")]
     others.push((
         "wgpu",
-        conv_first_update::<Autodiff<burn::backend::Wgpu>>(&Default::default()),
+        conv_first_update::<Autodiff<burn::backend::Wgpu>>(algorithm, &Default::default()),
     ));
     #[cfg(feature = "tch")]
     others.push((
         "tch",
         conv_first_update::<Autodiff<burn::backend::LibTorch>>(
+            algorithm,
             &burn::backend::libtorch::LibTorchDevice::Cpu,
         ),
     ));
@@ -299,17 +323,20 @@ fn the_convolutional_network_takes_the_same_first_update_on_every_backend() {
         let differ = differences.iter().filter(|&&d| d > 1e-4).count();
         let worst = differences.iter().fold(0.0f32, |m, &d| m.max(d));
         // A flipped sign moves a weight by at most twice Adam's step, 2 x 2e-3 a step.
-        assert!(worst < 1.6e-2, "{name}: a weight differs by {worst}");
-        eprintln!("{name}: {differ} of {} weights differ from ndarray's by more than 1e-4, loss {loss} against {}", weights.len(), reference.1);
+        assert!(
+            worst < 1.6e-2,
+            "{name}, {algorithm:?}: a weight differs by {worst}"
+        );
+        eprintln!("{name}, {algorithm:?}: {differ} of {} weights differ from ndarray's by more than 1e-4, loss {loss} against {}", weights.len(), reference.1);
         assert!(
             differ * 100 <= weights.len(),
-            "{name}'s convolutional network after its first update differs from ndarray's in \
-             {differ} of {} weights",
+            "{name}'s convolutional network after its first {algorithm:?} update differs from \
+             ndarray's in {differ} of {} weights",
             weights.len()
         );
         assert!(
             (loss - reference.1).abs() <= 1e-3 * reference.1.abs().max(1.0),
-            "{name}'s first loss {loss} against ndarray's {}",
+            "{name}'s first {algorithm:?} loss {loss} against ndarray's {}",
             reference.1
         );
     }

@@ -1,16 +1,17 @@
 //! The training loop end to end: it learns an environment with a known best policy, and a
-//! resumed run writes exactly the metrics of an uninterrupted one.
+//! resumed run writes exactly the metrics of an uninterrupted one; with the paper's network and
+//! with the convolutional one.
 
 mod common;
 
 use std::path::Path;
 
 use burn::backend::NdArray;
-use common::{train_in, without_wall_clock, Lights};
-use pixel_perfect::config::TrainingConfig;
+use common::{train_in, without_wall_clock, Lights, PixelLights};
+use pixel_perfect::config::{GradientPath, Network, TrainingConfig};
 use pixel_perfect::metrics::{read_metrics, EpisodeRecord};
 use pixel_perfect::run_dir::StartMode;
-use pong_env::{EnvError, Environment, Pong};
+use pong_env::{EnvError, Environment, ObservationKind, Pong};
 
 fn run<E: Environment>(
     config: &TrainingConfig,
@@ -21,16 +22,31 @@ fn run<E: Environment>(
     train_in(config, make_env, out, mode).unwrap();
 }
 
-#[test]
-fn learns_an_environment_with_a_known_best_policy() {
-    let dir = tempfile::tempdir().unwrap();
-    let config = TrainingConfig::new()
+/// REINFORCE with the paper's loss on the lights: 150 episodes of 20 steps, one an update.
+fn lights_config() -> TrainingConfig {
+    TrainingConfig::new()
         .with_episodes(150)
         .with_learning_rate(1e-2)
         .with_hidden_size(16)
         .with_gamma(0.0)
-        .with_checkpoint_every(50);
-    run(&config, &|| Ok(Lights::new()), dir.path(), StartMode::New);
+        .with_checkpoint_every(50)
+}
+
+/// The convolutional network on pixels, its gradient by Burn's autodiff.
+fn conv(config: TrainingConfig) -> TrainingConfig {
+    config
+        .with_network(Network::Conv)
+        .with_observation(ObservationKind::Atari)
+        .with_gradient(GradientPath::Autodiff)
+}
+
+/// Trains `config` on the lights that `make_env` makes and checks that it learned them.
+fn learns<E: Environment>(
+    config: &TrainingConfig,
+    make_env: &(dyn Fn() -> Result<E, EnvError> + Sync),
+) {
+    let dir = tempfile::tempdir().unwrap();
+    run(config, make_env, dir.path(), StartMode::New);
     let rows = read_metrics(&dir.path().join("metrics.csv")).unwrap();
     assert_eq!(rows.len(), 150);
     let mean = |rows: &[EpisodeRecord]| {
@@ -46,26 +62,70 @@ fn learns_an_environment_with_a_known_best_policy() {
 }
 
 #[test]
+fn learns_an_environment_with_a_known_best_policy() {
+    learns(&lights_config(), &|| Ok(Lights::new()));
+}
+
+#[test]
+fn reinforce_trains_the_convolutional_network_on_pixels_through_autodiff() {
+    learns(&conv(lights_config()).with_learning_rate(2e-4), &|| {
+        Ok(PixelLights::new())
+    });
+}
+
+#[test]
 fn a_resumed_pong_run_writes_the_metrics_of_an_uninterrupted_one() {
-    resumed_equals_uninterrupted(1);
+    resumed_pong_run_equals_uninterrupted(1);
 }
 
 #[test]
 fn with_two_trajectories_per_update_too() {
-    resumed_equals_uninterrupted(2);
+    resumed_pong_run_equals_uninterrupted(2);
 }
 
-fn resumed_equals_uninterrupted(trajectories_per_update: usize) {
+fn resumed_pong_run_equals_uninterrupted(trajectories_per_update: usize) {
     let config = TrainingConfig::new()
         .with_trajectories_per_update(trajectories_per_update)
+        .with_max_steps(Some(120));
+    let pong = || Pong::new(config.pong());
+    // The final models agree too, weight for weight.
+    let load = |dir: &Path| {
+        let policy = model::Policy::<NdArray>::load(dir, &Default::default()).unwrap();
+        format!("{:?}", policy.snapshot())
+    };
+    resumes_exactly(config.clone(), &pong, &load);
+}
+
+#[test]
+fn a_resumed_run_of_the_convolutional_network_is_exact_too() {
+    let load = |dir: &Path| {
+        let network = model::ConvPolicy::<NdArray>::load(dir, &Default::default()).unwrap();
+        let weights = |t: burn::tensor::TensorData| t.to_vec::<f32>().unwrap();
+        format!(
+            "{:?} {:?} {:?}",
+            weights(network.conv1.weight.val().into_data()),
+            weights(network.hidden.weight.val().into_data()),
+            weights(network.actor.weight.val().into_data())
+        )
+    };
+    let config = conv(lights_config()).with_trajectories_per_update(2);
+    resumes_exactly(config, &|| Ok(PixelLights::new()), &load);
+}
+
+/// A run of `config` (6 episodes) stopped after 5, its last checkpoint lost, and resumed,
+/// writes the metrics of an uninterrupted one and ends with the same network (as `load`
+/// reads it).
+fn resumes_exactly<E: Environment>(
+    config: TrainingConfig,
+    make_env: &(dyn Fn() -> Result<E, EnvError> + Sync),
+    load: &dyn Fn(&Path) -> String,
+) {
+    let config = config
         .with_episodes(6)
-        .with_max_steps(Some(120))
         .with_checkpoint_every(2)
         .with_seed(5);
-    let pong = || Pong::new(config.pong());
-
     let whole = tempfile::tempdir().unwrap();
-    run(&config, &pong, whole.path(), StartMode::New);
+    run(&config, make_env, whole.path(), StartMode::New);
     let expected = without_wall_clock(read_metrics(&whole.path().join("metrics.csv")).unwrap());
     assert_eq!(expected.len(), 6);
 
@@ -74,7 +134,7 @@ fn resumed_equals_uninterrupted(trajectories_per_update: usize) {
     let parts = tempfile::tempdir().unwrap();
     run(
         &config.clone().with_episodes(5),
-        &pong,
+        make_env,
         parts.path(),
         StartMode::New,
     );
@@ -85,16 +145,9 @@ fn resumed_equals_uninterrupted(trajectories_per_update: usize) {
             .len(),
         5
     );
-    run(&config, &pong, parts.path(), StartMode::Resume);
+    run(&config, make_env, parts.path(), StartMode::Resume);
     let resumed = without_wall_clock(read_metrics(&parts.path().join("metrics.csv")).unwrap());
     assert_eq!(resumed, expected);
-
-    // The final models agree too, weight for weight.
-    let load = |dir: &Path| {
-        model::Policy::<NdArray>::load(dir, &Default::default())
-            .unwrap()
-            .snapshot()
-    };
     assert_eq!(load(whole.path()), load(parts.path()));
 }
 

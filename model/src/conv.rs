@@ -217,6 +217,11 @@ impl<B: Backend> ConvPolicy<B> {
         )
     }
 
+    /// The action logits alone (REINFORCE and play, which have no use for the value).
+    pub fn logits(&self, pixels: Tensor<B, 4>) -> Tensor<B, 2> {
+        self.actor.forward(self.features(pixels))
+    }
+
     /// The sizes this network was made with.
     pub fn config(&self) -> ConvPolicyConfig {
         let [_, frames, side_kernel, _] = self.conv1.weight.dims();

@@ -32,17 +32,19 @@ fn threads_are_the_trajectories_of_reinforce_and_the_emulators_of_a2c_and_ppo() 
 }
 
 #[test]
-fn the_convolutional_network_needs_pixels_a_value_and_autodiff_and_pixels_need_it() {
+fn the_convolutional_network_needs_pixels_and_autodiff_and_pixels_need_it() {
     let conv = TrainingConfig::new()
         .with_network(Network::Conv)
         .with_observation(ObservationKind::Atari)
         .with_algorithm(Algorithm::Ppo)
         .with_gradient(GradientPath::Autodiff);
     assert_eq!(conv.problems(), Vec::<String>::new());
-    assert_eq!(
-        conv.clone().with_algorithm(Algorithm::A2c).problems(),
-        Vec::<String>::new()
-    );
+    for algorithm in [Algorithm::A2c, Algorithm::Reinforce] {
+        assert_eq!(
+            conv.clone().with_algorithm(algorithm).problems(),
+            Vec::<String>::new()
+        );
+    }
     let refused = |config: TrainingConfig, field: &str| {
         let problems = config.problems();
         assert_eq!(problems.len(), 1, "{problems:?}");
@@ -51,10 +53,6 @@ fn the_convolutional_network_needs_pixels_a_value_and_autodiff_and_pixels_need_i
     refused(
         conv.clone().with_observation(ObservationKind::Difference),
         "observation = atari",
-    );
-    refused(
-        conv.clone().with_algorithm(Algorithm::Reinforce),
-        "algorithm = ppo or a2c",
     );
     refused(
         conv.clone().with_gradient(GradientPath::Written),

@@ -1,9 +1,10 @@
 //! The convolutional network in A2C and PPO: its rollouts sampled from a copy of it on the
 //! backend, a batch of each thread's emulators at a time, and its minibatch loss
-//! differentiated by Burn's autodiff.
+//! differentiated by Burn's autodiff. The same copy samples REINFORCE's episodes and plays
+//! evaluation's games, one observation at a time.
 
 use anyhow::{bail, Result};
-use burn::tensor::activation::log_softmax;
+use burn::tensor::activation::{log_softmax, softmax};
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::Tensor;
 use model::{
@@ -15,6 +16,7 @@ use pong_env::Observation;
 use super::{Learner, Minibatch, RolloutPolicy};
 use crate::agent::{ConvAgent, NotFinite};
 use crate::config::GradientPath;
+use crate::rollout::EpisodePolicy;
 
 /// Images in an observation: the Atari papers' four.
 const FRAMES: usize = 4;
@@ -89,6 +91,29 @@ impl<B: Backend> RolloutPolicy for ConvSampler<B> {
             out.probabilities.extend(row.iter().map(|l| l.exp()));
         }
         values.copy_from_slice(&read(value));
+    }
+}
+
+/// One observation at a time: REINFORCE's episodes and evaluation's games.
+impl<B: Backend> EpisodePolicy for ConvSampler<B>
+where
+    ConvSampler<B>: Sync,
+{
+    fn num_actions(&self) -> usize {
+        self.config.num_actions
+    }
+
+    /// None: the update runs the network forward again, with autodiff.
+    fn kept_hidden(&self) -> usize {
+        0
+    }
+
+    fn forward(&self, observation: &Observation, _hidden: &mut [f32], probabilities: &mut [f32]) {
+        let device = self.network.hidden.weight.device();
+        let logits = self
+            .network
+            .logits(pixels(&self.config, &[observation], &device));
+        probabilities.copy_from_slice(&read(softmax(logits, 1)));
     }
 }
 

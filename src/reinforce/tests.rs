@@ -89,8 +89,16 @@ fn the_loss_is_the_summed_formula() {
     let expected: f32 = (0..4)
         .map(|t| -log_probs[t * 2 + actions[t]] * weights[t])
         .sum();
-    let loss = policy_loss(&policy, &observations, &actions, &weights).into_scalar();
+    let loss = policy_loss(&policy, &observed(observations), &actions, &weights).into_scalar();
     assert!((loss - expected).abs() < 1e-5, "{loss} vs {expected}");
+}
+
+/// The small policy's observations of these active inputs.
+fn observed(active: Vec<Vec<u32>>) -> Vec<Observation> {
+    active
+        .into_iter()
+        .map(|a| Observation::from_active(a, 4))
+        .collect()
 }
 
 /// A trajectory of the given steps with the activations `policy` gives them.
@@ -110,7 +118,7 @@ fn recorded(
         trajectory.hidden.extend(hidden);
         trajectory.probabilities.extend(probs);
     }
-    trajectory.observations = observations;
+    trajectory.observations = observed(observations);
     trajectory.actions = actions;
     trajectory
 }
