@@ -112,13 +112,14 @@ fn recorded(
         rewards: vec![0.0; actions.len()],
         ..Trajectory::default()
     };
-    for s in &observations {
+    // An observation holds each active input once, as the policy saw it while sampling.
+    trajectory.observations = observed(observations);
+    for s in &trajectory.observations {
         let (mut hidden, mut probs) = (vec![0.0; h], vec![0.0; a]);
-        policy.forward_into(s, &mut hidden, &mut probs);
+        policy.forward_into(s.active(), &mut hidden, &mut probs);
         trajectory.hidden.extend(hidden);
         trajectory.probabilities.extend(probs);
     }
-    trajectory.observations = observed(observations);
     trajectory.actions = actions;
     trajectory
 }
