@@ -49,8 +49,14 @@ done
   echo "$("$bin" --version), $(grep -o '"backend":"[^"]*"' "$out/bench.json")"
   head -n 12 "$out/nvidia-smi.txt"
   for run in ppo-written ppo-autodiff ppo-conv; do
-    # metrics.csv: total_frames is column 4, wall_clock_s column 10.
-    tail -n 1 "$out/$run/metrics.csv" | awk -F, -v r="$run" \
-      '$10 > 0 { printf "%s: %d frames in %.0f s of training, %.0f frames/s\n", r, $4, $10, $4 / $10 }'
+    # Each update plays num_envs x rollout_steps steps of frameskip frames, whether or not an
+    # episode ends in it (a short run of the convolutional network may finish none), so the
+    # frames are counted from updates.csv (update: column 1, wall_clock_s: column 4).
+    setting() { grep -o "\"$1\": *[0-9]*" "$out/$run/config.json" | grep -o '[0-9]*$'; }
+    frames_per_update=$(($(setting num_envs) * $(setting rollout_steps) * $(setting frameskip)))
+    tail -n +2 "$out/$run/updates.csv" | tail -n 1 | awk -F, -v r="$run" -v f="$frames_per_update" '
+      $4 > 0 { printf "%s: %d updates, %d frames in %.0f s of training, %.0f frames/s\n",
+                      r, $1, $1 * f, $4, $1 * f / $4 }
+      END { if (NR == 0) printf "%s: no update finished\n", r }'
   done
 } | tee "$out/summary.txt"
