@@ -8,6 +8,7 @@
 use std::sync::Arc;
 
 use anyhow::Result;
+use burn::module::AutodiffModule;
 use burn::optim::{GradientsAccumulator, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
@@ -88,23 +89,11 @@ impl<B: AutodiffBackend> ReinforceLearner for ConvAgent<B> {
             let losses: Vec<f32> = batch
                 .iter()
                 .map(|(trajectory, advantages)| {
-                    let mut loss = 0.0;
-                    for start in (0..trajectory.len()).step_by(AUTODIFF_CHUNK) {
-                        let end = (start + AUTODIFF_CHUNK).min(trajectory.len());
-                        let chunk = conv_policy_loss(
-                            network,
-                            &sizes,
-                            &trajectory.observations[start..end],
-                            &trajectory.actions[start..end],
-                            &advantages[start..end],
-                        );
-                        loss += chunk.clone().into_scalar().elem::<f32>();
-                        gradients.accumulate(
-                            network,
-                            GradientsParams::from_grads(chunk.backward(), network),
-                        );
-                    }
-                    loss
+                    add_chunked_gradient(network, trajectory, advantages, &mut gradients, {
+                        |observations, actions, advantages| {
+                            conv_policy_loss(network, &sizes, observations, actions, advantages)
+                        }
+                    })
                 })
                 .collect();
             (losses.iter().sum(), gradients.grads(), losses)
@@ -349,19 +338,33 @@ pub fn add_autodiff_loss_gradient<B: AutodiffBackend>(
     advantages: &[f32],
     gradients: &mut GradientsAccumulator<Policy<B>>,
 ) -> f32 {
+    add_chunked_gradient(policy, trajectory, advantages, gradients, {
+        |observations, actions, advantages| policy_loss(policy, observations, actions, advantages)
+    })
+}
+
+/// The loss of `trajectory` through `loss_of` (the loss of some consecutive steps, through
+/// `module`), differentiated by Burn's autodiff [`AUTODIFF_CHUNK`] steps at a time and added
+/// into `gradients`; returns the loss.
+fn add_chunked_gradient<B: AutodiffBackend, M: AutodiffModule<B>>(
+    module: &M,
+    trajectory: &Trajectory,
+    advantages: &[f32],
+    gradients: &mut GradientsAccumulator<M>,
+    loss_of: impl Fn(&[Observation], &[usize], &[f32]) -> Tensor<B, 1>,
+) -> f32 {
     let mut loss = 0.0;
     for start in (0..trajectory.len()).step_by(AUTODIFF_CHUNK) {
         let end = (start + AUTODIFF_CHUNK).min(trajectory.len());
-        let chunk = policy_loss(
-            policy,
+        let chunk = loss_of(
             &trajectory.observations[start..end],
             &trajectory.actions[start..end],
             &advantages[start..end],
         );
         loss += chunk.clone().into_scalar().elem::<f32>();
         gradients.accumulate(
-            policy,
-            GradientsParams::from_grads(chunk.backward(), policy),
+            module,
+            GradientsParams::from_grads(chunk.backward(), module),
         );
     }
     loss

@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 
 use burn::backend::NdArray;
-use common::{train_in, train_until, without_wall_clock, Lights, PixelLights};
+use common::{conv_weights, train_in, train_until, without_wall_clock, Lights, PixelLights};
 use pixel_perfect::checkpoint::EmulatorState;
 use pixel_perfect::config::{
     Algorithm, GradientPath, Network, ObservationKind, TrainingConfig, ValueHead,
@@ -148,20 +148,10 @@ fn a_resumed_ppo_run_writes_the_metrics_of_an_uninterrupted_one() {
 
 #[test]
 fn a_resumed_run_of_the_convolutional_network_is_exact_too() {
-    let load = |dir: &Path| {
-        let network = model::ConvPolicy::<NdArray>::load(dir, &Default::default()).unwrap();
-        let weights = |t: burn::tensor::TensorData| t.to_vec::<f32>().unwrap();
-        format!(
-            "{:?} {:?} {:?}",
-            weights(network.conv1.weight.val().into_data()),
-            weights(network.hidden.weight.val().into_data()),
-            weights(network.critic.weight.val().into_data())
-        )
-    };
     resumes_exactly(
         pixel_lights_config(Algorithm::Ppo),
         &|| Ok(PixelLights::new()),
-        &load,
+        &conv_weights,
     );
 }
 

@@ -7,7 +7,7 @@ mod common;
 use std::path::Path;
 
 use burn::backend::NdArray;
-use common::{train_in, without_wall_clock, Lights, PixelLights};
+use common::{conv_weights, train_in, without_wall_clock, Lights, PixelLights};
 use pixel_perfect::config::{GradientPath, Network, TrainingConfig};
 use pixel_perfect::metrics::{read_metrics, EpisodeRecord};
 use pixel_perfect::run_dir::StartMode;
@@ -98,18 +98,8 @@ fn resumed_pong_run_equals_uninterrupted(trajectories_per_update: usize) {
 
 #[test]
 fn a_resumed_run_of_the_convolutional_network_is_exact_too() {
-    let load = |dir: &Path| {
-        let network = model::ConvPolicy::<NdArray>::load(dir, &Default::default()).unwrap();
-        let weights = |t: burn::tensor::TensorData| t.to_vec::<f32>().unwrap();
-        format!(
-            "{:?} {:?} {:?}",
-            weights(network.conv1.weight.val().into_data()),
-            weights(network.hidden.weight.val().into_data()),
-            weights(network.actor.weight.val().into_data())
-        )
-    };
     let config = conv(lights_config()).with_trajectories_per_update(2);
-    resumes_exactly(config, &|| Ok(PixelLights::new()), &load);
+    resumes_exactly(config, &|| Ok(PixelLights::new()), &conv_weights);
 }
 
 /// A run of `config` (6 episodes) stopped after 5, its last checkpoint lost, and resumed,

@@ -174,6 +174,20 @@ pub fn train_until<E: Environment>(
     )
 }
 
+/// The weights of the convolutional network a run saved (its first convolution, hidden layer,
+/// policy and value), as text to compare runs by.
+pub fn conv_weights(run: &Path) -> String {
+    let network = model::ConvPolicy::<NdArray>::load(run, &Default::default()).unwrap();
+    let weights = |t: burn::tensor::TensorData| t.to_vec::<f32>().unwrap();
+    format!(
+        "{:?} {:?} {:?} {:?}",
+        weights(network.conv1.weight.val().into_data()),
+        weights(network.hidden.weight.val().into_data()),
+        weights(network.actor.weight.val().into_data()),
+        weights(network.critic.weight.val().into_data())
+    )
+}
+
 /// The names in the run's `checkpoints/` folder, sorted (empty when there is none).
 pub fn checkpoint_names(run: &Path) -> Vec<String> {
     let mut names: Vec<String> = std::fs::read_dir(run.join("checkpoints"))
