@@ -19,7 +19,7 @@ use pong_env::{Environment, Observation};
 use crate::agent::{Agent, ConvAgent, NotFinite};
 use crate::checkpoint::Checkpointed;
 use crate::config::{Baseline, GradientPath, TrainingConfig};
-use crate::ppo::ConvSampler;
+use crate::ppo::conv::{self, ConvSampler};
 use crate::rollout::{sample_batch, EpisodePolicy, Trajectory, Workers};
 
 /// What REINFORCE trains: a policy, the copy of it that samples the episodes, and the optimizer
@@ -307,9 +307,7 @@ pub fn conv_policy_loss<B: Backend>(
     actions: &[usize],
     advantages: &[f32],
 ) -> Tensor<B, 1> {
-    let device = network.hidden.weight.device();
-    let stacks: Vec<&[u8]> = observations.iter().map(Observation::pixels).collect();
-    let pixels = ConvPolicy::pixels(&stacks, sizes.frames, sizes.side, &device);
+    let pixels = conv::pixels(sizes, observations, &network.hidden.weight.device());
     weighted_log_probability_loss(log_softmax(network.logits(pixels), 1), actions, advantages)
 }
 

@@ -15,14 +15,13 @@ use burn::module::{Module, Param};
 use burn::nn::Linear;
 use burn::optim::GradientsParams;
 use burn::prelude::*;
-use burn::record::Recorder;
 use burn::tensor::activation::relu;
 use burn::tensor::backend::AutodiffBackend;
 use rand::SeedableRng;
 
 use crate::backward::{PolicyGradient, MAX_ACTIONS};
 use crate::forward::values;
-use crate::record::{read_record, recorder, write_atomically};
+use crate::record::{read_record, record_bytes, write_atomically};
 use crate::reductions::{all_finite, sum_of_squares};
 use crate::{
     linear_sparse, uniform_linear, ActiveInputs, Policy, PolicyConfig, PolicyError, PolicySnapshot,
@@ -196,13 +195,7 @@ impl<B: Backend> Value<B> {
     /// Saves the value head as `path` (a `.mpk` record, Burn's named MessagePack), written
     /// under a temporary name and renamed.
     pub fn save(&self, path: &Path) -> Result<PathBuf, PolicyError> {
-        let bytes = recorder()
-            .record(self.clone().into_record(), ())
-            .map_err(|e| PolicyError::Write {
-                path: path.to_path_buf(),
-                source: std::io::Error::other(e.to_string()),
-            })?;
-        write_atomically(path, &bytes)?;
+        write_atomically(path, &record_bytes(self, path)?)?;
         Ok(path.to_path_buf())
     }
 

@@ -93,6 +93,19 @@ pub fn record_stem(path: &Path) -> PathBuf {
     }
 }
 
+/// `module`'s record as the bytes of a file at `path` (Burn's named MessagePack).
+pub(crate) fn record_bytes<B: Backend, M: Module<B>>(
+    module: &M,
+    path: &Path,
+) -> Result<Vec<u8>, PolicyError> {
+    recorder()
+        .record(module.clone().into_record(), ())
+        .map_err(|e| PolicyError::Write {
+            path: path.to_path_buf(),
+            source: std::io::Error::other(e.to_string()),
+        })
+}
+
 /// Saves `module` as `<stem>.mpk` with `config` as `<stem>.json` (see [`record_stem`]), each
 /// written to a temporary name first and renamed, so that a crash never leaves a half-written
 /// file under the final name. Returns the record's path.
@@ -103,12 +116,7 @@ pub(crate) fn save_with_config<B: Backend, M: Module<B>>(
 ) -> Result<PathBuf, PolicyError> {
     let stem = record_stem(path);
     let record_path = stem.with_extension(RECORD_EXTENSION);
-    let bytes = recorder()
-        .record(module.clone().into_record(), ())
-        .map_err(|e| PolicyError::Write {
-            path: record_path.clone(),
-            source: std::io::Error::other(e.to_string()),
-        })?;
+    let bytes = record_bytes(module, &record_path)?;
     write_atomically(
         &stem.with_extension(CONFIG_EXTENSION),
         config.to_string().as_bytes(),

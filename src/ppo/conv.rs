@@ -45,12 +45,12 @@ pub fn network_config(
 }
 
 /// The observations' pixels as the network's `[batch, frames, side, side]` input.
-fn pixels<B: Backend>(
+pub fn pixels<'a, B: Backend>(
     config: &ConvPolicyConfig,
-    observations: &[&Observation],
+    observations: impl IntoIterator<Item = &'a Observation>,
     device: &B::Device,
 ) -> Tensor<B, 4> {
-    let stacks: Vec<&[u8]> = observations.iter().map(|o| o.pixels()).collect();
+    let stacks: Vec<&[u8]> = observations.into_iter().map(Observation::pixels).collect();
     ConvPolicy::pixels(&stacks, config.frames, config.side, device)
 }
 
@@ -80,7 +80,7 @@ impl<B: Backend> ConvSampler<B> {
 impl<B: Backend> RolloutPolicy for ConvSampler<B> {
     fn evaluate(&self, observations: &[&Observation], out: &mut [Activations], values: &mut [f32]) {
         let device = self.network.hidden.weight.device();
-        let input = pixels(&self.config, observations, &device);
+        let input = pixels(&self.config, observations.iter().copied(), &device);
         let (logits, value) = self.network.logits_and_values(input);
         let log_probabilities = read(log_softmax(logits, 1));
         let actions = self.config.num_actions;
@@ -112,7 +112,7 @@ where
         let device = self.network.hidden.weight.device();
         let logits = self
             .network
-            .logits(pixels(&self.config, &[observation], &device));
+            .logits(pixels(&self.config, [observation], &device));
         probabilities.copy_from_slice(&read(softmax(logits, 1)));
     }
 }
@@ -134,7 +134,7 @@ pub fn minibatch_loss<B: Backend>(
     loss: &PpoLoss,
 ) -> (Tensor<B, 1>, PpoTerms) {
     let device = network.hidden.weight.device();
-    let input = pixels(config, &minibatch.observations, &device);
+    let input = pixels(config, minibatch.observations.iter().copied(), &device);
     let (logits, values) = network.logits_and_values(input);
     let targets = PpoTargets::new(&minibatch.samples, &device);
     ppo_loss(logits, values, &targets, loss)
