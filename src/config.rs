@@ -180,7 +180,7 @@ settings! {
     /// Trajectories sampled (on as many emulators and threads) for each update; 1 is the paper.
     #[arg(value_name = "N")]
     trajectories_per_update: usize = 1,
-    /// What the policy sees: the frame (the paper) or the difference of frames.
+    /// What the policy sees: the frame (the paper), the difference of frames, or both.
     observation: ObservationKind = "ObservationKind::Frame",
     /// The actions the policy chooses from: the paper's up and down, those and NOOP, or
     /// Pong's minimal six.

@@ -89,11 +89,15 @@ impl<B: AutodiffBackend> ReinforceLearner for ConvAgent<B> {
             let losses: Vec<f32> = batch
                 .iter()
                 .map(|(trajectory, advantages)| {
-                    add_chunked_gradient(network, trajectory, advantages, &mut gradients, {
+                    add_chunked_gradient(
+                        network,
+                        trajectory,
+                        advantages,
+                        &mut gradients,
                         |observations, actions, advantages| {
                             conv_policy_loss(network, &sizes, observations, actions, advantages)
-                        }
-                    })
+                        },
+                    )
                 })
                 .collect();
             (losses.iter().sum(), gradients.grads(), losses)
@@ -336,9 +340,13 @@ pub fn add_autodiff_loss_gradient<B: AutodiffBackend>(
     advantages: &[f32],
     gradients: &mut GradientsAccumulator<Policy<B>>,
 ) -> f32 {
-    add_chunked_gradient(policy, trajectory, advantages, gradients, {
-        |observations, actions, advantages| policy_loss(policy, observations, actions, advantages)
-    })
+    add_chunked_gradient(
+        policy,
+        trajectory,
+        advantages,
+        gradients,
+        |observations, actions, advantages| policy_loss(policy, observations, actions, advantages),
+    )
 }
 
 /// The loss of `trajectory` through `loss_of` (the loss of some consecutive steps, through

@@ -37,6 +37,7 @@ fn value() -> impl Strategy<Value = String> {
             "mean",
             "frame",
             "difference",
+            "frame-and-difference",
             "adam",
             "rmsprop",
             "reinforce",

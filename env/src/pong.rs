@@ -61,6 +61,11 @@ pub enum ObservationKind {
     /// The change since the previous step's frame, 2 x 6,400 inputs (see
     /// [`crate::frame_difference`]); the first observation of an episode is empty.
     Difference,
+    /// The frame beside its difference, 3 x 6,400 inputs: inputs 0..6,400 are the frame, the
+    /// rest [`crate::frame_difference`]'s two channels. The frame shows a paddle at rest, which
+    /// a difference alone loses (with NOOP among the actions it can hold still).
+    #[serde(rename = "frame-and-difference")]
+    FrameAndDifference,
     /// The DQN and PPO Atari papers' pixels for a convolutional policy (see [`crate::atari`]):
     /// the last four 84 x 84 gray images, each the maximum of its step's last two frames.
     Atari,
@@ -72,6 +77,7 @@ impl ObservationKind {
         match self {
             ObservationKind::Frame => INPUT_SIZE,
             ObservationKind::Difference => 2 * INPUT_SIZE,
+            ObservationKind::FrameAndDifference => 3 * INPUT_SIZE,
             ObservationKind::Atari => ATARI_INPUT_SIZE,
         }
     }
@@ -175,7 +181,8 @@ pub struct Pong {
     indices: Vec<u8>,
     /// What each palette index preprocesses to, learnt from the RGB screens seen.
     palette: [Pixel; 256],
-    /// The last preprocessed frame, for difference observations (`None` right after a reset).
+    /// The last preprocessed frame, for observations with a difference (`None` right after a
+    /// reset).
     previous_frame: Option<Vec<u32>>,
     /// Atari observations: the last images (empty right after a reset), and the gray screen
     /// of the step's last frame but one (`None` when the step had a single frame).
@@ -300,6 +307,16 @@ impl Pong {
                 };
                 self.previous_frame = Some(active);
                 Observation::from_sorted_active(difference, 2 * INPUT_SIZE)
+            }
+            ObservationKind::FrameAndDifference => {
+                let difference = match &self.previous_frame {
+                    Some(previous) => crate::frame_difference(previous, &active),
+                    None => Vec::new(),
+                };
+                let shifted = difference.into_iter().map(|i| i + INPUT_SIZE as u32);
+                let inputs = active.iter().copied().chain(shifted).collect();
+                self.previous_frame = Some(active);
+                Observation::from_sorted_active(inputs, 3 * INPUT_SIZE)
             }
             ObservationKind::Atari => unreachable!("observed as pixels above"),
         };

@@ -370,7 +370,11 @@ fn later_resets_start_the_game_that_ales_reset_starts() {
     // Played before: a whole game, then a cut-off episode with points in it (which leaves
     // another screen and other counters behind). Then a whole game with sticky actions: every
     // observation, the reset's included, reward and info must agree.
-    for observation in [ObservationKind::Frame, ObservationKind::Difference] {
+    for observation in [
+        ObservationKind::Frame,
+        ObservationKind::Difference,
+        ObservationKind::FrameAndDifference,
+    ] {
         for keep_frame in [false, true] {
             let config = PongConfig {
                 observation,
@@ -471,6 +475,43 @@ fn difference_observations_are_the_change_between_frames() {
         moving > 100,
         "the ball and paddles move in most steps ({moving})"
     );
+}
+
+#[test]
+fn frame_and_difference_observations_are_the_frame_then_its_difference() {
+    use pong_env::{ObservationKind, INPUT_SIZE};
+    let config = PongConfig {
+        max_steps: Some(200),
+        ..PongConfig::default()
+    };
+    let mut differences = Pong::new(PongConfig {
+        observation: ObservationKind::Difference,
+        ..config.clone()
+    })
+    .unwrap();
+    let mut both = Pong::new(PongConfig {
+        observation: ObservationKind::FrameAndDifference,
+        ..config.clone()
+    })
+    .unwrap();
+    let mut frames = Pong::new(config).unwrap();
+    assert_eq!(both.observation_size(), 3 * INPUT_SIZE);
+    let expected = |frame: &[u32], difference: &[u32]| -> Vec<u32> {
+        let shifted = difference.iter().map(|&i| i + INPUT_SIZE as u32);
+        frame.iter().copied().chain(shifted).collect()
+    };
+    let (f, _) = frames.reset(Some(5)).unwrap();
+    let (d, _) = differences.reset(Some(5)).unwrap();
+    let (b, _) = both.reset(Some(5)).unwrap();
+    assert!(!f.active().is_empty() && d.active().is_empty());
+    assert_eq!(b.active(), expected(f.active(), d.active()));
+    for t in 0..200 {
+        let f = frames.step(scrambled(t)).unwrap().observation;
+        let d = differences.step(scrambled(t)).unwrap().observation;
+        let b = both.step(scrambled(t)).unwrap().observation;
+        assert_eq!(b.active(), expected(f.active(), d.active()), "step {t}");
+        assert_eq!(b.size(), 3 * INPUT_SIZE);
+    }
 }
 
 #[test]

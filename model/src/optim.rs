@@ -174,7 +174,25 @@ struct OptimizerState<B: Backend> {
     steps: Param<Tensor<B, 1, Int>>,
 }
 
-/// One step's constants, in the form burn-optim 0.21 computes them.
+/// `x`, or 0 where it is subnormal (below f32's smallest normal number).
+///
+/// The moments of a first-layer row whose inputs stay off decay by beta_1 (or beta_2) every
+/// step, and after a few hundred steps fall into the subnormal range, where x86 CPUs compute
+/// many times slower: with the frame beside its difference, a 30-minute PPO run spent most of
+/// the optimizer's time there, and its frames/s halved. A moment that small moves no weight
+/// (its step is below a weight's last bit), so this is Burn's rule wherever a step changes
+/// anything; on normal numbers it is the same to the bit.
+#[inline(always)]
+fn normal_or_zero(x: f32) -> f32 {
+    if x.abs() < f32::MIN_POSITIVE {
+        0.0
+    } else {
+        x
+    }
+}
+
+/// One step's constants, in the form burn-optim 0.21 computes them (moments that become
+/// subnormal are set to 0, [`normal_or_zero`]).
 #[derive(Debug, Clone, Copy)]
 enum Update {
     Adam {
@@ -242,8 +260,8 @@ impl Update {
             } => {
                 for (((w, m), v), &g) in w.iter_mut().zip(m).zip(v).zip(g) {
                     let g = g * scale;
-                    *m = *m * beta_1 + g * (1.0 - beta_1);
-                    *v = *v * beta_2 + g * g * (1.0 - beta_2);
+                    *m = normal_or_zero(*m * beta_1 + g * (1.0 - beta_1));
+                    *v = normal_or_zero(*v * beta_2 + g * g * (1.0 - beta_2));
                     *w -= (*m * factor / (v.sqrt() + epsilon)) * learning_rate;
                     bad |= not_finite(*w);
                 }
@@ -256,7 +274,7 @@ impl Update {
             } => {
                 for ((w, v), &g) in w.iter_mut().zip(v).zip(g) {
                     let g = g * scale;
-                    *v = *v * alpha + g * g * (1.0 - alpha);
+                    *v = normal_or_zero(*v * alpha + g * g * (1.0 - alpha));
                     *w -= (g / (v.sqrt() + epsilon)) * learning_rate;
                     bad |= not_finite(*w);
                 }

@@ -138,6 +138,7 @@ mod tests {
         let inputs = match observation {
             ObservationKind::Frame => 6400,
             ObservationKind::Difference => 12_800,
+            ObservationKind::FrameAndDifference => 19_200,
             ObservationKind::Atari => {
                 let network = ConvPolicyConfig::new().with_hidden_size(8);
                 network.init::<Compute>(7, &device).save(&stem).unwrap();
@@ -228,67 +229,82 @@ mod tests {
     }
 
     #[test]
-    fn a_difference_run_gets_images_of_both_channels() {
-        let dir = tempfile::tempdir().unwrap();
-        let run = dir.path().join("diff");
-        make_run(&run, ObservationKind::Difference);
-        let options = ReportOptions {
-            games: 1,
-            seed: 0,
-            threads: 1,
-            fresh_eval: false,
-        };
-        let out = write_report(run.to_str().unwrap(), &options).unwrap();
-        let md = std::fs::read_to_string(out.join("report.md")).unwrap();
-        let open = |name: &str| {
-            image::open(out.join(name))
-                .unwrap_or_else(|e| panic!("{name}: {e}\n{md}"))
-                .to_luma8()
-        };
-        let mut images = Vec::new();
-        for entry in std::fs::read_dir(&out).unwrap().flatten() {
-            let name = entry.file_name().into_string().unwrap();
-            if name.starts_with("weights_") || name.starts_with("change_") {
-                assert!(md.contains(&format!("({name})")), "{name} is not linked");
-                images.push(name);
+    fn a_difference_run_gets_images_of_every_channel() {
+        let cases = [
+            ("diff", ObservationKind::Difference, &["on", "off"][..]),
+            (
+                "both",
+                ObservationKind::FrameAndDifference,
+                &["frame", "on", "off"][..],
+            ),
+        ];
+        for (name, observation, channels) in cases {
+            let dir = tempfile::tempdir().unwrap();
+            let run = dir.path().join(name);
+            make_run(&run, observation);
+            let options = ReportOptions {
+                games: 1,
+                seed: 0,
+                threads: 1,
+                fresh_eval: false,
+            };
+            let out = write_report(run.to_str().unwrap(), &options).unwrap();
+            let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+            let open = |file: &str| {
+                image::open(out.join(file))
+                    .unwrap_or_else(|e| panic!("{file}: {e}\n{md}"))
+                    .to_luma8()
+            };
+            let mut images = Vec::new();
+            for entry in std::fs::read_dir(&out).unwrap().flatten() {
+                let file = entry.file_name().into_string().unwrap();
+                if file.starts_with("weights_") || file.starts_with("change_") {
+                    assert!(md.contains(&format!("({file})")), "{file} is not linked");
+                    images.push(file);
+                }
             }
-        }
-        for channel in ["on", "off"] {
-            let grid = open(&format!("weights_diff_all_{channel}.png"));
-            assert_eq!(grid.dimensions(), (20 * 82, 10 * 82));
-            let units: Vec<_> = images
-                .iter()
-                .filter(|n| n.contains("_neuron") && n.ends_with(&format!("_{channel}.png")))
-                .collect();
-            assert_eq!(units.len(), 2 * 2, "two units, raw and change: {images:?}");
-            for name in units {
-                assert_eq!(open(name).dimensions(), (320, 320));
+            for channel in channels {
+                let grid = open(&format!("weights_{name}_all_{channel}.png"));
+                assert_eq!(grid.dimensions(), (20 * 82, 10 * 82));
+                let units: Vec<_> = images
+                    .iter()
+                    .filter(|n| n.contains("_neuron") && n.ends_with(&format!("_{channel}.png")))
+                    .collect();
+                assert_eq!(units.len(), 2 * 2, "two units, raw and change: {images:?}");
+                for file in units {
+                    assert_eq!(open(file).dimensions(), (320, 320));
+                }
             }
-        }
-        assert_eq!(images.len(), 2 * 2 * 2 + 2, "{images:?}");
-        assert!(
-            md.contains("turned on") && md.contains("turned off"),
-            "{md}"
-        );
-
-        // The first 6,400 inputs are the pixels turned on, the next 6,400 those turned off.
-        let policy = Policy::<Compute>::load(&run, &backend::device())
-            .unwrap()
-            .snapshot();
-        let name = images
-            .iter()
-            .find(|n| n.starts_with("weights_diff_neuron") && n.ends_with("_on.png"))
-            .unwrap();
-        let j: usize = name["weights_diff_neuron".len()..name.len() - "_on.png".len()]
-            .parse()
-            .unwrap();
-        let weights = policy.input_weights(j);
-        for (channel, part) in ["on", "off"].into_iter().zip(weights.chunks(6400)) {
-            let drawn = open(&format!("weights_diff_neuron{j}_{channel}.png"));
+            let n = channels.len();
+            assert_eq!(images.len(), 2 * 2 * n + n, "{images:?}");
             assert!(
-                drawn == weights::weight_image(part, 4),
-                "{channel} of unit {j}"
+                md.contains("turned on") && md.contains("turned off"),
+                "{md}"
             );
+            assert_eq!(md.contains("`_frame`"), n == 3, "{md}");
+
+            // Each 6,400 inputs are a channel, in the order of `channels` (the frame first,
+            // then the pixels turned on, then those turned off).
+            let policy = Policy::<Compute>::load(&run, &backend::device())
+                .unwrap()
+                .snapshot();
+            let prefix = format!("weights_{name}_neuron");
+            let file = images
+                .iter()
+                .find(|n| n.starts_with(&prefix) && n.ends_with("_on.png"))
+                .unwrap();
+            let j: usize = file[prefix.len()..file.len() - "_on.png".len()]
+                .parse()
+                .unwrap();
+            let weights = policy.input_weights(j);
+            assert_eq!(weights.len(), 6400 * n);
+            for (channel, part) in channels.iter().zip(weights.chunks(6400)) {
+                let drawn = open(&format!("{prefix}{j}_{channel}.png"));
+                assert!(
+                    drawn == weights::weight_image(part, 4),
+                    "{name}: {channel} of unit {j}"
+                );
+            }
         }
     }
 }

@@ -88,10 +88,10 @@ struct Channel {
     name: &'static str,
 }
 
-/// The channels of a policy's inputs, in the order of its inputs: a frame's one, or a frame
+/// The channels of a policy's inputs, in the order of its inputs: a frame's one, a frame
 /// difference's two (input `i` is on where pixel `i` turned on since the previous frame, input
-/// 6,400 + `i` where it turned off, as `pong_env::frame_difference` lays them out). `None` for
-/// inputs that are no such images.
+/// 6,400 + `i` where it turned off, as `pong_env::frame_difference` lays them out), or the frame
+/// before those two. `None` for inputs that are no such images.
 fn channels(input_size: usize) -> Option<&'static [Channel]> {
     const FRAME: &[Channel] = &[Channel {
         suffix: "",
@@ -107,20 +107,43 @@ fn channels(input_size: usize) -> Option<&'static [Channel]> {
             name: "pixels turned off",
         },
     ];
+    const FRAME_AND_DIFFERENCE: &[Channel] = &[
+        Channel {
+            suffix: "_frame",
+            name: "the frame",
+        },
+        Channel {
+            suffix: "_on",
+            name: "pixels turned on",
+        },
+        Channel {
+            suffix: "_off",
+            name: "pixels turned off",
+        },
+    ];
     match observation_for(input_size).ok()? {
         ObservationKind::Frame => Some(FRAME),
         ObservationKind::Difference => Some(DIFFERENCE),
+        ObservationKind::FrameAndDifference => Some(FRAME_AND_DIFFERENCE),
         ObservationKind::Atari => None,
     }
 }
 
 /// What a frame-difference run's images show, before its units.
-fn write_difference_note(md: &mut String, run: &str) -> Result<()> {
+fn write_difference_note(md: &mut String, run: &str, channels: usize) -> Result<()> {
+    let (sees, frame) = if channels == 3 {
+        (
+            "the frame beside the difference of consecutive frames, 19,200 inputs",
+            "the weights of the frame (files ending `_frame`), then ",
+        )
+    } else {
+        ("the difference of consecutive frames, 12,800 inputs", "")
+    };
     writeln!(
         md,
-        "{run} sees the difference of consecutive frames, 12,800 inputs: each of its units is \
-         drawn as two 80 x 80 images, first the weights of the pixels turned on since the \
-         previous frame (files ending `_on`), then those of the pixels turned off (`_off`).\n"
+        "{run} sees {sees}: each of its units is drawn as {channels} 80 x 80 images, first \
+         {frame}the weights of the pixels turned on since the previous frame (files ending \
+         `_on`), then those of the pixels turned off (`_off`).\n"
     )?;
     Ok(())
 }
@@ -137,7 +160,7 @@ pub(super) fn write_run_weights(
         return Ok(());
     };
     if channels.len() > 1 {
-        write_difference_note(md, &run.name)?;
+        write_difference_note(md, &run.name, channels.len())?;
     }
     let initial = initial_policy(run, policy);
     let change = |j: usize| change(policy, initial.as_ref(), j);

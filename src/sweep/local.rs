@@ -300,7 +300,7 @@ pub(super) struct MetricsTail {
     pub(super) episodes: u64,
     pub(super) frames: u64,
     pub(super) recent: VecDeque<f32>,
-    /// When and at which frame count it was first seen, for frames/s.
+    /// When and at which frame count it was first read, for frames/s.
     pub(super) first: Option<(Instant, u64)>,
     pub(super) latest: Option<Instant>,
 }
@@ -331,6 +331,8 @@ impl MetricsTail {
             self.identity = Some(identity);
             self.offset = 0;
             self.recent.clear();
+            self.first = None;
+            self.latest = None;
         }
         if meta.len() == self.offset || file.seek(SeekFrom::Start(self.offset)).is_err() {
             return;
@@ -353,9 +355,12 @@ impl MetricsTail {
                 self.recent.pop_front();
             }
             self.recent.push_back(record.total_reward);
-            let now = Instant::now();
-            self.first.get_or_insert((now, record.total_frames));
-            self.latest = Some(now);
+            self.latest = Some(Instant::now());
+        }
+        // The rate counts from the frames of the first look: a resumed run's file already
+        // holds the frames of its earlier sessions.
+        if let Some(latest) = self.latest {
+            self.first.get_or_insert((latest, self.frames));
         }
     }
 

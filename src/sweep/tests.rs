@@ -67,3 +67,33 @@ fn shell_quoting_keeps_words_whole() {
     assert!(check_partition("debug,gpu-1").is_ok());
     assert!(check_partition("a b").is_err());
 }
+
+#[test]
+fn a_resumed_runs_frame_rate_counts_only_the_frames_played_since_the_first_look() {
+    use std::io::Write;
+    use std::time::Duration;
+
+    use crate::metrics::{CsvRow, EpisodeRecord};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("metrics.csv");
+    let row = |episode: u64, total_frames: u64| {
+        format!("{episode},250,1000,{total_frames},-21,-0.084,0.5,0,21,{episode}.0\n")
+    };
+    // What a resumed run's file holds before its new episodes: three of an earlier session.
+    let mut file = std::fs::File::create(&path).unwrap();
+    let header = <EpisodeRecord as CsvRow>::HEADER.join(",");
+    let earlier = [row(1, 1000), row(2, 2000), row(3, 3000)].concat();
+    write!(file, "{header}\n{earlier}").unwrap();
+    let mut tail = local::MetricsTail::new(path);
+    tail.poll();
+    assert_eq!(tail.episodes, 3);
+    assert_eq!(tail.first.map(|(_, frames)| frames), Some(3000));
+    // One new episode, 5,000 frames, seen 2 seconds (or a little more) after the first look.
+    write!(file, "{}", row(4, 8000)).unwrap();
+    file.flush().unwrap();
+    tail.poll();
+    let (seen, frames) = tail.first.unwrap();
+    tail.first = Some((seen.checked_sub(Duration::from_secs(2)).unwrap(), frames));
+    let rate = tail.frames_per_s().unwrap();
+    assert!(rate > 1000.0 && rate <= 2500.0, "{rate} frames/s");
+}

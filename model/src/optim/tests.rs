@@ -183,3 +183,58 @@ fn a_step_to_infinity_is_reported() {
     assert!(optimizer.step(1e-3, &mut weights, &g, 1.0, 2));
     assert!(!optimizer.step(f64::INFINITY, &mut weights, &g, 1.0, 2));
 }
+
+#[test]
+fn moments_that_decay_below_the_normal_range_become_zero() {
+    // One weight whose gradient turns off: its first moment decays by beta_1 a step, from
+    // 0.1 * g = 1e-4 into the subnormal range after about 740 steps (the second moment, by beta_2,
+    // much later), and is then 0; until then each step is the formula's.
+    let (beta_1, beta_2, epsilon) = (0.9f32, 0.999f32, 1e-8f32);
+    let (mut w, mut m, mut v) = ([0.5f32], [0.0f32], [0.0f32]);
+    let (mut w_ref, mut m_ref, mut v_ref) = (0.5f32, 0.0f32, 0.0f32);
+    let mut zero_from = None;
+    for t in 1..=2000u64 {
+        let g = if t == 1 { 1e-3 } else { 0.0 };
+        Update::new(
+            InPlaceRule::Adam {
+                beta_1,
+                beta_2,
+                epsilon,
+            },
+            t,
+            1e-3,
+            1.0,
+        )
+        .apply(&mut w, &mut m, &mut v, &[g]);
+        let Update::Adam {
+            factor, epsilon, ..
+        } = Update::new(
+            InPlaceRule::Adam {
+                beta_1,
+                beta_2,
+                epsilon,
+            },
+            t,
+            1e-3,
+            1.0,
+        )
+        else {
+            unreachable!()
+        };
+        m_ref = m_ref * beta_1 + g * (1.0 - beta_1);
+        v_ref = v_ref * beta_2 + g * g * (1.0 - beta_2);
+        w_ref -= (m_ref * factor / (v_ref.sqrt() + epsilon)) * 1e-3;
+        if m_ref.is_normal() {
+            assert_eq!((w[0], m[0], v[0]), (w_ref, m_ref, v_ref), "step {t}");
+        } else {
+            assert_eq!(m[0], 0.0, "step {t}: {m_ref:e} is subnormal");
+            zero_from.get_or_insert(t);
+        }
+        assert!(m[0] == 0.0 || m[0].is_normal());
+        assert!(v[0] == 0.0 || v[0].is_normal());
+    }
+    let zero_from = zero_from.expect("the first moment became subnormal");
+    assert!((700..800).contains(&zero_from), "{zero_from}");
+    // The weight it would have moved by then is below its last bit.
+    assert_eq!(w[0], w_ref);
+}
