@@ -175,17 +175,22 @@ mod tests {
         .unwrap();
     }
 
+    /// Report options of one evaluation game on one thread.
+    fn one_game() -> ReportOptions {
+        ReportOptions {
+            games: 1,
+            seed: 0,
+            threads: 1,
+            fresh_eval: false,
+        }
+    }
+
     #[test]
     fn a_convolutional_run_gets_its_filters_and_their_change_drawn() {
         let dir = tempfile::tempdir().unwrap();
         let run = dir.path().join("conv");
         make_run(&run, ObservationKind::Atari);
-        let options = ReportOptions {
-            games: 1,
-            seed: 0,
-            threads: 1,
-            fresh_eval: false,
-        };
+        let options = one_game();
         let out = write_report(run.to_str().unwrap(), &options).unwrap();
         let md = std::fs::read_to_string(out.join("report.md")).unwrap();
         assert!(md.contains("32 filters of its first convolution"), "{md}");
@@ -242,12 +247,7 @@ mod tests {
             let dir = tempfile::tempdir().unwrap();
             let run = dir.path().join(name);
             make_run(&run, observation);
-            let options = ReportOptions {
-                games: 1,
-                seed: 0,
-                threads: 1,
-                fresh_eval: false,
-            };
+            let options = one_game();
             let out = write_report(run.to_str().unwrap(), &options).unwrap();
             let md = std::fs::read_to_string(out.join("report.md")).unwrap();
             let open = |file: &str| {

@@ -97,29 +97,22 @@ fn channels(input_size: usize) -> Option<&'static [Channel]> {
         suffix: "",
         name: "",
     }];
-    const DIFFERENCE: &[Channel] = &[
-        Channel {
-            suffix: "_on",
-            name: "pixels turned on",
-        },
-        Channel {
-            suffix: "_off",
-            name: "pixels turned off",
-        },
-    ];
+    const ON: Channel = Channel {
+        suffix: "_on",
+        name: "pixels turned on",
+    };
+    const OFF: Channel = Channel {
+        suffix: "_off",
+        name: "pixels turned off",
+    };
+    const DIFFERENCE: &[Channel] = &[ON, OFF];
     const FRAME_AND_DIFFERENCE: &[Channel] = &[
         Channel {
             suffix: "_frame",
             name: "the frame",
         },
-        Channel {
-            suffix: "_on",
-            name: "pixels turned on",
-        },
-        Channel {
-            suffix: "_off",
-            name: "pixels turned off",
-        },
+        ON,
+        OFF,
     ];
     match observation_for(input_size).ok()? {
         ObservationKind::Frame => Some(FRAME),

@@ -187,37 +187,24 @@ fn a_step_to_infinity_is_reported() {
 #[test]
 fn moments_that_decay_below_the_normal_range_become_zero() {
     // One weight whose gradient turns off: its first moment decays by beta_1 a step, from
-    // 0.1 * g = 1e-4 into the subnormal range after about 740 steps (the second moment, by beta_2,
-    // much later), and is then 0; until then each step is the formula's.
+    // 0.1 * g = 1e-4 into the subnormal range after about 740 steps (the second moment, by
+    // beta_2, much later), and is then 0; until then each step is the formula's.
     let (beta_1, beta_2, epsilon) = (0.9f32, 0.999f32, 1e-8f32);
     let (mut w, mut m, mut v) = ([0.5f32], [0.0f32], [0.0f32]);
     let (mut w_ref, mut m_ref, mut v_ref) = (0.5f32, 0.0f32, 0.0f32);
     let mut zero_from = None;
     for t in 1..=2000u64 {
         let g = if t == 1 { 1e-3 } else { 0.0 };
-        Update::new(
-            InPlaceRule::Adam {
-                beta_1,
-                beta_2,
-                epsilon,
-            },
-            t,
-            1e-3,
-            1.0,
-        )
-        .apply(&mut w, &mut m, &mut v, &[g]);
+        let rule = InPlaceRule::Adam {
+            beta_1,
+            beta_2,
+            epsilon,
+        };
+        let update = Update::new(rule, t, 1e-3, 1.0);
+        update.apply(&mut w, &mut m, &mut v, &[g]);
         let Update::Adam {
             factor, epsilon, ..
-        } = Update::new(
-            InPlaceRule::Adam {
-                beta_1,
-                beta_2,
-                epsilon,
-            },
-            t,
-            1e-3,
-            1.0,
-        )
+        } = update
         else {
             unreachable!()
         };
