@@ -329,7 +329,7 @@ pub struct ActorCriticAgent<B: AutodiffBackend> {
     /// The step's gradient, reused.
     gradient: ActorCriticGradient,
     max_grad_norm: Option<f64>,
-    /// Threads an optimizer step is split over.
+    /// Threads an optimizer step, and the gradient before it, are split over.
     threads: usize,
     device: B::Device,
 }
@@ -355,6 +355,11 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
     /// The current network as a Burn module.
     pub fn model(&self) -> ActorCritic<B::InnerBackend> {
         self.snapshot.to_module(&self.device)
+    }
+
+    /// Threads an optimizer step, and the gradient before it, are split over.
+    pub fn threads(&self) -> usize {
+        self.threads
     }
 
     /// The current weights, to share with the emulators' threads.

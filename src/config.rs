@@ -239,6 +239,9 @@ settings! {
     /// a2c/ppo: anneal the learning rate linearly to 0 over the run (episodes or max_frames).
     #[arg(num_args = 0..=1, default_missing_value = "true", value_name = "BOOL")]
     anneal_lr: bool = true,
+    /// a2c/ppo: anneal the entropy coefficient linearly to 0 over the run, as the learning rate.
+    #[arg(num_args = 0..=1, default_missing_value = "true", value_name = "BOOL")]
+    anneal_entropy: bool = false,
     /// ppo: end an update's epochs early once the approximate KL passes this.
     #[arg(value_name = "KL")]
     target_kl: Option<f64> = "None",

@@ -135,10 +135,13 @@ impl<B: AutodiffBackend> Learner for ActorCriticAgent<B> {
     ) -> Result<(PpoTerms, f64), NotFinite> {
         let samples = &minibatch.samples;
         match gradient {
-            GradientPath::Written => self.step_with(learning_rate, |snapshot, g| {
-                let terms = minibatch_gradient(snapshot, samples, loss, g);
-                (terms.loss, terms)
-            }),
+            GradientPath::Written => {
+                let threads = self.threads();
+                self.step_with(learning_rate, |snapshot, g| {
+                    let terms = minibatch_gradient(snapshot, samples, loss, g, threads);
+                    (terms.loss, terms)
+                })
+            }
             GradientPath::Autodiff => {
                 self.step_autodiff(learning_rate, |model| minibatch_loss(model, samples, loss))
             }
@@ -175,7 +178,7 @@ fn train_learner<L: Learner, E: Environment>(
     let elapsed_before = counters.elapsed_s;
     let mut snapshots = SnapshotTaker::new(config.snapshot_every_minutes, counters.elapsed_s);
 
-    let loss = loss_of(config);
+    let mut loss = loss_of(config);
     let (epochs, minibatches) = match config.algorithm {
         Algorithm::Ppo => (config.update_epochs, config.minibatches),
         _ => (1, 1),
@@ -202,12 +205,12 @@ fn train_learner<L: Learner, E: Environment>(
         {
             let update = counters.updates + 1;
             let episodes_before = counters.episodes;
-            // Anneal the learning rate linearly to 0 over the run.
-            let learning_rate = if config.anneal_lr {
-                config.learning_rate * (1.0 - fraction_done(config, &counters))
-            } else {
-                config.learning_rate
-            };
+            // Anneal the learning rate (and the entropy bonus, if asked) linearly to 0 over
+            // the run.
+            let remaining = 1.0 - fraction_done(config, &counters);
+            let learning_rate =
+                config.learning_rate * if config.anneal_lr { remaining } else { 1.0 };
+            loss.entropy_coefficient = entropy_coefficient(config, remaining);
 
             // The rollout: T steps on each of the N emulators with the current policy, its
             // log-probabilities and values kept.
@@ -315,6 +318,19 @@ fn loss_of(config: &TrainingConfig) -> PpoLoss {
     }
 }
 
+/// The entropy bonus's coefficient with `remaining` of the run to play: `entropy_coef`, or
+/// that share of it with `anneal_entropy`. Late in a run most states' actions no longer change
+/// the score, and a constant bonus pushes them back towards uniform, which costs sampled games
+/// points.
+fn entropy_coefficient(config: &TrainingConfig, remaining: f64) -> f32 {
+    let share = if config.anneal_entropy {
+        remaining
+    } else {
+        1.0
+    };
+    (config.entropy_coef * share) as f32
+}
+
 /// The fraction of the run played, by `episodes` or by `max_frames`, whichever is further.
 fn fraction_done(config: &TrainingConfig, counters: &Counters) -> f64 {
     let by_episodes = counters.episodes as f64 / config.episodes as f64;
@@ -413,13 +429,10 @@ fn minibatch_gradient(
     samples: &[PpoSample],
     loss: &PpoLoss,
     gradient: &mut ActorCriticGradient,
+    threads: usize,
 ) -> PpoTerms {
     let weight = 1.0 / samples.len() as f32;
-    let mut terms = PpoTerms::default();
-    for sample in samples {
-        terms += snapshot.accumulate_ppo_gradient(gradient, sample, loss, weight);
-    }
-    terms
+    snapshot.accumulate_ppo_minibatch(gradient, samples, loss, weight, threads)
 }
 
 /// The mean loss over a minibatch through Burn's forward of `model` on its backend (the

@@ -22,7 +22,7 @@ use rand::SeedableRng;
 use crate::backward::{PolicyGradient, MAX_ACTIONS};
 use crate::forward::values;
 use crate::record::{read_record, record_bytes, write_atomically};
-use crate::reductions::{all_finite, sum_of_squares};
+use crate::reductions::{all_finite, sum_of_squares, sum_of_squares_of_rows};
 use crate::{
     linear_sparse, uniform_linear, ActiveInputs, Policy, PolicyConfig, PolicyError, PolicySnapshot,
 };
@@ -262,24 +262,14 @@ fn first_layer(weight: &[f32], bias: &[f32], active: &[u32], out: &mut [f32]) {
             *acc += w;
         }
     }
+    relu_keeping_nan(out);
+}
+
+/// The ReLU, keeping NaN.
+fn relu_keeping_nan(out: &mut [f32]) {
     for x in out.iter_mut() {
         if !(*x > 0.0 || x.is_nan()) {
             *x = 0.0;
-        }
-    }
-}
-
-/// Adds the first layer's gradient: `d_hidden` (at the pre-activations) to the bias and to the
-/// weight rows of the active inputs.
-fn add_first_layer(weight: &mut [f32], bias: &mut [f32], active: &[u32], d_hidden: &[f32]) {
-    let h = bias.len();
-    for (b, d) in bias.iter_mut().zip(d_hidden) {
-        *b += d;
-    }
-    for &i in active {
-        let row = &mut weight[i as usize * h..(i as usize + 1) * h];
-        for (g, d) in row.iter_mut().zip(d_hidden) {
-            *g += d;
         }
     }
 }
@@ -384,12 +374,28 @@ impl ActorCriticSnapshot {
     /// The forward pass of one observation given by its active inputs: pi(. | s) and its
     /// logarithm into `out`, with the hidden activations; returns V(s).
     pub fn forward(&self, active: &[u32], out: &mut Activations) -> f32 {
+        let (p, v) = (&self.policy, &self.value);
+        out.hidden.resize(p.hidden_size, 0.0);
+        first_layer(&p.hidden_weight, &p.hidden_bias, active, &mut out.hidden);
+        if v.hidden_size > 0 {
+            out.value_hidden.resize(v.hidden_size, 0.0);
+            first_layer(
+                &v.hidden_weight,
+                &v.hidden_bias,
+                active,
+                &mut out.value_hidden,
+            );
+        }
+        self.heads(out)
+    }
+
+    /// The forward pass on from the hidden units in `out` (after the ReLU): pi(. | s) and its
+    /// logarithm into `out`; returns V(s).
+    fn heads(&self, out: &mut Activations) -> f32 {
         let p = &self.policy;
-        let (h, a) = (p.hidden_size, p.num_actions);
-        out.hidden.resize(h, 0.0);
+        let a = p.num_actions;
         out.log_probabilities.resize(a, 0.0);
         out.probabilities.resize(a, 0.0);
-        first_layer(&p.hidden_weight, &p.hidden_bias, active, &mut out.hidden);
         let logits = &mut out.log_probabilities;
         logits.copy_from_slice(&p.output_bias);
         for (j, &x) in out.hidden.iter().enumerate() {
@@ -410,13 +416,6 @@ impl ActorCriticSnapshot {
         }
         let v = &self.value;
         let reads: &[f32] = if v.hidden_size > 0 {
-            out.value_hidden.resize(v.hidden_size, 0.0);
-            first_layer(
-                &v.hidden_weight,
-                &v.hidden_bias,
-                active,
-                &mut out.value_hidden,
-            );
             &out.value_hidden
         } else {
             &out.hidden
@@ -451,7 +450,55 @@ impl ActorCriticSnapshot {
         weight: f32,
     ) -> PpoTerms {
         let mut activations = std::mem::take(&mut gradient.activations);
-        let value = self.forward(sample.active, &mut activations);
+        let mut d_hidden = std::mem::take(&mut gradient.d_hidden);
+        let mut d_value_hidden = std::mem::take(&mut gradient.d_value_hidden);
+        let at_output = self.sample_derivatives(sample, loss, weight, &mut activations);
+        d_hidden.resize(self.policy.hidden_size, 0.0);
+        d_value_hidden.resize(self.value.hidden_size, 0.0);
+        self.hidden_derivatives(&activations, &at_output, &mut d_hidden, &mut d_value_hidden);
+        let hidden = Hidden {
+            policy: &activations.hidden,
+            value: &activations.value_hidden,
+            d_policy: &d_hidden,
+            d_value: &d_value_hidden,
+        };
+        self.add_output_layers(gradient, &hidden, &at_output);
+        gradient.touched.add(sample.active);
+        add_rows(&mut gradient.policy.hidden_weight, sample.active, &d_hidden);
+        add_rows(
+            &mut gradient.value.hidden_weight,
+            sample.active,
+            &d_value_hidden,
+        );
+        gradient.activations = activations;
+        gradient.d_hidden = d_hidden;
+        gradient.d_value_hidden = d_value_hidden;
+        at_output.terms
+    }
+
+    /// The forward pass of `sample` into `activations`, and the derivatives of `weight` times
+    /// its loss at the logits and at V, with its loss terms times `weight`.
+    fn sample_derivatives(
+        &self,
+        sample: &PpoSample,
+        loss: &PpoLoss,
+        weight: f32,
+        activations: &mut Activations,
+    ) -> AtOutput {
+        let value = self.forward(sample.active, activations);
+        self.derivatives(value, sample, loss, weight, activations)
+    }
+
+    /// [`Self::sample_derivatives`] after the forward pass: `activations` holds it, `value`
+    /// is V(s).
+    fn derivatives(
+        &self,
+        value: f32,
+        sample: &PpoSample,
+        loss: &PpoLoss,
+        weight: f32,
+        activations: &Activations,
+    ) -> AtOutput {
         let log_p = &activations.log_probabilities;
         let p = &activations.probabilities;
 
@@ -496,94 +543,135 @@ impl ActorCriticSnapshot {
         // d(weight * loss) at the logits and at V.
         let a = self.policy.num_actions;
         let mut d_logits = [0.0f32; MAX_ACTIONS];
-        let d_logits = &mut d_logits[..a];
-        for (k, d) in d_logits.iter_mut().enumerate() {
+        for (k, d) in d_logits[..a].iter_mut().enumerate() {
             let onehot = if k == sample.action { 1.0 } else { 0.0 };
             *d = weight
                 * (d_log_p * (onehot - p[k])
                     + loss.entropy_coefficient * p[k] * (log_p[k] + entropy));
         }
         let d_value = weight * loss.value_coefficient * d_value;
-        self.backward(gradient, sample.active, &activations, d_logits, d_value);
-        gradient.activations = activations;
 
         let total =
             policy_loss - loss.entropy_coefficient * entropy + loss.value_coefficient * value_loss;
-        PpoTerms {
-            policy_loss: weight * policy_loss,
-            value_loss: weight * value_loss,
-            entropy: weight * entropy,
-            approx_kl: weight * ((ratio - 1.0) - log_ratio),
-            clipped: weight * clipped,
-            loss: weight * total,
+        AtOutput {
+            d_logits,
+            d_value,
+            terms: PpoTerms {
+                policy_loss: weight * policy_loss,
+                value_loss: weight * value_loss,
+                entropy: weight * entropy,
+                approx_kl: weight * ((ratio - 1.0) - log_ratio),
+                clipped: weight * clipped,
+                loss: weight * total,
+            },
         }
     }
 
-    /// Backpropagation from the loss's derivatives at the logits and at V, through both heads
-    /// and their first layers (the policy's taking the value's share when it is shared).
-    fn backward(
+    /// Backpropagation from the logits and V to the pre-activations of the hidden layers: the
+    /// policy's into `d_hidden` (taking the value's share when it is shared), the value's own
+    /// into `d_value_hidden` (empty when shared).
+    fn hidden_derivatives(
         &self,
-        gradient: &mut ActorCriticGradient,
-        active: &[u32],
         activations: &Activations,
-        d_logits: &[f32],
-        d_value: f32,
+        at_output: &AtOutput,
+        d_hidden: &mut [f32],
+        d_value_hidden: &mut [f32],
     ) {
         let p = &self.policy;
         let v = &self.value;
-        let (h, a) = (p.hidden_size, p.num_actions);
+        let a = p.num_actions;
         let shared = v.hidden_size == 0;
-        let g = &mut gradient.policy;
-        for (b, d) in g.output_bias.iter_mut().zip(d_logits) {
-            *b += d;
-        }
-        let d_hidden = &mut gradient.d_hidden;
-        d_hidden.resize(h, 0.0);
+        let d_logits = &at_output.d_logits[..a];
         for (j, (d, &x)) in d_hidden.iter_mut().zip(&activations.hidden).enumerate() {
             *d = if x > 0.0 {
                 let w_row = &p.output_weight[j * a..(j + 1) * a];
-                let g_row = &mut g.output_weight[j * a..(j + 1) * a];
                 let mut back = 0.0;
                 for k in 0..a {
-                    g_row[k] += x * d_logits[k];
                     back += w_row[k] * d_logits[k];
                 }
                 if shared {
-                    back += v.output_weight[j] * d_value;
+                    back += v.output_weight[j] * at_output.d_value;
                 }
                 back
             } else {
                 0.0
             };
         }
-        add_first_layer(&mut g.hidden_weight, &mut g.hidden_bias, active, d_hidden);
-
-        let gv = &mut gradient.value;
-        gv.output_bias[0] += d_value;
-        let reads = if shared {
-            &activations.hidden
-        } else {
-            &activations.value_hidden
-        };
-        for (g, x) in gv.output_weight.iter_mut().zip(reads) {
-            *g += x * d_value;
+        for (j, d) in d_value_hidden.iter_mut().enumerate() {
+            *d = if activations.value_hidden[j] > 0.0 {
+                v.output_weight[j] * at_output.d_value
+            } else {
+                0.0
+            };
         }
-        if !shared {
-            let d_value_hidden = &mut gradient.d_value_hidden;
-            d_value_hidden.resize(v.hidden_size, 0.0);
-            for (j, d) in d_value_hidden.iter_mut().enumerate() {
-                *d = if activations.value_hidden[j] > 0.0 {
-                    v.output_weight[j] * d_value
-                } else {
-                    0.0
-                };
+    }
+
+    /// Adds one sample's gradient of every parameter but the first layers' weights: the output
+    /// layers' weights and biases, and the first layers' biases.
+    fn add_output_layers(
+        &self,
+        gradient: &mut ActorCriticGradient,
+        hidden: &Hidden,
+        at_output: &AtOutput,
+    ) {
+        let a = self.policy.num_actions;
+        let shared = self.value.hidden_size == 0;
+        let d_logits = &at_output.d_logits[..a];
+        let g = &mut gradient.policy;
+        for (b, d) in g.output_bias.iter_mut().zip(d_logits) {
+            *b += d;
+        }
+        for (j, &x) in hidden.policy.iter().enumerate() {
+            if x > 0.0 {
+                let g_row = &mut g.output_weight[j * a..(j + 1) * a];
+                for k in 0..a {
+                    g_row[k] += x * d_logits[k];
+                }
             }
-            add_first_layer(
-                &mut gv.hidden_weight,
-                &mut gv.hidden_bias,
-                active,
-                d_value_hidden,
-            );
+        }
+        for (b, d) in g.hidden_bias.iter_mut().zip(hidden.d_policy) {
+            *b += d;
+        }
+        let gv = &mut gradient.value;
+        gv.output_bias[0] += at_output.d_value;
+        let reads = if shared { hidden.policy } else { hidden.value };
+        for (g, x) in gv.output_weight.iter_mut().zip(reads) {
+            *g += x * at_output.d_value;
+        }
+        for (b, d) in gv.hidden_bias.iter_mut().zip(hidden.d_value) {
+            *b += d;
+        }
+    }
+}
+
+/// One sample's derivatives of its weighted loss at the logits and at V, and its terms.
+#[derive(Debug, Clone, Copy, Default)]
+struct AtOutput {
+    d_logits: [f32; MAX_ACTIONS],
+    d_value: f32,
+    terms: PpoTerms,
+}
+
+/// One sample's hidden activations (after the ReLU) and the derivatives at their
+/// pre-activations; the value's are empty when it reads the policy's.
+struct Hidden<'a> {
+    policy: &'a [f32],
+    value: &'a [f32],
+    d_policy: &'a [f32],
+    d_value: &'a [f32],
+}
+
+/// Adds `d_hidden` to the first-layer weight rows of the `active` inputs (rows of
+/// `d_hidden.len()` values; none for a value head that reads the policy's layer).
+fn add_rows(weight: &mut [f32], active: &[u32], d_hidden: &[f32]) {
+    let h = d_hidden.len();
+    if h == 0 {
+        return;
+    }
+    for &i in active {
+        let row = &mut weight[i as usize * h..(i as usize + 1) * h];
+        for (g, d) in row.iter_mut().zip(d_hidden) {
+            *g += d;
         }
     }
 }
@@ -658,11 +746,50 @@ pub struct ValueGradient {
 /// backpropagation reuses.
 #[derive(Debug, Clone, Default)]
 pub struct ActorCriticGradient {
-    pub policy: PolicyGradient,
-    pub value: ValueGradient,
+    pub(crate) policy: PolicyGradient,
+    pub(crate) value: ValueGradient,
+    /// The first-layer rows written since the last clear.
+    touched: TouchedRows,
     activations: Activations,
     d_hidden: Vec<f32>,
     d_value_hidden: Vec<f32>,
+    minibatch: minibatch::MinibatchScratch,
+}
+
+/// The first-layer rows a gradient has been added to since it was last cleared: an update
+/// touches a few thousand of the 19,200 rows, and clearing the gradient and taking its norm
+/// need pass over no others (those are 0).
+#[derive(Debug, Clone, Default)]
+struct TouchedRows {
+    /// Every row added to, once each.
+    rows: Vec<u32>,
+    /// Bit i of word i / 64 set: row i is in `rows`.
+    seen: Vec<u64>,
+    /// Rows were written without being listed (Burn's autodiff gradient): any may be non-zero.
+    everything: bool,
+}
+
+impl TouchedRows {
+    fn add(&mut self, active: &[u32]) {
+        for &i in active {
+            let (word, bit) = (i as usize / 64, 1u64 << (i % 64));
+            if word >= self.seen.len() {
+                self.seen.resize(word + 1, 0);
+            }
+            if self.seen[word] & bit == 0 {
+                self.seen[word] |= bit;
+                self.rows.push(i);
+            }
+        }
+    }
+
+    fn reset(&mut self) {
+        for &i in &self.rows {
+            self.seen[i as usize / 64] = 0;
+        }
+        self.rows.clear();
+        self.everything = false;
+    }
 }
 
 impl ActorCriticGradient {
@@ -716,27 +843,76 @@ impl ActorCriticGradient {
             .chain(self.value_parts().into_iter().flatten().copied())
     }
 
-    /// Sets every value to zero, keeping the buffers.
+    /// Sets every value to zero, keeping the buffers: of the first layers, only the rows
+    /// written since the last clear.
     pub fn clear(&mut self) {
-        self.policy.clear();
-        for part in self.value_parts_mut() {
-            part.fill(0.0);
+        if self.touched.everything {
+            self.policy.clear();
+            for part in self.value_parts_mut() {
+                part.fill(0.0);
+            }
+        } else {
+            let widths = self.first_layer_widths();
+            let rows = &self.touched.rows;
+            let [hw, hb, ow, ob] = self.policy.parts_mut();
+            let v = &mut self.value;
+            for (weight, width) in [(hw, widths[0]), (&mut v.hidden_weight[..], widths[1])] {
+                for &i in rows {
+                    weight[i as usize * width..(i as usize + 1) * width].fill(0.0);
+                }
+            }
+            for part in [
+                hb,
+                ow,
+                ob,
+                &mut v.hidden_bias,
+                &mut v.output_weight,
+                &mut v.output_bias,
+            ] {
+                part.fill(0.0);
+            }
         }
+        self.touched.reset();
     }
 
-    /// The L2 norm over every parameter of both heads (NaN or infinite if any value is).
+    /// The L2 norm over every parameter of both heads (NaN or infinite if any value is). Of
+    /// the first layers only the rows written since the last clear are read; the sum is the
+    /// same to the bit as over every value ([`sum_of_squares_of_rows`]).
     pub fn norm(&self) -> f64 {
-        self.policy
-            .parts()
-            .into_iter()
-            .chain(self.value_parts())
-            .map(sum_of_squares)
-            .sum::<f64>()
-            .sqrt()
+        let widths = self.first_layer_widths();
+        let of = |part: &[f32], width: Option<usize>| match width {
+            Some(width) if !self.touched.everything => {
+                sum_of_squares_of_rows(part, width, &self.touched.rows)
+            }
+            _ => sum_of_squares(part),
+        };
+        let [hw, hb, ow, ob] = self.policy.parts();
+        let [vw, vb, vow, vob] = self.value_parts();
+        [
+            of(hw, Some(widths[0])),
+            of(hb, None),
+            of(ow, None),
+            of(ob, None),
+            of(vw, Some(widths[1])),
+            of(vb, None),
+            of(vow, None),
+            of(vob, None),
+        ]
+        .into_iter()
+        .sum::<f64>()
+        .sqrt()
+    }
+
+    /// The values per row of the policy's first-layer weight and of the value's own (0 when
+    /// it reads the policy's).
+    fn first_layer_widths(&self) -> [usize; 2] {
+        [self.policy.hidden_bias.len(), self.value.hidden_bias.len()]
     }
 
     /// Multiplies every value by `factor`.
     pub fn scale(&mut self, factor: f32) {
+        // An infinite or NaN factor makes the zeros NaN: every row is then written.
+        self.touched.everything |= !factor.is_finite();
         self.policy.scale(factor);
         for part in self.value_parts_mut() {
             for x in part.iter_mut() {
@@ -753,6 +929,7 @@ impl ActorCriticGradient {
         model: &ActorCritic<B>,
         grads: &B::Gradients,
     ) {
+        self.touched.everything = true;
         let mut layers = vec![&model.policy.hidden, &model.policy.output];
         layers.extend(&model.value.hidden);
         layers.push(&model.value.output);
@@ -820,5 +997,6 @@ fn add_values<B: Backend, const D: usize>(out: &mut [f32], tensor: Tensor<B, D>)
     }
 }
 
+mod minibatch;
 #[cfg(test)]
 mod tests;

@@ -115,7 +115,7 @@ fn ppos_first_minibatch_of_its_first_epoch_gives_the_a2c_gradient() {
             let gradient = |loss: &PpoLoss| {
                 let mut g = ActorCriticGradient::zeros_like(&policy);
                 let samples = batch.samples(indices, true);
-                let terms = minibatch_gradient(&policy, &samples, loss, &mut g);
+                let terms = minibatch_gradient(&policy, &samples, loss, &mut g, 2);
                 (g.values().collect::<Vec<f32>>(), terms)
             };
             let (ppo, ppo_terms) = gradient(&PPO);
@@ -141,11 +141,12 @@ fn a_minibatch_gradient_is_the_mean_of_its_samples() {
         &batch.samples(&indices, false),
         &PPO,
         &mut together,
+        2,
     );
     let mut summed = ActorCriticGradient::zeros_like(&policy);
     let mut sum = PpoTerms::default();
     for &i in &indices {
-        sum += minibatch_gradient(&policy, &batch.samples(&[i], false), &PPO, &mut summed);
+        sum += minibatch_gradient(&policy, &batch.samples(&[i], false), &PPO, &mut summed, 1);
     }
     let mean: Vec<f32> = summed.values().map(|g| g / 3.0).collect();
     assert_close(&together.values().collect::<Vec<_>>(), &mean, 1e-6);
@@ -169,6 +170,7 @@ fn the_autodiff_minibatch_loss_gives_the_written_gradient_and_terms() {
             &batch.samples(&[0, 2, 5, 7], true),
             &A2C,
             &mut step,
+            2,
         );
         let rule = InPlaceRule::Adam {
             beta_1: 0.9,
@@ -179,7 +181,7 @@ fn the_autodiff_minibatch_loss_gives_the_written_gradient_and_terms() {
         let samples = batch.samples(&[7, 1, 3, 4, 6, 0], true);
         for loss in [PPO, A2C] {
             let mut written = ActorCriticGradient::zeros_like(&moved);
-            let expected = minibatch_gradient(&moved, &samples, &loss, &mut written);
+            let expected = minibatch_gradient(&moved, &samples, &loss, &mut written, 2);
             let model = moved.to_module::<AB>(&device);
             let (total, terms) = minibatch_loss(&model, &samples, &loss);
             let mut autodiff = ActorCriticGradient::zeros_like(&moved);
@@ -294,4 +296,16 @@ fn the_learning_rate_anneals_over_the_further_of_episodes_and_frames() {
     assert_eq!((loss.clip, loss.value_clip), (None, None));
     let loss = loss_of(&config.with_algorithm(Algorithm::Ppo));
     assert_eq!((loss.clip, loss.value_clip), (Some(0.1), Some(0.1)));
+}
+
+#[test]
+fn the_entropy_bonus_anneals_with_the_learning_rate_only_when_asked() {
+    let config = TrainingConfig::new().with_entropy_coef(0.02);
+    for remaining in [1.0, 0.75, 0.1, 0.0] {
+        assert_eq!(entropy_coefficient(&config, remaining), 0.02);
+    }
+    let annealed = config.with_anneal_entropy(true);
+    assert_eq!(entropy_coefficient(&annealed, 1.0), 0.02);
+    assert_eq!(entropy_coefficient(&annealed, 0.75), 0.015);
+    assert_eq!(entropy_coefficient(&annealed, 0.0), 0.0);
 }
