@@ -48,19 +48,19 @@ fn assert_close(a: &[f32], b: &[f32], tol: f32) {
     }
 }
 
-/// A sample's data, owned.
+/// A sample's data, owned (the minibatch tests build them too).
 #[derive(Debug, Clone)]
-struct Step {
-    active: Vec<u32>,
-    action: usize,
-    old_log_probability: f32,
-    old_value: f32,
-    advantage: f32,
-    target: f32,
+pub(super) struct Step {
+    pub(super) active: Vec<u32>,
+    pub(super) action: usize,
+    pub(super) old_log_probability: f32,
+    pub(super) old_value: f32,
+    pub(super) advantage: f32,
+    pub(super) target: f32,
 }
 
 impl Step {
-    fn sample(&self) -> PpoSample<'_> {
+    pub(super) fn sample(&self) -> PpoSample<'_> {
         PpoSample {
             active: &self.active,
             action: self.action,

@@ -2,6 +2,7 @@ use burn::backend::NdArray;
 use rand::{Rng, SeedableRng};
 
 use super::*;
+use crate::actor_critic::tests::Step;
 
 /// A network of `inputs` inputs and 3 actions, its value head shared or with 5 units of its own.
 fn snapshot(inputs: usize, value_hidden: Option<usize>) -> ActorCriticSnapshot {
@@ -14,16 +15,6 @@ fn snapshot(inputs: usize, value_hidden: Option<usize>) -> ActorCriticSnapshot {
     .with_value_hidden_size(value_hidden)
     .init::<NdArray>(7, &Default::default())
     .snapshot()
-}
-
-/// A sample's data, owned.
-struct Step {
-    active: Vec<u32>,
-    action: usize,
-    old_log_probability: f32,
-    old_value: f32,
-    advantage: f32,
-    target: f32,
 }
 
 /// `n` steps of 0 to 30 active inputs each (some none), their rollout log-probabilities and
@@ -54,17 +45,7 @@ fn steps(snapshot: &ActorCriticSnapshot, n: usize, seed: u64) -> Vec<Step> {
 }
 
 fn samples(steps: &[Step]) -> Vec<PpoSample<'_>> {
-    steps
-        .iter()
-        .map(|s| PpoSample {
-            active: &s.active,
-            action: s.action,
-            old_log_probability: s.old_log_probability,
-            old_value: s.old_value,
-            advantage: s.advantage,
-            target: s.target,
-        })
-        .collect()
+    steps.iter().map(Step::sample).collect()
 }
 
 const LOSS: PpoLoss = PpoLoss {
