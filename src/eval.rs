@@ -15,7 +15,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::backend::{self, Compute};
-use crate::config::TrainingConfig;
+use crate::config::{TrainingConfig, MAX_FRAMESKIP};
 use crate::ppo::ConvSampler;
 use crate::run_dir::CONFIG_FILE;
 
@@ -200,6 +200,71 @@ impl GameRules {
             }
         }
         Ok(None)
+    }
+}
+
+/// Rules asked for in place of a run's own (`--frameskip`, `--sticky-action-probability`):
+/// each `None` keeps the run's. The field reports Pong under rules of its own (CleanRL's and RL
+/// Zoo's `PongNoFrameskip-v4` has no sticky actions), so an agent is often scored under both.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RulesOverride {
+    pub frameskip: Option<u32>,
+    pub sticky_action_probability: Option<f32>,
+}
+
+impl RulesOverride {
+    /// Checks the values asked for, naming the flag at fault.
+    pub fn validate(&self) -> Result<()> {
+        if let Some(frameskip) = self.frameskip {
+            if !(1..=MAX_FRAMESKIP).contains(&frameskip) {
+                anyhow::bail!("--frameskip {frameskip}: must be within 1..={MAX_FRAMESKIP}");
+            }
+        }
+        if let Some(p) = self.sticky_action_probability {
+            if !(0.0..=1.0).contains(&p) {
+                anyhow::bail!("--sticky-action-probability {p}: must be within [0, 1]");
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether nothing is asked for: every run keeps its own rules.
+    pub fn is_empty(&self) -> bool {
+        self.frameskip.is_none() && self.sticky_action_probability.is_none()
+    }
+
+    /// `rules` with what is asked for in place.
+    pub fn apply(&self, rules: GameRules) -> GameRules {
+        GameRules {
+            frameskip: self.frameskip.unwrap_or(rules.frameskip),
+            sticky_action_probability: self
+                .sticky_action_probability
+                .unwrap_or(rules.sticky_action_probability),
+        }
+    }
+
+    /// What is asked for, as a file-name suffix such as `-sticky-0` (empty when nothing is).
+    pub fn suffix(&self) -> String {
+        let mut suffix = String::new();
+        if let Some(frameskip) = self.frameskip {
+            suffix.push_str(&format!("-frameskip-{frameskip}"));
+        }
+        if let Some(p) = self.sticky_action_probability {
+            suffix.push_str(&format!("-sticky-{p}"));
+        }
+        suffix
+    }
+
+    /// What is asked for, in words, such as `sticky actions 0`.
+    pub fn describe(&self) -> String {
+        let mut parts = Vec::new();
+        if let Some(frameskip) = self.frameskip {
+            parts.push(format!("frameskip {frameskip}"));
+        }
+        if let Some(p) = self.sticky_action_probability {
+            parts.push(format!("sticky actions {p}"));
+        }
+        parts.join(", ")
     }
 }
 

@@ -27,6 +27,10 @@ const BUILT_IN: &[(&str, &str)] = &[
     ("ppo", include_str!("../experiments/ppo.toml")),
     ("ppo-conv", include_str!("../experiments/ppo-conv.toml")),
     (
+        "ppo-no-sticky",
+        include_str!("../experiments/ppo-no-sticky.toml"),
+    ),
+    (
         "fast-variants",
         include_str!("../experiments/fast-variants.toml"),
     ),

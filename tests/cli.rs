@@ -267,6 +267,19 @@ fn impossible_hyperparameters_are_refused_before_training_starts() {
     ] {
         assert_user_error(&pixel_perfect(dir.path(), args), &["must be"]);
     }
+    // The rules of evaluation games are checked before any model or run is read.
+    for (args, wanted) in [
+        (
+            &["report", "nothing", "--sticky-action-probability", "1.5"][..],
+            "--sticky-action-probability 1.5: must be within [0, 1]",
+        ),
+        (
+            &["eval", "--model", "nothing", "--frameskip", "0"][..],
+            "--frameskip 0: must be within 1..=64",
+        ),
+    ] {
+        assert_user_error(&pixel_perfect(dir.path(), args), &[wanted]);
+    }
     assert!(
         !dir.path().join("artifacts").exists(),
         "nothing may be written"

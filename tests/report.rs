@@ -9,6 +9,7 @@ use burn::backend::NdArray;
 use burn::config::Config;
 use model::PolicyConfig;
 use pixel_perfect::config::TrainingConfig;
+use pixel_perfect::eval::RulesOverride;
 use pixel_perfect::report::{write_report, ReportOptions};
 
 const METRICS: &str = "episode,steps,episode_frames,total_frames,total_reward,mean_reward_per_step,loss,agent_points,computer_points,wall_clock_s
@@ -49,6 +50,7 @@ fn the_report_has_hand_computed_statistics_and_images_of_the_right_sizes() {
         seed: 0,
         threads: 2,
         fresh_eval: false,
+        rules: RulesOverride::default(),
     };
     let out = write_report(root.to_str().unwrap(), &options).unwrap();
 
@@ -109,6 +111,67 @@ fn the_report_has_hand_computed_statistics_and_images_of_the_right_sizes() {
         md.contains("| 0 h 00 min | 4 | 1600 | 12 h 29 min | ~28% | 79861221 |"),
         "{md}"
     );
+}
+
+#[test]
+fn a_report_under_other_rules_plays_them_and_keeps_the_runs_own_evaluation() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("agent1");
+    make_run(&run, 1);
+    let options = |rules| ReportOptions {
+        games: 1,
+        seed: 0,
+        threads: 1,
+        fresh_eval: false,
+        rules,
+    };
+    let own_out = write_report(run.to_str().unwrap(), &options(RulesOverride::default())).unwrap();
+    let own = std::fs::read_to_string(run.join("eval.json")).unwrap();
+    assert_eq!(own_out.file_name().unwrap(), "report");
+    let no_sticky = RulesOverride {
+        frameskip: None,
+        sticky_action_probability: Some(0.0),
+    };
+    let out = write_report(run.to_str().unwrap(), &options(no_sticky)).unwrap();
+    assert_eq!(out.file_name().unwrap(), "report-sticky-0");
+    assert_eq!(
+        std::fs::read_to_string(run.join("eval.json")).unwrap(),
+        own,
+        "the evaluation under the run's own rules stays as it was"
+    );
+    let text = std::fs::read_to_string(run.join("eval-frameskip-4-sticky-0.json"))
+        .expect("the evaluation under the rules asked for is saved beside it");
+    let saved: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let own: serde_json::Value = serde_json::from_str(&own).unwrap();
+    assert_eq!(
+        (&saved["frameskip"], &saved["sticky_action_probability"]),
+        (&serde_json::json!(4), &serde_json::json!(0.0))
+    );
+    assert_eq!(own["sticky_action_probability"], 0.25);
+    assert_ne!(
+        saved["frames"], own["frames"],
+        "other rules play other games"
+    );
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        md.contains("played under sticky actions 0 in place of each run's own rules"),
+        "{md}"
+    );
+    let row = format!(
+        "| agent1 | 1 | {} | {} |",
+        win_rate_with_interval(&saved),
+        score_with_interval(&saved),
+    );
+    assert!(md.contains(&row), "{row}\n{md}");
+    let own_md = std::fs::read_to_string(own_out.join("report.md")).unwrap();
+    assert!(own_md.contains("under its run's own rules"), "{own_md}");
+    // Under the run's own rules asked for by name, the report is the run's own.
+    let same = RulesOverride {
+        frameskip: Some(4),
+        sticky_action_probability: Some(0.25),
+    };
+    write_report(run.to_str().unwrap(), &options(same)).unwrap();
+    assert!(!run.join("eval-frameskip-4-sticky-0.25.json").exists());
 }
 
 /// The evaluation saved beside a run, checked to hold together: its score is the points for
@@ -183,6 +246,7 @@ fn an_evaluation_saved_before_the_score_was_recorded_is_made_again() {
         seed: 0,
         threads: 1,
         fresh_eval: false,
+        rules: RulesOverride::default(),
     };
     let out = write_report(run.to_str().unwrap(), &options).unwrap();
     let saved = saved_evaluation(&run);
@@ -280,6 +344,7 @@ fn the_progress_table_reads_every_run_at_the_same_training_times() {
         seed: 0,
         threads: 1,
         fresh_eval: false,
+        rules: RulesOverride::default(),
     };
     let out = write_report(root.to_str().unwrap(), &options).unwrap();
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();

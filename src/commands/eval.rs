@@ -35,6 +35,7 @@ pub fn run(args: Args) -> Result<()> {
     if args.games == 0 {
         bail!("--games must be at least 1");
     }
+    args.rules.overrides()?;
     let policy = SavedPolicy::load(&args.model)?;
     let (rules, rules_source) = args.rules.rules(&args.model)?;
     let threads = args.threads.unwrap_or_else(cores);

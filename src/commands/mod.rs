@@ -14,8 +14,7 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use anyhow::{bail, Context, Result};
-use pixel_perfect::config::MAX_FRAMESKIP;
-use pixel_perfect::eval::GameRules;
+use pixel_perfect::eval::{GameRules, RulesOverride};
 use pixel_perfect::rollout::ActionChoice;
 use pixel_perfect::run_dir::StartMode;
 use pixel_perfect::train::StopAfter;
@@ -145,7 +144,7 @@ fn install_termination_handler(_: SecondCtrlC) -> Result<()> {
     Ok(())
 }
 
-/// The rules of the games `eval` and `record` play: the flags', else those the model at
+/// The rules of the games `eval`, `record` and `report` play: the flags', else those the model at
 /// `model` was trained under, else Pong-v5's; with where they came from.
 #[derive(clap::Args)]
 pub struct RulesFlags {
@@ -159,25 +158,26 @@ pub struct RulesFlags {
 }
 
 impl RulesFlags {
+    /// The rules asked for, checked.
+    pub fn overrides(&self) -> Result<RulesOverride> {
+        let overrides = RulesOverride {
+            frameskip: self.frameskip,
+            sticky_action_probability: self.sticky_action_probability,
+        };
+        overrides.validate()?;
+        Ok(overrides)
+    }
+
     fn rules(&self, model: &Path) -> Result<(GameRules, String)> {
-        let (mut rules, mut source) = match GameRules::of_model(model)? {
+        let overrides = self.overrides()?;
+        let (rules, mut source) = match GameRules::of_model(model)? {
             Some((rules, config)) => (rules, format!("the run's, {}", config.display())),
             None => (GameRules::default(), "Pong-v5's".to_string()),
         };
-        if self.frameskip.is_some() || self.sticky_action_probability.is_some() {
+        if !overrides.is_empty() {
             source = format!("flags, then {source}");
         }
-        rules.frameskip = self.frameskip.unwrap_or(rules.frameskip);
-        rules.sticky_action_probability = self
-            .sticky_action_probability
-            .unwrap_or(rules.sticky_action_probability);
-        if !(1..=MAX_FRAMESKIP).contains(&rules.frameskip) {
-            bail!("--frameskip must be within 1..={MAX_FRAMESKIP}");
-        }
-        if !(0.0..=1.0).contains(&rules.sticky_action_probability) {
-            bail!("--sticky-action-probability must be within [0, 1]");
-        }
-        Ok((rules, source))
+        Ok((overrides.apply(rules), source))
     }
 }
 

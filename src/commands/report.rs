@@ -3,7 +3,7 @@
 use anyhow::{bail, Result};
 use pixel_perfect::report::{write_report, ReportOptions};
 
-use super::cores;
+use super::{cores, RulesFlags};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -18,6 +18,10 @@ pub struct Args {
     /// Evaluate again even where a saved evaluation of the current model exists.
     #[arg(long)]
     fresh_eval: bool,
+    /// The rules of the evaluation games, in place of each run's own (the report then goes
+    /// to a folder of its own, such as `report-sticky-0`).
+    #[command(flatten)]
+    rules: RulesFlags,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -29,6 +33,7 @@ pub fn run(args: Args) -> Result<()> {
         seed: args.seed,
         threads: cores(),
         fresh_eval: args.fresh_eval,
+        rules: args.rules.overrides()?,
     };
     let out = write_report(&args.target, &options)?;
     println!("report written to {}", out.join("report.md").display());

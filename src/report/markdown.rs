@@ -8,12 +8,14 @@ use std::path::Path;
 use anyhow::Result;
 
 use super::runs::AgentRun;
+use crate::eval::RulesOverride;
 
 /// The report's file in the report folder.
 pub(super) const REPORT_FILE: &str = "report.md";
 
-/// The title of the report of the runs in `root` and how its statistics are made.
-pub(super) fn write_header(md: &mut String, root: &Path) -> Result<()> {
+/// The title of the report of the runs in `root`, how its statistics are made and the rules
+/// its games are played under.
+pub(super) fn write_header(md: &mut String, root: &Path, rules: &RulesOverride) -> Result<()> {
     writeln!(md, "# Report: {}\n", root.display())?;
     writeln!(
         md,
@@ -22,6 +24,21 @@ pub(super) fn write_header(md: &mut String, root: &Path) -> Result<()> {
          SEM = std / sqrt(n), as in the paper. The paper's values are over 20,000 episodes.\n",
         root.display()
     )?;
+    if rules.is_empty() {
+        writeln!(
+            md,
+            "Every game is played under its run's own rules (frameskip and sticky actions, from \
+             its `config.json`).\n"
+        )?;
+    } else {
+        writeln!(
+            md,
+            "The win rates and scores of the models and snapshots are played under {} in place \
+             of each run's own rules; the training curves, and the evaluations made during \
+             training, are under the runs' own.\n",
+            rules.describe()
+        )?;
+    }
     Ok(())
 }
 

@@ -24,7 +24,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
-use crate::eval::SavedPolicy;
+use crate::eval::{RulesOverride, SavedPolicy};
 
 pub use statistics::{smooth, summarize, Summary};
 pub use weights::structure;
@@ -37,6 +37,9 @@ pub struct ReportOptions {
     pub threads: usize,
     /// Evaluate again even if an evaluation of the current model is saved.
     pub fresh_eval: bool,
+    /// The rules of the evaluations in place of each run's own; a report under other rules
+    /// than the runs' goes to a folder of its own (`report-sticky-0`, say).
+    pub rules: RulesOverride,
 }
 
 /// Writes the report of the runs, or of the sweep, at `target`; returns the report folder.
@@ -45,7 +48,7 @@ pub fn write_report(target: &str, options: &ReportOptions) -> Result<PathBuf> {
     let root = match &found {
         runs::Found::Runs(root, _) | runs::Found::Sweep(root, ..) => root,
     };
-    let out = root.join("report");
+    let out = root.join(format!("report{}", options.rules.suffix()));
     std::fs::create_dir_all(&out).with_context(|| format!("could not create {}", out.display()))?;
     weights::remove_old_images(&out)?;
     curves::register_font()?;
@@ -66,7 +69,7 @@ fn write_runs_report(
     options: &ReportOptions,
 ) -> Result<()> {
     let mut md = String::new();
-    markdown::write_header(&mut md, root)?;
+    markdown::write_header(&mut md, root, &options.rules)?;
     statistics::write_table_i(&mut md, runs, out)?;
     curves::write_learning_curves(&mut md, runs, out)?;
     curves::write_training_evaluations(&mut md, runs, out)?;
@@ -182,6 +185,7 @@ mod tests {
             seed: 0,
             threads: 1,
             fresh_eval: false,
+            rules: RulesOverride::default(),
         }
     }
 

@@ -98,7 +98,7 @@ pub(super) fn write_sweep_report(
     options: &ReportOptions,
 ) -> Result<()> {
     let mut md = String::new();
-    markdown::write_header(&mut md, root)?;
+    markdown::write_header(&mut md, root, &options.rules)?;
     write_intro(&mut md, agents, left_out)?;
     write_table_i(&mut md, agents, out)?;
     sweep_curves::write_curves(&mut md, agents, out)?;

@@ -1,5 +1,6 @@
 //! The win rates and scores: each run's model evaluated over whole games (saved beside the run
-//! as `eval.json`, and evaluated again only when the model or the options change), and the
+//! as `eval.json`, or `eval-frameskip-F-sticky-P.json` under rules other than its own, and
+//! evaluated again only when the model or the options change), and the
 //! table of win rate, mean score, training time, episodes and frames beside the paper's agents.
 
 use std::fmt::Write as _;
@@ -17,8 +18,22 @@ use crate::files::write_atomically;
 use crate::rollout::ActionChoice;
 use crate::run_dir::MODEL_STEM;
 
-/// The file beside a run that holds its saved evaluation.
+/// The file beside a run that holds its saved evaluation under its own rules.
 const EVAL_FILE: &str = "eval.json";
+
+/// The file beside a run (trained under `own` rules) that holds its evaluation under `rules`:
+/// `eval.json` under its own, else one named by the rules, so that evaluations under other
+/// rules are kept beside it and not made again.
+fn eval_file(own: GameRules, rules: GameRules) -> String {
+    if rules == own {
+        EVAL_FILE.to_string()
+    } else {
+        format!(
+            "eval-frameskip-{}-sticky-{}.json",
+            rules.frameskip, rules.sticky_action_probability
+        )
+    }
+}
 
 /// The paper's agents table: (agent, train time, win rate, emulator frames).
 const PAPER_AGENTS: [(&str, &str, &str, u64); 4] = [
@@ -74,9 +89,10 @@ pub(super) fn evaluate_saved(
     policy: &SavedPolicy,
     options: &ReportOptions,
 ) -> Result<SavedEvaluation> {
-    let path = dir.join(EVAL_FILE);
+    let own = GameRules::of_model(dir)?.map_or_else(GameRules::default, |(r, _)| r);
+    let rules = options.rules.apply(own);
+    let path = dir.join(eval_file(own, rules));
     let modified = model_modified_s(dir);
-    let rules = GameRules::of_model(dir)?.map_or_else(GameRules::default, |(r, _)| r);
     if !options.fresh_eval {
         if let Some(saved) = std::fs::read_to_string(&path)
             .ok()
