@@ -177,6 +177,10 @@ settings! {
     frameskip: u32 = 4,
     /// Probability that the emulator repeats the previous action on a frame.
     sticky_action_probability: f32 = 0.25,
+    /// No-op starts: each episode begins after 1 to N NOOP frames (the field's 30); 0 starts
+    /// every game on the same frame, as Pong-v5.
+    #[arg(value_name = "N")]
+    noop_max: u32 = 0,
     /// Trajectories sampled (on as many emulators and threads) for each update; 1 is the paper.
     #[arg(value_name = "N")]
     trajectories_per_update: usize = 1,
@@ -430,6 +434,14 @@ impl TrainingConfig {
             ),
         );
         check(
+            self.noop_max <= pong_env::MAX_NOOP,
+            format!(
+                "noop_max = {}: must be at most {}",
+                self.noop_max,
+                pong_env::MAX_NOOP
+            ),
+        );
+        check(
             (1..=64).contains(&self.trajectories_per_update),
             format!(
                 "trajectories_per_update = {}: must be within 1..=64",
@@ -625,6 +637,7 @@ impl TrainingConfig {
         pong_env::PongConfig {
             frameskip: self.frameskip,
             sticky_action_probability: self.sticky_action_probability,
+            noop_max: self.noop_max,
             seed: self.seed,
             max_steps: self.max_steps,
             observation: self.observation,

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use burn::tensor::backend::Backend;
 use model::{ConvPolicy, Policy, PolicyError, PolicySnapshot};
-use pong_env::{ActionSet, Info, Observation, ObservationKind, Pong, PongConfig};
+use pong_env::{ActionSet, Info, Observation, ObservationKind, Pong, PongConfig, MAX_NOOP};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -158,6 +158,10 @@ pub struct GameRules {
     pub frameskip: u32,
     /// Probability that the emulator repeats the previous action on a frame.
     pub sticky_action_probability: f32,
+    /// Each game begins after 1 to this many NOOP frames (0: on the same frame). Evaluations
+    /// saved before it was recorded were of none.
+    #[serde(default)]
+    pub noop_max: u32,
 }
 
 impl Default for GameRules {
@@ -167,6 +171,7 @@ impl Default for GameRules {
         Self {
             frameskip: pong.frameskip,
             sticky_action_probability: pong.sticky_action_probability,
+            noop_max: pong.noop_max,
         }
     }
 }
@@ -177,6 +182,7 @@ impl GameRules {
         Self {
             frameskip: config.frameskip,
             sticky_action_probability: config.sticky_action_probability,
+            noop_max: config.noop_max,
         }
     }
 
@@ -203,13 +209,15 @@ impl GameRules {
     }
 }
 
-/// Rules asked for in place of a run's own (`--frameskip`, `--sticky-action-probability`):
-/// each `None` keeps the run's. The field reports Pong under rules of its own (CleanRL's and RL
-/// Zoo's `PongNoFrameskip-v4` has no sticky actions), so an agent is often scored under both.
+/// Rules asked for in place of a run's own (`--frameskip`, `--sticky-action-probability`,
+/// `--noop-max`): each `None` keeps the run's. The field reports Pong under rules of its own
+/// (CleanRL's and RL Zoo's `PongNoFrameskip-v4`: no sticky actions, up to 30 no-op frames at
+/// each start), so an agent is often scored under both.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct RulesOverride {
     pub frameskip: Option<u32>,
     pub sticky_action_probability: Option<f32>,
+    pub noop_max: Option<u32>,
 }
 
 impl RulesOverride {
@@ -225,12 +233,17 @@ impl RulesOverride {
                 anyhow::bail!("--sticky-action-probability {p}: must be within [0, 1]");
             }
         }
+        if let Some(noops) = self.noop_max {
+            if noops > MAX_NOOP {
+                anyhow::bail!("--noop-max {noops}: must be at most {MAX_NOOP}");
+            }
+        }
         Ok(())
     }
 
     /// Whether nothing is asked for: every run keeps its own rules.
     pub fn is_empty(&self) -> bool {
-        self.frameskip.is_none() && self.sticky_action_probability.is_none()
+        *self == Self::default()
     }
 
     /// `rules` with what is asked for in place.
@@ -240,6 +253,7 @@ impl RulesOverride {
             sticky_action_probability: self
                 .sticky_action_probability
                 .unwrap_or(rules.sticky_action_probability),
+            noop_max: self.noop_max.unwrap_or(rules.noop_max),
         }
     }
 
@@ -252,6 +266,9 @@ impl RulesOverride {
         if let Some(p) = self.sticky_action_probability {
             suffix.push_str(&format!("-sticky-{p}"));
         }
+        if let Some(noops) = self.noop_max {
+            suffix.push_str(&format!("-noop-{noops}"));
+        }
         suffix
     }
 
@@ -263,6 +280,9 @@ impl RulesOverride {
         }
         if let Some(p) = self.sticky_action_probability {
             parts.push(format!("sticky actions {p}"));
+        }
+        if let Some(noops) = self.noop_max {
+            parts.push(format!("up to {noops} no-op frames at each start"));
         }
         parts.join(", ")
     }
@@ -450,6 +470,7 @@ pub fn evaluate(
     let config = PongConfig {
         frameskip: rules.frameskip,
         sticky_action_probability: rules.sticky_action_probability,
+        noop_max: rules.noop_max,
         action_set: action_set_for(policy.num_actions())?,
         observation: observation_for(policy.input_size())?,
         ..PongConfig::default()

@@ -26,10 +26,7 @@ const BUILT_IN: &[(&str, &str)] = &[
     ("fast", include_str!("../experiments/fast.toml")),
     ("ppo", include_str!("../experiments/ppo.toml")),
     ("ppo-conv", include_str!("../experiments/ppo-conv.toml")),
-    (
-        "ppo-no-sticky",
-        include_str!("../experiments/ppo-no-sticky.toml"),
-    ),
+    ("ppo-v4", include_str!("../experiments/ppo-v4.toml")),
     (
         "fast-variants",
         include_str!("../experiments/fast-variants.toml"),

@@ -49,6 +49,7 @@ pub fn record(
     let config = PongConfig {
         frameskip: options.rules.frameskip,
         sticky_action_probability: options.rules.sticky_action_probability,
+        noop_max: options.rules.noop_max,
         action_set: action_set_for(policy.num_actions())?,
         observation: observation_for(policy.input_size())?,
         keep_frame: true,

@@ -277,6 +277,22 @@ fn impossible_hyperparameters_are_refused_before_training_starts() {
             &["eval", "--model", "nothing", "--frameskip", "0"][..],
             "--frameskip 0: must be within 1..=64",
         ),
+        (
+            &[
+                "record",
+                "--model",
+                "nothing",
+                "--out",
+                "a.gif",
+                "--noop-max",
+                "31",
+            ][..],
+            "--noop-max 31: must be at most 30",
+        ),
+        (
+            &["train", "--noop-max", "31"][..],
+            "noop_max = 31: must be at most 30",
+        ),
     ] {
         assert_user_error(&pixel_perfect(dir.path(), args), &[wanted]);
     }

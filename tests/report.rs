@@ -128,33 +128,48 @@ fn a_report_under_other_rules_plays_them_and_keeps_the_runs_own_evaluation() {
     let own_out = write_report(run.to_str().unwrap(), &options(RulesOverride::default())).unwrap();
     let own = std::fs::read_to_string(run.join("eval.json")).unwrap();
     assert_eq!(own_out.file_name().unwrap(), "report");
-    let no_sticky = RulesOverride {
+    let field = RulesOverride {
         frameskip: None,
         sticky_action_probability: Some(0.0),
+        noop_max: Some(30),
     };
-    let out = write_report(run.to_str().unwrap(), &options(no_sticky)).unwrap();
-    assert_eq!(out.file_name().unwrap(), "report-sticky-0");
+    let out = write_report(run.to_str().unwrap(), &options(field)).unwrap();
+    assert_eq!(out.file_name().unwrap(), "report-sticky-0-noop-30");
     assert_eq!(
         std::fs::read_to_string(run.join("eval.json")).unwrap(),
         own,
         "the evaluation under the run's own rules stays as it was"
     );
-    let text = std::fs::read_to_string(run.join("eval-frameskip-4-sticky-0.json"))
+    let text = std::fs::read_to_string(run.join("eval-frameskip-4-sticky-0-noop-30.json"))
         .expect("the evaluation under the rules asked for is saved beside it");
     let saved: serde_json::Value = serde_json::from_str(&text).unwrap();
     let own: serde_json::Value = serde_json::from_str(&own).unwrap();
     assert_eq!(
-        (&saved["frameskip"], &saved["sticky_action_probability"]),
-        (&serde_json::json!(4), &serde_json::json!(0.0))
+        (
+            &saved["frameskip"],
+            &saved["sticky_action_probability"],
+            &saved["noop_max"]
+        ),
+        (
+            &serde_json::json!(4),
+            &serde_json::json!(0.0),
+            &serde_json::json!(30)
+        )
     );
-    assert_eq!(own["sticky_action_probability"], 0.25);
+    assert_eq!(
+        (&own["sticky_action_probability"], &own["noop_max"]),
+        (&serde_json::json!(0.25), &serde_json::json!(0))
+    );
     assert_ne!(
         saved["frames"], own["frames"],
         "other rules play other games"
     );
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(
-        md.contains("played under sticky actions 0 in place of each run's own rules"),
+        md.contains(
+            "played under sticky actions 0, up to 30 no-op frames at each start in place of each \
+             run's own rules"
+        ),
         "{md}"
     );
     let row = format!(
@@ -169,9 +184,16 @@ fn a_report_under_other_rules_plays_them_and_keeps_the_runs_own_evaluation() {
     let same = RulesOverride {
         frameskip: Some(4),
         sticky_action_probability: Some(0.25),
+        noop_max: Some(0),
     };
     write_report(run.to_str().unwrap(), &options(same)).unwrap();
-    assert!(!run.join("eval-frameskip-4-sticky-0.25.json").exists());
+    let files: Vec<_> = std::fs::read_dir(&run)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().into_string().unwrap())
+        .filter(|f| f.starts_with("eval"))
+        .collect();
+    assert_eq!(files.len(), 2, "{files:?}");
 }
 
 /// The evaluation saved beside a run, checked to hold together: its score is the points for

@@ -17,8 +17,8 @@ mod pong;
 
 pub use observation::{frame_difference, preprocess, Observation, INPUT_SIZE, PREPROCESSED_SIDE};
 pub use pong::{
-    raw_emulator_frames_per_second, ActionSet, ObservationKind, Pong, PongConfig, SCREEN_HEIGHT,
-    SCREEN_WIDTH,
+    raw_emulator_frames_per_second, ActionSet, ObservationKind, Pong, PongConfig, MAX_NOOP,
+    SCREEN_HEIGHT, SCREEN_WIDTH,
 };
 
 /// What the environment reports beside each observation.

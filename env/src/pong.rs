@@ -90,6 +90,10 @@ pub struct PongConfig {
     pub frameskip: u32,
     /// Probability that the emulator repeats the previous frame's action, decided every frame.
     pub sticky_action_probability: f32,
+    /// No-op starts: each episode begins after 1 to `noop_max` NOOP frames, their number drawn
+    /// from the episode's generator, as the field's `NoopResetEnv` starts Atari games (30);
+    /// 0, as Pong-v5, starts every game on the same frame.
+    pub noop_max: u32,
     /// Seed of the emulator's random generator.
     pub seed: u64,
     /// Steps after which an episode ends as truncated; `None` plays whole games.
@@ -107,6 +111,7 @@ impl Default for PongConfig {
         Self {
             frameskip: 4,
             sticky_action_probability: 0.25,
+            noop_max: 0,
             seed: 0,
             max_steps: None,
             max_frames_per_episode: 108_000,
@@ -123,6 +128,11 @@ impl PongConfig {
             return Err(EnvError::InvalidConfig(
                 "frameskip must be at least 1".into(),
             ));
+        }
+        if self.noop_max > MAX_NOOP {
+            return Err(EnvError::InvalidConfig(format!(
+                "noop_max must be at most {MAX_NOOP}"
+            )));
         }
         if !(0.0..=1.0).contains(&self.sticky_action_probability) {
             return Err(EnvError::InvalidConfig(format!(
@@ -252,8 +262,24 @@ impl Pong {
         self.emulator.reset_game();
         self.previous_frame = None;
         self.images.clear();
-        let observation = self.observe();
+        let mut observation = self.observe();
+        if self.config.noop_max > 0 {
+            observation = self.start_after_noops();
+        }
         Ok((observation, self.episode_started()))
+    }
+
+    /// The no-op start: 1 to `noop_max` NOOP frames (drawn before any sticky action, so that
+    /// without no-ops the generator is as it was); the episode's first observation is the one
+    /// after them, with no difference, as at any start.
+    fn start_after_noops(&mut self) -> Observation {
+        let noops = self.rng.random_range(1..=self.config.noop_max);
+        for _ in 0..noops {
+            self.emulator.act(NOOP);
+        }
+        self.previous_frame = None;
+        self.images.clear();
+        self.observe()
     }
 
     /// What every reset does before the emulator's.
@@ -355,6 +381,10 @@ impl Pong {
     }
 }
 
+/// The most no-op frames an episode may start with: the field's 30, long before the first
+/// serve can be scored, so that no point passes unseen before the episode begins.
+pub const MAX_NOOP: u32 = 30;
+
 /// Emulator frames per second of ALE alone on this thread: one `act` call per frame, as
 /// [`Pong`] drives it, the action alternating every 32 frames; no sticky-action draws, no
 /// screen read, no preprocessing. The ceiling every training loop is measured against.
@@ -406,6 +436,11 @@ impl Environment for Pong {
                 });
                 observation
             }
+        };
+        let observation = if self.config.noop_max > 0 {
+            self.start_after_noops()
+        } else {
+            observation
         };
         Ok((observation, self.episode_started()))
     }

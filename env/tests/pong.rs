@@ -192,6 +192,10 @@ fn impossible_settings_are_refused() {
             max_steps: Some(0),
             ..PongConfig::default()
         },
+        PongConfig {
+            noop_max: pong_env::MAX_NOOP + 1,
+            ..PongConfig::default()
+        },
     ] {
         assert!(matches!(Pong::new(config), Err(EnvError::InvalidConfig(_))));
     }
@@ -700,5 +704,54 @@ fn sticky_actions_are_decided_frame_by_frame() {
     assert!(
         (share - expected).abs() < 5.0 * standard_error,
         "{share} of {changes} changes were not played by the last frame, expected {expected} +- {standard_error}"
+    );
+}
+
+#[test]
+fn a_no_op_start_is_1_to_noop_max_noop_frames_drawn_from_the_episodes_seed() {
+    let config = |noop_max, frameskip| PongConfig {
+        sticky_action_probability: 0.0,
+        noop_max,
+        frameskip,
+        action_set: ActionSet::PaperNoop,
+        max_steps: Some(300),
+        ..PongConfig::default()
+    };
+    // Frames ALE plays in its own reset, before any no-op.
+    let mut plain = Pong::new(config(0, 1)).unwrap();
+    let ale_reset = plain.reset(Some(1)).unwrap().1.episode_frames;
+    let mut pong = Pong::new(config(30, 4)).unwrap();
+    let mut reference = Pong::new(config(30, 4)).unwrap();
+    let mut noops = std::collections::BTreeSet::new();
+    for seed in 0..60 {
+        let (observation, info) = pong.reset(Some(seed)).unwrap();
+        let k = info.episode_frames - ale_reset;
+        assert!((1..=30).contains(&k), "seed {seed}: {k} no-ops");
+        noops.insert(k);
+        // The first observation is the frame after the k no-ops: that of an emulator without
+        // no-op starts that played k NOOP frames.
+        plain.reset(Some(1)).unwrap();
+        let mut after = None;
+        for _ in 0..k {
+            after = Some(plain.step(0).unwrap().observation);
+        }
+        assert_eq!(Some(&observation), after.as_ref(), "seed {seed}");
+        // ALE's own reset starts the same game, from the same seed.
+        assert_eq!(
+            (observation, info),
+            reference.reset_through_ale(Some(seed)).unwrap(),
+            "seed {seed}"
+        );
+    }
+    assert!(
+        noops.len() >= 20,
+        "the no-ops spread over 1..=30: {noops:?}"
+    );
+    // An episode is a function of its seed and actions: replayed, the same trajectory.
+    let first = play(&mut pong, Some(7), scrambled);
+    play(&mut pong, Some(8), scrambled);
+    assert_eq!(
+        observations(&first),
+        observations(&play(&mut pong, Some(7), scrambled))
     );
 }

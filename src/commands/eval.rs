@@ -53,8 +53,8 @@ pub fn run(args: Args) -> Result<()> {
     }
     println!("model          {}", args.model.display());
     println!(
-        "rules          frameskip {}, sticky actions {} ({rules_source})",
-        rules.frameskip, rules.sticky_action_probability
+        "rules          frameskip {}, sticky actions {}, no-op starts up to {} ({rules_source})",
+        rules.frameskip, rules.sticky_action_probability, rules.noop_max
     );
     println!("games          {}", result.games);
     println!("wins           {}", result.wins);

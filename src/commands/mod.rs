@@ -155,6 +155,10 @@ pub struct RulesFlags {
     /// run's, else 0.25].
     #[arg(long, value_name = "P")]
     sticky_action_probability: Option<f32>,
+    /// Each game begins after 1 to N NOOP frames (the field's no-op starts: 30) [default: the
+    /// run's, else 0].
+    #[arg(long, value_name = "N")]
+    noop_max: Option<u32>,
 }
 
 impl RulesFlags {
@@ -163,6 +167,7 @@ impl RulesFlags {
         let overrides = RulesOverride {
             frameskip: self.frameskip,
             sticky_action_probability: self.sticky_action_probability,
+            noop_max: self.noop_max,
         };
         overrides.validate()?;
         Ok(overrides)

@@ -1,5 +1,5 @@
 //! The win rates and scores: each run's model evaluated over whole games (saved beside the run
-//! as `eval.json`, or `eval-frameskip-F-sticky-P.json` under rules other than its own, and
+//! as `eval.json`, or `eval-frameskip-F-sticky-P[-noop-N].json` under rules other than its own, and
 //! evaluated again only when the model or the options change), and the
 //! table of win rate, mean score, training time, episodes and frames beside the paper's agents.
 
@@ -26,13 +26,16 @@ const EVAL_FILE: &str = "eval.json";
 /// rules are kept beside it and not made again.
 fn eval_file(own: GameRules, rules: GameRules) -> String {
     if rules == own {
-        EVAL_FILE.to_string()
-    } else {
-        format!(
-            "eval-frameskip-{}-sticky-{}.json",
-            rules.frameskip, rules.sticky_action_probability
-        )
+        return EVAL_FILE.to_string();
     }
+    let noops = match rules.noop_max {
+        0 => String::new(),
+        n => format!("-noop-{n}"),
+    };
+    format!(
+        "eval-frameskip-{}-sticky-{}{noops}.json",
+        rules.frameskip, rules.sticky_action_probability
+    )
 }
 
 /// The paper's agents table: (agent, train time, win rate, emulator frames).
