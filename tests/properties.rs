@@ -6,7 +6,7 @@ mod common;
 
 use clap::Args;
 use common::{train_in, Lights};
-use pixel_perfect::config::{Settings, TrainingConfig};
+use pixel_perfect::config::{Network, Settings, TrainingConfig};
 use pixel_perfect::experiment::parse;
 use pixel_perfect::run_dir::StartMode;
 use proptest::prelude::*;
@@ -78,10 +78,15 @@ fn runs_a_step(config: &TrainingConfig) {
     };
     let dir = tempfile::tempdir().unwrap();
     if let Err(e) = train_in(&step, &|| Ok(Lights::new()), dir.path(), StartMode::New) {
-        // The NaN guard's stop: "episode N: ... Training stopped; the last good checkpoint ..."
+        let e = format!("{e:#}");
+        // The NaN guard's stop: "episode N: ... Training stopped; the last good checkpoint
+        // ...". The lights have no pixels: a convolutional network is refused them by name
+        // (it trains on Pong in tests/ppo.rs).
+        let no_pixels = config.network == Network::Conv
+            && e.contains("network = conv takes observations of 4 square images");
         assert!(
-            format!("{e:#}").contains("Training stopped"),
-            "an accepted config failed to train: {e:#}\n{config:?}"
+            e.contains("Training stopped") || no_pixels,
+            "an accepted config failed to train: {e}\n{config:?}"
         );
     }
 }
