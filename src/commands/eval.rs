@@ -35,9 +35,9 @@ pub fn run(args: Args) -> Result<()> {
     if args.games == 0 {
         bail!("--games must be at least 1");
     }
-    args.rules.overrides()?;
+    let overrides = args.rules.overrides()?;
     let policy = SavedPolicy::load(&args.model)?;
-    let (rules, rules_source) = args.rules.rules(&args.model)?;
+    let (rules, rules_source) = RulesFlags::rules(overrides, &args.model)?;
     let threads = args.threads.unwrap_or_else(cores);
     let result = evaluate(
         &policy,

@@ -173,8 +173,9 @@ impl RulesFlags {
         Ok(overrides)
     }
 
-    fn rules(&self, model: &Path) -> Result<(GameRules, String)> {
-        let overrides = self.overrides()?;
+    /// The rules of the games with `model`: its run's (else Pong-v5's) with `overrides`, the
+    /// flags as [`Self::overrides`] checked them.
+    fn rules(overrides: RulesOverride, model: &Path) -> Result<(GameRules, String)> {
         let (rules, mut source) = match GameRules::of_model(model)? {
             Some((rules, config)) => (rules, format!("the run's, {}", config.display())),
             None => (GameRules::default(), "Pong-v5's".to_string()),

@@ -47,9 +47,9 @@ pub fn run(args: Args) -> Result<()> {
     if args.out.extension().is_none_or(|e| e != "gif") {
         bail!("--out must name a .gif file (got {})", args.out.display());
     }
-    args.rules.overrides()?;
+    let overrides = args.rules.overrides()?;
     let policy = SavedPolicy::load(&args.model)?;
-    let (rules, _) = args.rules.rules(&args.model)?;
+    let (rules, _) = RulesFlags::rules(overrides, &args.model)?;
     let options = RecordOptions {
         rules,
         games: args.games,
