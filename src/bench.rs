@@ -15,10 +15,11 @@ use serde::Serialize;
 use crate::agent::Agent;
 use crate::config::{Algorithm, Baseline, GradientPath, TrainingConfig};
 use crate::eval::{evaluate, GameRules};
+use crate::metrics::{read_rows, UpdateRecord};
 use crate::progress::ProgressBoard;
 use crate::reinforce::{advantages, reward_to_go, update, update_autodiff};
 use crate::rollout::{sample_trajectory, ActionChoice, Keep};
-use crate::run_dir::{StartMode, METRICS_FILE};
+use crate::run_dir::{StartMode, METRICS_FILE, UPDATES_FILE};
 use crate::train::train;
 
 /// Every figure `bench` measures.
@@ -44,8 +45,9 @@ pub struct BenchReport {
     /// Training frames/s of the first config (agent 1's), the headline figure.
     pub training_frames_per_s: f64,
     /// Training frames/s of A2C and PPO (the built-in `ppo` experiment's settings; PPO on both
-    /// gradient paths), whose emulators play on every core; each ratio is to raw emulators on
-    /// every core.
+    /// gradient paths), whose emulators play on every core, from the end of a run's first
+    /// update to the end of its last (rollouts and updates, the emulators' start excluded);
+    /// each ratio is to raw emulators on every core.
     pub actor_critic: Vec<TrainingFigure>,
     /// Training frames/s of PPO with the convolutional network (the built-in `ppo-conv`
     /// experiment's settings on shorter rollouts), one measurement; its ratio is to raw
@@ -106,20 +108,18 @@ fn paper_configs() -> Vec<(&'static str, TrainingConfig)> {
     ]
 }
 
-/// A2C and PPO with the built-in `ppo` experiment's settings, episodes capped as agent 1's
-/// (so that short figures see whole episodes).
+/// A2C and PPO with the built-in `ppo` experiment's settings.
 fn actor_critic_configs() -> Result<Vec<(&'static str, TrainingConfig)>> {
     let ppo = crate::experiment::load("ppo", std::path::Path::new("/nonexistent"))?
         .configs(&[], &Default::default())?
         .remove(0)
         .1
-        .with_max_steps(Some(1000))
         .with_checkpoint_every(1_000_000)
         .with_eval_every(None);
     let a2c = ppo.clone().with_algorithm(Algorithm::A2c);
     let autodiff = ppo.clone().with_gradient(GradientPath::Autodiff);
     Ok(vec![
-        ("ppo: the ppo experiment, 1,000 steps", ppo),
+        ("ppo: the ppo experiment", ppo),
         ("a2c: the same, one epoch of one minibatch", a2c),
         ("ppo, gradient by Burn's autodiff", autodiff),
     ])
@@ -179,6 +179,65 @@ fn training_frames_per_s<B: AutodiffBackend>(
             anyhow::bail!("no episode finished in {seconds:.2} s: give bench more --seconds");
         }
         Ok(summary.counters.total_frames as f64 / summary.counters.elapsed_s)
+    })
+}
+
+/// Trains A2C or PPO `config` in Pong until at least `seconds` and three updates have passed
+/// since its first update; returns the frames/s its emulators played from the end of the first
+/// update to the end of the last, rollouts and updates together: the speed of a run once its
+/// emulators have started (which takes about 80 ms each, once a run), whole episodes or not.
+fn rollout_training_frames_per_s<B: AutodiffBackend>(
+    config: &TrainingConfig,
+    seconds: f64,
+    device: &B::Device,
+) -> Result<f64> {
+    let dir = tempfile::tempdir()?;
+    let stop = AtomicBool::new(false);
+    let pong = config.pong();
+    let make_env = || Pong::new(pong.clone());
+    let config = config.clone().with_episodes(u64::MAX / 2);
+    let updates_file = dir.path().join(UPDATES_FILE);
+    let rows =
+        || std::fs::read_to_string(&updates_file).map_or(0, |text| text.lines().count().max(1) - 1);
+    std::thread::scope(|scope| {
+        scope.spawn(|| {
+            let mut first_at = None;
+            while !stop.load(Ordering::Relaxed) {
+                let done = rows();
+                if done >= 1 {
+                    let since = *first_at.get_or_insert_with(Instant::now);
+                    if done >= 4 && since.elapsed().as_secs_f64() >= seconds {
+                        break;
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            stop.store(true, Ordering::SeqCst);
+        });
+        let mut progress = ProgressBoard::hidden().agent("bench", 0, config.episodes);
+        let summary = train::<B, _>(
+            &config,
+            &make_env,
+            dir.path(),
+            StartMode::New,
+            &mut progress,
+            &stop,
+            device,
+        );
+        stop.store(true, Ordering::SeqCst);
+        summary?;
+        let times: Vec<f64> = read_rows::<UpdateRecord>(&updates_file)?
+            .iter()
+            .map(|u| u.wall_clock_s)
+            .collect();
+        let (Some(first), Some(last)) = (times.first(), times.last()) else {
+            anyhow::bail!("no update finished in {seconds:.2} s: give bench more --seconds");
+        };
+        if times.len() < 2 || last <= first {
+            anyhow::bail!("fewer than two updates in {seconds:.2} s: give bench more --seconds");
+        }
+        let frames_per_update = config.num_envs * config.rollout_steps * pong.frameskip as usize;
+        Ok(((times.len() - 1) * frames_per_update) as f64 / (last - first))
     })
 }
 
@@ -377,7 +436,7 @@ pub fn run<B: AutodiffBackend>(
         let (fps, ratio) = paired(|| {
             against(
                 || raw_on_every_core(cores, reference),
-                || training_frames_per_s::<B>(&config, round_seconds, device),
+                || rollout_training_frames_per_s::<B>(&config, round_seconds, device),
             )
         })?;
         actor_critic.push(TrainingFigure {

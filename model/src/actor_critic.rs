@@ -253,6 +253,7 @@ pub struct Activations {
 
 /// The first layer of a sparse observation into `out`: the bias plus the weight rows of the
 /// active inputs, then the ReLU (keeping NaN, so that a NaN weight reaches the loss check).
+#[inline(always)]
 fn first_layer(weight: &[f32], bias: &[f32], active: &[u32], out: &mut [f32]) {
     let h = bias.len();
     out.copy_from_slice(bias);
@@ -265,7 +266,15 @@ fn first_layer(weight: &[f32], bias: &[f32], active: &[u32], out: &mut [f32]) {
     relu_keeping_nan(out);
 }
 
+/// [`ActorCriticSnapshot::forward`], compiled for AVX2 too and chosen at run time (the same
+/// bits): the rollouts' forward pass, a step of every emulator.
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn forward(net: &ActorCriticSnapshot, active: &[u32], out: &mut Activations) -> f32 {
+    net.forward_inline(active, out)
+}
+
 /// The ReLU, keeping NaN.
+#[inline(always)]
 fn relu_keeping_nan(out: &mut [f32]) {
     for x in out.iter_mut() {
         if !(*x > 0.0 || x.is_nan()) {
@@ -274,6 +283,7 @@ fn relu_keeping_nan(out: &mut [f32]) {
     }
 }
 
+#[inline(always)]
 fn log_softmax_in_place(logits: &mut [f32]) {
     let max = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
     let sum: f32 = logits.iter().map(|l| (l - max).exp()).sum();
@@ -374,6 +384,11 @@ impl ActorCriticSnapshot {
     /// The forward pass of one observation given by its active inputs: pi(. | s) and its
     /// logarithm into `out`, with the hidden activations; returns V(s).
     pub fn forward(&self, active: &[u32], out: &mut Activations) -> f32 {
+        forward(self, active, out)
+    }
+
+    #[inline(always)]
+    fn forward_inline(&self, active: &[u32], out: &mut Activations) -> f32 {
         let (p, v) = (&self.policy, &self.value);
         out.hidden.resize(p.hidden_size, 0.0);
         first_layer(&p.hidden_weight, &p.hidden_bias, active, &mut out.hidden);
@@ -391,6 +406,7 @@ impl ActorCriticSnapshot {
 
     /// The forward pass on from the hidden units in `out` (after the ReLU): pi(. | s) and its
     /// logarithm into `out`; returns V(s).
+    #[inline(always)]
     fn heads(&self, out: &mut Activations) -> f32 {
         let p = &self.policy;
         let a = p.num_actions;
@@ -491,6 +507,7 @@ impl ActorCriticSnapshot {
 
     /// [`Self::sample_derivatives`] after the forward pass: `activations` holds it, `value`
     /// is V(s).
+    #[inline(always)]
     fn derivatives(
         &self,
         value: f32,
@@ -570,6 +587,7 @@ impl ActorCriticSnapshot {
     /// Backpropagation from the logits and V to the pre-activations of the hidden layers: the
     /// policy's into `d_hidden` (taking the value's share when it is shared), the value's own
     /// into `d_value_hidden` (empty when shared).
+    #[inline(always)]
     fn hidden_derivatives(
         &self,
         activations: &Activations,
@@ -582,20 +600,21 @@ impl ActorCriticSnapshot {
         let a = p.num_actions;
         let shared = v.hidden_size == 0;
         let d_logits = &at_output.d_logits[..a];
-        for (j, (d, &x)) in d_hidden.iter_mut().zip(&activations.hidden).enumerate() {
-            *d = if x > 0.0 {
-                let w_row = &p.output_weight[j * a..(j + 1) * a];
-                let mut back = 0.0;
-                for k in 0..a {
-                    back += w_row[k] * d_logits[k];
-                }
-                if shared {
-                    back += v.output_weight[j] * at_output.d_value;
-                }
-                back
-            } else {
-                0.0
-            };
+        // Computed for every unit and then kept or not, without a branch: whether a unit is
+        // active is a coin flip the CPU cannot predict.
+        let d_value = if shared { at_output.d_value } else { 0.0 };
+        let value_weights = v.output_weight.iter().chain(std::iter::repeat(&0.0));
+        let units = d_hidden.iter_mut().zip(&activations.hidden);
+        let rows = p.output_weight.chunks_exact(a).zip(value_weights);
+        for ((d, &x), (w_row, &w_value)) in units.zip(rows) {
+            let mut back = 0.0;
+            for k in 0..a {
+                back += w_row[k] * d_logits[k];
+            }
+            if shared {
+                back += w_value * d_value;
+            }
+            *d = if x > 0.0 { back } else { 0.0 };
         }
         for (j, d) in d_value_hidden.iter_mut().enumerate() {
             *d = if activations.value_hidden[j] > 0.0 {
@@ -608,6 +627,7 @@ impl ActorCriticSnapshot {
 
     /// Adds one sample's gradient of every parameter but the first layers' weights: the output
     /// layers' weights and biases, and the first layers' biases.
+    #[inline(always)]
     fn add_output_layers(
         &self,
         gradient: &mut ActorCriticGradient,
@@ -621,12 +641,12 @@ impl ActorCriticSnapshot {
         for (b, d) in g.output_bias.iter_mut().zip(d_logits) {
             *b += d;
         }
-        for (j, &x) in hidden.policy.iter().enumerate() {
-            if x > 0.0 {
-                let g_row = &mut g.output_weight[j * a..(j + 1) * a];
-                for k in 0..a {
-                    g_row[k] += x * d_logits[k];
-                }
+        // An inactive unit adds x d = 0, which leaves every sum as it is (a sum of gradients
+        // is never -0), without a branch the CPU cannot predict.
+        for (g_row, &x) in g.output_weight.chunks_exact_mut(a).zip(hidden.policy) {
+            let x = if x > 0.0 { x } else { 0.0 };
+            for k in 0..a {
+                g_row[k] += x * d_logits[k];
             }
         }
         for (b, d) in g.hidden_bias.iter_mut().zip(hidden.d_policy) {

@@ -95,14 +95,14 @@ impl InPlaceOptimizer {
                         .zip(m.chunks_mut(chunk))
                         .zip(v.chunks_mut(chunk))
                         .zip(g.chunks(chunk))
-                        .map(|(((w, m), v), g)| scope.spawn(move || update.apply(w, m, v, g)))
+                        .map(|(((w, m), v), g)| scope.spawn(move || apply(update, w, m, v, g)))
                         .collect();
                     handles
                         .into_iter()
                         .all(|h| h.join().expect("an optimizer thread panicked"))
                 })
             } else {
-                update.apply(w, m, v, g)
+                apply(update, w, m, v, g)
             };
         }
         finite
@@ -240,48 +240,50 @@ impl Update {
             },
         }
     }
+}
 
-    /// Updates the weights `w` and moments `m`, `v` along the gradient `g`; returns whether
-    /// every new weight is finite.
-    fn apply(self, w: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) -> bool {
-        // A weight whose exponent bits are all set is infinite or NaN. The check runs inside
-        // the loop (a pass fewer over memory, which bounds this loop) as an integer OR, which
-        // vectorises where a float sum or an early exit would not.
-        let not_finite = |w: f32| (w.to_bits() & 0x7f80_0000 == 0x7f80_0000) as u32;
-        let mut bad = 0u32;
-        match self {
-            Self::Adam {
-                beta_1,
-                beta_2,
-                factor,
-                epsilon,
-                learning_rate,
-                scale,
-            } => {
-                for (((w, m), v), &g) in w.iter_mut().zip(m).zip(v).zip(g) {
-                    let g = g * scale;
-                    *m = normal_or_zero(*m * beta_1 + g * (1.0 - beta_1));
-                    *v = normal_or_zero(*v * beta_2 + g * g * (1.0 - beta_2));
-                    *w -= (*m * factor / (v.sqrt() + epsilon)) * learning_rate;
-                    bad |= not_finite(*w);
-                }
-            }
-            Self::RmsProp {
-                alpha,
-                epsilon,
-                learning_rate,
-                scale,
-            } => {
-                for ((w, v), &g) in w.iter_mut().zip(v).zip(g) {
-                    let g = g * scale;
-                    *v = normal_or_zero(*v * alpha + g * g * (1.0 - alpha));
-                    *w -= (g / (v.sqrt() + epsilon)) * learning_rate;
-                    bad |= not_finite(*w);
-                }
+/// Updates the weights `w` and moments `m`, `v` along the gradient `g` by `update`; returns
+/// whether every new weight is finite. Compiled for AVX2 too, chosen at run time: this loop
+/// bounds the optimizer, and twice as wide it takes about 0.6 of the time, to the same bits.
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn apply(update: Update, w: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) -> bool {
+    // A weight whose exponent bits are all set is infinite or NaN. The check runs inside
+    // the loop (a pass fewer over memory, which bounds this loop) as an integer OR, which
+    // vectorises where a float sum or an early exit would not.
+    let not_finite = |w: f32| (w.to_bits() & 0x7f80_0000 == 0x7f80_0000) as u32;
+    let mut bad = 0u32;
+    match update {
+        Update::Adam {
+            beta_1,
+            beta_2,
+            factor,
+            epsilon,
+            learning_rate,
+            scale,
+        } => {
+            for (((w, m), v), &g) in w.iter_mut().zip(m).zip(v).zip(g) {
+                let g = g * scale;
+                *m = normal_or_zero(*m * beta_1 + g * (1.0 - beta_1));
+                *v = normal_or_zero(*v * beta_2 + g * g * (1.0 - beta_2));
+                *w -= (*m * factor / (v.sqrt() + epsilon)) * learning_rate;
+                bad |= not_finite(*w);
             }
         }
-        bad == 0
+        Update::RmsProp {
+            alpha,
+            epsilon,
+            learning_rate,
+            scale,
+        } => {
+            for ((w, v), &g) in w.iter_mut().zip(v).zip(g) {
+                let g = g * scale;
+                *v = normal_or_zero(*v * alpha + g * g * (1.0 - alpha));
+                *w -= (g / (v.sqrt() + epsilon)) * learning_rate;
+                bad |= not_finite(*w);
+            }
+        }
     }
+    bad == 0
 }
 
 #[cfg(test)]

@@ -129,48 +129,20 @@ impl ActorCriticSnapshot {
         on_threads(work, |(k, parts)| {
             let (((((samples, at_output), hidden), d_hidden), value_hidden), d_value_hidden) =
                 parts;
-            if by_rows {
-                self.first_layers_by_row(index, k * chunk, hidden, value_hidden);
-            }
-            let mut activations = Activations::default();
-            for (s, sample) in samples.iter().enumerate() {
-                let (own, value_own) = (s * h..(s + 1) * h, s * vh..(s + 1) * vh);
-                let value = if by_rows {
-                    activations.hidden.clear();
-                    activations.hidden.extend_from_slice(&hidden[own.clone()]);
-                    activations.value_hidden.clear();
-                    activations
-                        .value_hidden
-                        .extend_from_slice(&value_hidden[value_own.clone()]);
-                    self.heads(&mut activations)
-                } else {
-                    let value = self.forward(sample.active, &mut activations);
-                    hidden[own.clone()].copy_from_slice(&activations.hidden);
-                    value_hidden[value_own.clone()].copy_from_slice(&activations.value_hidden);
-                    value
-                };
-                at_output[s] = self.derivatives(value, sample, loss, weight, &activations);
-                self.hidden_derivatives(
-                    &activations,
-                    &at_output[s],
-                    &mut d_hidden[own],
-                    &mut d_value_hidden[value_own],
-                );
-            }
+            let rows_from = by_rows.then_some((index, k * chunk));
+            forward_and_derivatives(
+                self,
+                rows_from,
+                samples,
+                (loss, weight),
+                at_output,
+                (hidden, value_hidden),
+                (d_hidden, d_value_hidden),
+            );
         });
 
         // 2. The small parameters and the terms, sample after sample.
-        let mut terms = PpoTerms::default();
-        for (s, at_output) in scratch.at_output.iter().enumerate() {
-            let hidden = Hidden {
-                policy: &scratch.hidden[s * h..(s + 1) * h],
-                value: &scratch.value_hidden[s * vh..(s + 1) * vh],
-                d_policy: &scratch.d_hidden[s * h..(s + 1) * h],
-                d_value: &scratch.d_value_hidden[s * vh..(s + 1) * vh],
-            };
-            self.add_output_layers(gradient, &hidden, at_output);
-            terms += at_output.terms;
-        }
+        let terms = add_small_parameters(self, gradient, &scratch);
 
         // 3. The first-layer rows, each adding its samples in their order, the rows split
         // where they share the work out evenly.
@@ -184,18 +156,13 @@ impl ActorCriticSnapshot {
         on_threads(
             ranges.zip(policy_rows).zip(value_rows),
             |((range, policy), value)| {
-                for &row in index.rows_in(&range) {
-                    let at = (row - range.start) as usize;
-                    let (policy, value) = (
-                        &mut policy[at * h..(at + 1) * h],
-                        &mut value[at * vh..(at + 1) * vh],
-                    );
-                    for &s in index.samples_of(row) {
-                        let s = s as usize;
-                        add_row(policy, &d_hidden[s * h..(s + 1) * h]);
-                        add_row(value, &d_value_hidden[s * vh..(s + 1) * vh]);
-                    }
-                }
+                add_first_layer_rows(
+                    index,
+                    range,
+                    (policy, value),
+                    (d_hidden, d_value_hidden),
+                    (h, vh),
+                )
             },
         );
         gradient.minibatch = scratch;
@@ -205,6 +172,7 @@ impl ActorCriticSnapshot {
     /// The first layers' outputs (after the ReLU) of the samples from `first` on, as many as
     /// `hidden` holds, into `hidden` and `value_hidden`: each active row read once and added
     /// to its samples' sums in ascending row order.
+    #[inline(always)]
     fn first_layers_by_row(
         &self,
         index: &RowIndex,
@@ -241,6 +209,101 @@ impl ActorCriticSnapshot {
     }
 }
 
+/// Step 1 for one thread's `samples`: their forward passes (the first layers row by row from
+/// `rows_from`, the index and the first sample's place in it, or each sample's own), the
+/// derivatives of `weight` times their loss at the outputs and at the hidden units'
+/// pre-activations. Compiled for AVX2 too, chosen at run time (the same bits).
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn forward_and_derivatives(
+    net: &ActorCriticSnapshot,
+    rows_from: Option<(&RowIndex, usize)>,
+    samples: &[PpoSample],
+    (loss, weight): (&PpoLoss, f32),
+    at_output: &mut [AtOutput],
+    (hidden, value_hidden): (&mut [f32], &mut [f32]),
+    (d_hidden, d_value_hidden): (&mut [f32], &mut [f32]),
+) {
+    let (h, vh) = (net.policy.hidden_size, net.value.hidden_size);
+    if let Some((index, first)) = rows_from {
+        net.first_layers_by_row(index, first, hidden, value_hidden);
+    }
+    let mut activations = Activations::default();
+    for (s, sample) in samples.iter().enumerate() {
+        let (own, value_own) = (s * h..(s + 1) * h, s * vh..(s + 1) * vh);
+        let value = if rows_from.is_some() {
+            activations.hidden.clear();
+            activations.hidden.extend_from_slice(&hidden[own.clone()]);
+            activations.value_hidden.clear();
+            activations
+                .value_hidden
+                .extend_from_slice(&value_hidden[value_own.clone()]);
+            net.heads(&mut activations)
+        } else {
+            let value = net.forward(sample.active, &mut activations);
+            hidden[own.clone()].copy_from_slice(&activations.hidden);
+            value_hidden[value_own.clone()].copy_from_slice(&activations.value_hidden);
+            value
+        };
+        at_output[s] = net.derivatives(value, sample, loss, weight, &activations);
+        net.hidden_derivatives(
+            &activations,
+            &at_output[s],
+            &mut d_hidden[own],
+            &mut d_value_hidden[value_own],
+        );
+    }
+}
+
+/// Step 2: every parameter's gradient but the first layers' weights, sample after sample;
+/// returns the sum of the samples' terms. Compiled for AVX2 too, chosen at run time (the same
+/// bits).
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn add_small_parameters(
+    net: &ActorCriticSnapshot,
+    gradient: &mut ActorCriticGradient,
+    scratch: &MinibatchScratch,
+) -> PpoTerms {
+    let (h, vh) = (net.policy.hidden_size, net.value.hidden_size);
+    let mut terms = PpoTerms::default();
+    for (s, at_output) in scratch.at_output.iter().enumerate() {
+        let hidden = Hidden {
+            policy: &scratch.hidden[s * h..(s + 1) * h],
+            value: &scratch.value_hidden[s * vh..(s + 1) * vh],
+            d_policy: &scratch.d_hidden[s * h..(s + 1) * h],
+            d_value: &scratch.d_value_hidden[s * vh..(s + 1) * vh],
+        };
+        net.add_output_layers(gradient, &hidden, at_output);
+        terms += at_output.terms;
+    }
+    terms
+}
+
+/// Step 3 for the first-layer rows in `range`: each active row's gradient (in `policy` and
+/// `value`, the rows of `range`) adds its samples' derivatives in their order. Compiled for
+/// AVX2 too, chosen at run time (the same bits).
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn add_first_layer_rows(
+    index: &RowIndex,
+    range: std::ops::Range<u32>,
+    (policy, value): (&mut [f32], &mut [f32]),
+    (d_hidden, d_value_hidden): (&[f32], &[f32]),
+    (h, vh): (usize, usize),
+) {
+    for &row in index.rows_in(&range) {
+        let at = (row - range.start) as usize;
+        let (policy, value) = (
+            &mut policy[at * h..(at + 1) * h],
+            &mut value[at * vh..(at + 1) * vh],
+        );
+        for &s in index.samples_of(row) {
+            let s = s as usize;
+            add_row(policy, &d_hidden[s * h..(s + 1) * h]);
+            add_row(value, &d_value_hidden[s * vh..(s + 1) * vh]);
+        }
+    }
+}
+
+#[inline(always)]
 fn add_row(row: &mut [f32], d: &[f32]) {
     for (g, d) in row.iter_mut().zip(d) {
         *g += d;

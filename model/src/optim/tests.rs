@@ -1,6 +1,7 @@
 use burn::backend::{Autodiff, NdArray};
 use burn::optim::{AdamConfig, GradientsParams, Optimizer, RmsPropConfig};
 use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 use super::*;
 use crate::{ActorCriticConfig, PolicyConfig, PpoLoss, PpoSample};
@@ -201,7 +202,7 @@ fn moments_that_decay_below_the_normal_range_become_zero() {
             epsilon,
         };
         let update = Update::new(rule, t, 1e-3, 1.0);
-        update.apply(&mut w, &mut m, &mut v, &[g]);
+        apply(update, &mut w, &mut m, &mut v, &[g]);
         let Update::Adam {
             factor, epsilon, ..
         } = update
@@ -224,4 +225,51 @@ fn moments_that_decay_below_the_normal_range_become_zero() {
     assert!((700..800).contains(&zero_from), "{zero_from}");
     // The weight it would have moved by then is below its last bit.
     assert_eq!(w[0], w_ref);
+}
+
+#[test]
+fn the_vectorised_step_is_the_plain_formula_to_the_bit() {
+    // `apply` runs compiled for the widest registers this CPU has; the reference here is the
+    // formula one weight at a time. Moments near the subnormal range, weights of every sign
+    // and gradients of every size, over a length that leaves a remainder after any lane width.
+    let (beta_1, beta_2, epsilon) = (0.9f32, 0.999f32, 1e-8f32);
+    let rule = InPlaceRule::Adam {
+        beta_1,
+        beta_2,
+        epsilon,
+    };
+    let n = 1003;
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut draw = |scale: f32| (rng.random::<f32>() * 2.0 - 1.0) * scale;
+    let mut w: Vec<f32> = (0..n).map(|_| draw(0.1)).collect();
+    let mut m: Vec<f32> = (0..n)
+        .map(|i| draw(if i % 3 == 0 { 2e-38 } else { 1e-4 }))
+        .collect();
+    let mut v: Vec<f32> = (0..n)
+        .map(|i| draw(if i % 5 == 0 { 2e-38 } else { 1e-8 }).abs())
+        .collect();
+    let g: Vec<f32> = (0..n)
+        .map(|i| if i % 4 == 0 { 0.0 } else { draw(1e-3) })
+        .collect();
+    let (mut w_ref, mut m_ref, mut v_ref) = (w.clone(), m.clone(), v.clone());
+    for t in [1u64, 2, 50] {
+        let update = Update::new(rule, t, 1e-3, 0.7);
+        assert!(apply(update, &mut w, &mut m, &mut v, &g));
+        let Update::Adam {
+            factor, epsilon, ..
+        } = update
+        else {
+            unreachable!()
+        };
+        for i in 0..n {
+            let g = g[i] * 0.7;
+            m_ref[i] = normal_or_zero(m_ref[i] * beta_1 + g * (1.0 - beta_1));
+            v_ref[i] = normal_or_zero(v_ref[i] * beta_2 + g * g * (1.0 - beta_2));
+            w_ref[i] -= (m_ref[i] * factor / (v_ref[i].sqrt() + epsilon)) * 1e-3;
+        }
+        let bits = |x: &[f32]| x.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&m), bits(&m_ref), "first moments, step {t}");
+        assert_eq!(bits(&v), bits(&v_ref), "second moments, step {t}");
+        assert_eq!(bits(&w), bits(&w_ref), "weights, step {t}");
+    }
 }
