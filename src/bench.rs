@@ -139,26 +139,23 @@ fn conv_config() -> Result<(&'static str, TrainingConfig)> {
     Ok(("ppo-conv, 8 x 16 steps an update", conv))
 }
 
-/// Trains `config` in Pong for about `seconds`; returns frames/s of the run.
-fn training_frames_per_s<B: AutodiffBackend>(
+/// Trains `config` in Pong in a fresh run directory until `done` (polled every 20 ms with
+/// the directory and the time since training began) says so; returns how it ended and the
+/// directory, to read what the run wrote.
+fn train_until<B: AutodiffBackend>(
     config: &TrainingConfig,
-    seconds: f64,
     device: &B::Device,
-) -> Result<f64> {
+    done: impl Fn(&std::path::Path, Duration) -> bool + Sync,
+) -> Result<(crate::train::TrainingSummary, tempfile::TempDir)> {
     let dir = tempfile::tempdir()?;
     let stop = AtomicBool::new(false);
     let pong = config.pong();
     let make_env = || Pong::new(pong.clone());
     let config = config.clone().with_episodes(u64::MAX / 2);
-    std::thread::scope(|scope| {
+    let summary = std::thread::scope(|scope| {
         scope.spawn(|| {
-            // Stop after `seconds`, but not before an episode is done (on a busy machine the
-            // emulator's start can take longer than a short figure).
-            let until = Instant::now() + Duration::from_secs_f64(seconds);
-            let metrics = dir.path().join(METRICS_FILE);
-            let has_episode =
-                || std::fs::read_to_string(&metrics).is_ok_and(|text| text.lines().count() >= 2);
-            while !stop.load(Ordering::Relaxed) && (Instant::now() < until || !has_episode()) {
+            let start = Instant::now();
+            while !stop.load(Ordering::Relaxed) && !done(dir.path(), start.elapsed()) {
                 std::thread::sleep(Duration::from_millis(20));
             }
             stop.store(true, Ordering::SeqCst);
@@ -174,12 +171,29 @@ fn training_frames_per_s<B: AutodiffBackend>(
             device,
         );
         stop.store(true, Ordering::SeqCst);
-        let summary = summary?;
-        if summary.counters.episodes == 0 || summary.counters.elapsed_s <= 0.0 {
-            anyhow::bail!("no episode finished in {seconds:.2} s: give bench more --seconds");
-        }
-        Ok(summary.counters.total_frames as f64 / summary.counters.elapsed_s)
-    })
+        summary
+    })?;
+    Ok((summary, dir))
+}
+
+/// Trains `config` in Pong for about `seconds`; returns frames/s of the run.
+fn training_frames_per_s<B: AutodiffBackend>(
+    config: &TrainingConfig,
+    seconds: f64,
+    device: &B::Device,
+) -> Result<f64> {
+    // Stop after `seconds`, but not before an episode is done (on a busy machine the
+    // emulator's start can take longer than a short figure).
+    let has_episode = |dir: &std::path::Path| {
+        std::fs::read_to_string(dir.join(METRICS_FILE)).is_ok_and(|t| t.lines().count() >= 2)
+    };
+    let (summary, _dir) = train_until::<B>(config, device, |dir, elapsed| {
+        elapsed.as_secs_f64() >= seconds && has_episode(dir)
+    })?;
+    if summary.counters.episodes == 0 || summary.counters.elapsed_s <= 0.0 {
+        anyhow::bail!("no episode finished in {seconds:.2} s: give bench more --seconds");
+    }
+    Ok(summary.counters.total_frames as f64 / summary.counters.elapsed_s)
 }
 
 /// Trains A2C or PPO `config` in Pong until at least `seconds` and three updates have passed
@@ -191,54 +205,33 @@ fn rollout_training_frames_per_s<B: AutodiffBackend>(
     seconds: f64,
     device: &B::Device,
 ) -> Result<f64> {
-    let dir = tempfile::tempdir()?;
-    let stop = AtomicBool::new(false);
-    let pong = config.pong();
-    let make_env = || Pong::new(pong.clone());
-    let config = config.clone().with_episodes(u64::MAX / 2);
-    let updates_file = dir.path().join(UPDATES_FILE);
-    let rows =
-        || std::fs::read_to_string(&updates_file).map_or(0, |text| text.lines().count().max(1) - 1);
-    std::thread::scope(|scope| {
-        scope.spawn(|| {
-            let mut first_at = None;
-            while !stop.load(Ordering::Relaxed) {
-                let done = rows();
-                if done >= 1 {
-                    let since = *first_at.get_or_insert_with(Instant::now);
-                    if done >= 4 && since.elapsed().as_secs_f64() >= seconds {
-                        break;
-                    }
-                }
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            stop.store(true, Ordering::SeqCst);
-        });
-        let mut progress = ProgressBoard::hidden().agent("bench", 0, config.episodes);
-        let summary = train::<B, _>(
-            &config,
-            &make_env,
-            dir.path(),
-            StartMode::New,
-            &mut progress,
-            &stop,
-            device,
-        );
-        stop.store(true, Ordering::SeqCst);
-        summary?;
-        let times: Vec<f64> = read_rows::<UpdateRecord>(&updates_file)?
-            .iter()
-            .map(|u| u.wall_clock_s)
-            .collect();
-        let (Some(first), Some(last)) = (times.first(), times.last()) else {
-            anyhow::bail!("no update finished in {seconds:.2} s: give bench more --seconds");
-        };
-        if times.len() < 2 || last <= first {
-            anyhow::bail!("fewer than two updates in {seconds:.2} s: give bench more --seconds");
+    let updates = |dir: &std::path::Path| {
+        std::fs::read_to_string(dir.join(UPDATES_FILE))
+            .map_or(0, |text| text.lines().count().max(1) - 1)
+    };
+    let first_at = std::sync::Mutex::new(None);
+    let (_, dir) = train_until::<B>(config, device, |dir, _| {
+        let done = updates(dir);
+        if done == 0 {
+            return false;
         }
-        let frames_per_update = config.num_envs * config.rollout_steps * pong.frameskip as usize;
-        Ok(((times.len() - 1) * frames_per_update) as f64 / (last - first))
-    })
+        let mut first_at = first_at.lock().expect("the bench's clock");
+        let since = *first_at.get_or_insert_with(Instant::now);
+        done >= 4 && since.elapsed().as_secs_f64() >= seconds
+    })?;
+    let times: Vec<f64> = read_rows::<UpdateRecord>(&dir.path().join(UPDATES_FILE))?
+        .iter()
+        .map(|u| u.wall_clock_s)
+        .collect();
+    let (Some(first), Some(last)) = (times.first(), times.last()) else {
+        anyhow::bail!("no update finished in {seconds:.2} s: give bench more --seconds");
+    };
+    if times.len() < 2 || last <= first {
+        anyhow::bail!("fewer than two updates in {seconds:.2} s: give bench more --seconds");
+    }
+    let frames_per_update =
+        config.num_envs * config.rollout_steps * config.pong().frameskip as usize;
+    Ok(((times.len() - 1) * frames_per_update) as f64 / (last - first))
 }
 
 fn environment_frames_per_s(seconds: f64) -> Result<f64> {
