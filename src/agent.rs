@@ -15,7 +15,7 @@ use burn::record::{FullPrecisionSettings, NamedMpkBytesRecorder, Recorder};
 use burn::tensor::backend::AutodiffBackend;
 use model::{
     ActorCritic, ActorCriticGradient, ActorCriticSnapshot, ConvPolicy, InPlaceOptimizer,
-    InPlaceRule, Policy, PolicyGradient, PolicySnapshot,
+    InPlaceRule, Policy, PolicyGradient, PolicySnapshot, PpoSample,
 };
 
 use crate::config::{OptimizerKind, ADAM_BETAS, ADAM_EPSILON, RMSPROP_DECAY, RMSPROP_EPSILON};
@@ -322,6 +322,10 @@ fn scale_gradients<B: AutodiffBackend, M: AutodiffModule<B>>(
 /// ([`InPlaceOptimizer`], Burn's Adam or RMSProp done in one pass): these algorithms take many
 /// steps per rollout, where Burn's own optimizer would cost several times the rollout on a
 /// CPU. Burn modules are made from the weights to save and evaluate them.
+///
+/// Within an update the first-layer rows a step's gradient leaves at zero take that step
+/// later ([`InPlaceOptimizer::step_deferred`]): when a minibatch's forward passes read them,
+/// or at [`ActorCriticAgent::end_update`], which must come before the weights are read.
 pub struct ActorCriticAgent<B: AutodiffBackend> {
     /// The weights, shared with the emulators' threads during a rollout.
     snapshot: Arc<ActorCriticSnapshot>,
@@ -354,7 +358,7 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
 
     /// The current network as a Burn module.
     pub fn model(&self) -> ActorCritic<B::InnerBackend> {
-        self.snapshot.to_module(&self.device)
+        self.shared_snapshot().to_module(&self.device)
     }
 
     /// Threads an optimizer step, and the gradient before it, are split over.
@@ -364,12 +368,26 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
 
     /// The current weights, to share with the emulators' threads.
     pub fn shared_snapshot(&self) -> &Arc<ActorCriticSnapshot> {
+        assert!(
+            self.optimizer.is_up_to_date(),
+            "the weights are read only after end_update"
+        );
         &self.snapshot
     }
 
     /// Saves the optimizer's state as `path`.
     pub fn save_optimizer(&self, path: &Path) -> anyhow::Result<()> {
         Ok(self.optimizer.save::<B::InnerBackend>(path, &self.device)?)
+    }
+
+    /// Brings every weight up to date after an update's steps, before the weights are read.
+    pub fn end_update(&mut self) -> Result<(), NotFinite> {
+        let weights = Arc::make_mut(&mut self.snapshot);
+        if self.optimizer.catch_up(weights, self.threads) {
+            Ok(())
+        } else {
+            Err(NotFinite::Parameters)
+        }
     }
 
     /// Replaces the weights with `model`'s and the optimizer's state with the one saved at
@@ -390,12 +408,27 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
     /// from the current weights into a zeroed buffer, returning what it returns (the loss
     /// terms, whose total loss is checked) and the gradient's norm before clipping. The global
     /// norm over both heads is clipped to `max_grad_norm`. A loss, gradient or resulting
-    /// parameter that is not a finite number is an error.
+    /// parameter that is not a finite number is an error. `reads` says which weights
+    /// `gradient_of` reads.
     pub fn step_with<T>(
         &mut self,
         learning_rate: f64,
+        reads: Reads,
         gradient_of: impl FnOnce(&ActorCriticSnapshot, &mut ActorCriticGradient) -> (f32, T),
     ) -> Result<(T, f64), NotFinite> {
+        // The emulators have let go of the weights between rollouts, so this does not copy.
+        let weights = Arc::make_mut(&mut self.snapshot);
+        let read_finite = match reads {
+            Reads::ActiveInputs(samples) => {
+                let active = samples.iter().map(|s| s.active);
+                self.optimizer
+                    .catch_up_inputs(weights, active, self.threads)
+            }
+            Reads::Everything => self.optimizer.catch_up(weights, self.threads),
+        };
+        if !read_finite {
+            return Err(NotFinite::Parameters);
+        }
         let mut gradient = std::mem::take(&mut self.gradient);
         gradient.clear();
         let (loss, out) = gradient_of(&self.snapshot, &mut gradient);
@@ -407,11 +440,10 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
                 Some(max) if norm > max => (max / norm) as f32,
                 _ => 1.0,
             };
-            // The emulators have let go of the weights between rollouts, so this does not copy.
             let weights = Arc::make_mut(&mut self.snapshot);
             if self
                 .optimizer
-                .step(learning_rate, weights, &gradient, scale, self.threads)
+                .step_deferred(learning_rate, weights, &gradient, scale, self.threads)
             {
                 Ok(())
             } else {
@@ -432,7 +464,7 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
         loss_of: impl FnOnce(&ActorCritic<B>) -> (Tensor<B, 1>, T),
     ) -> Result<(T, f64), NotFinite> {
         let device = self.device.clone();
-        self.step_with(learning_rate, |snapshot, gradient| {
+        self.step_with(learning_rate, Reads::Everything, |snapshot, gradient| {
             let model = snapshot.to_module::<B>(&device);
             let (loss, out) = loss_of(&model);
             let value = loss.clone().into_scalar().elem::<f32>();
@@ -445,6 +477,15 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
     pub fn inference_policy(&self) -> Policy<B::InnerBackend> {
         self.model().policy
     }
+}
+
+/// The weights a step's gradient reads ([`ActorCriticAgent::step_with`]).
+#[derive(Debug, Clone, Copy)]
+pub enum Reads<'a> {
+    /// The first-layer rows of these samples' active inputs, and every other parameter.
+    ActiveInputs(&'a [PpoSample<'a>]),
+    /// Every weight (a Burn module made from them).
+    Everything,
 }
 
 /// The convolutional policy with its value head being trained (A2C, PPO; REINFORCE trains the

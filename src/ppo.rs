@@ -39,7 +39,7 @@ use rand_chacha::ChaCha8Rng;
 pub use conv::ConvSampler;
 pub use emulators::{Emulators, Finished, RolloutPolicy, Segment};
 
-use crate::agent::{ActorCriticAgent, ConvAgent, NotFinite};
+use crate::agent::{ActorCriticAgent, ConvAgent, NotFinite, Reads};
 use crate::checkpoint::{Checkpointed, Counters};
 use crate::config::{Algorithm, GradientPath, Network, TrainingConfig};
 use crate::gae;
@@ -116,6 +116,10 @@ pub trait Learner: Checkpointed {
     /// The policy's written-out weights, for the evaluations during training; `None` where
     /// there are none (those are refused by the config).
     fn evaluation_policy(&self) -> Option<&model::PolicySnapshot>;
+    /// Ends an update's steps: every weight up to date, to be read.
+    fn end_update(&mut self) -> Result<(), NotFinite> {
+        Ok(())
+    }
 }
 
 /// The network on sparse inputs: its gradient written out or by Burn's autodiff.
@@ -137,10 +141,14 @@ impl<B: AutodiffBackend> Learner for ActorCriticAgent<B> {
         match gradient {
             GradientPath::Written => {
                 let threads = self.threads();
-                self.step_with(learning_rate, |snapshot, g| {
-                    let terms = minibatch_gradient(snapshot, samples, loss, g, threads);
-                    (terms.loss, terms)
-                })
+                self.step_with(
+                    learning_rate,
+                    Reads::ActiveInputs(samples),
+                    |snapshot, g| {
+                        let terms = minibatch_gradient(snapshot, samples, loss, g, threads);
+                        (terms.loss, terms)
+                    },
+                )
             }
             GradientPath::Autodiff => {
                 self.step_autodiff(learning_rate, |model| minibatch_loss(model, samples, loss))
@@ -150,6 +158,10 @@ impl<B: AutodiffBackend> Learner for ActorCriticAgent<B> {
 
     fn evaluation_policy(&self) -> Option<&model::PolicySnapshot> {
         Some(&self.shared_snapshot().policy)
+    }
+
+    fn end_update(&mut self) -> Result<(), NotFinite> {
+        ActorCriticAgent::end_update(self)
     }
 }
 
@@ -247,6 +259,9 @@ fn train_learner<L: Learner, E: Environment>(
                     }
                 }
             }
+            agent
+                .end_update()
+                .map_err(|e| stopped_on(e, update, checkpointed_episodes, &run.checkpoints()))?;
 
             // The episodes that ended in the rollout (by step, then emulator), the update.
             counters.updates = update;

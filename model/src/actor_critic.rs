@@ -23,9 +23,35 @@ use crate::backward::{PolicyGradient, MAX_ACTIONS};
 use crate::forward::values;
 use crate::record::{read_record, record_bytes, write_atomically};
 use crate::reductions::{all_finite, sum_of_squares, sum_of_squares_of_rows};
+use crate::split::split_off_front;
 use crate::{
     linear_sparse, uniform_linear, ActiveInputs, Policy, PolicyConfig, PolicyError, PolicySnapshot,
 };
+
+/// `$body` with `$actions` bound to the number of actions `$count`, as a constant where it is
+/// one of the action sets'.
+macro_rules! with_actions {
+    ($count:expr, |$actions:ident| $body:expr) => {
+        match $count {
+            2 => {
+                let $actions = ConstActions::<2>;
+                $body
+            }
+            3 => {
+                let $actions = ConstActions::<3>;
+                $body
+            }
+            6 => {
+                let $actions = ConstActions::<6>;
+                $body
+            }
+            count => {
+                let $actions: usize = count;
+                $body
+            }
+        }
+    };
+}
 
 /// Mixed into the run's seed for the value's initialisation, so that the policy part of an
 /// actor-critic is the policy [`PolicyConfig::init`] gives for the same seed.
@@ -312,6 +338,17 @@ impl ActorCriticSnapshot {
         ]
     }
 
+    /// The values per row of the policy's first-layer weight and of the value's own (0 when
+    /// it reads the policy's), parts 0 and 4 of [`ActorCriticSnapshot::parts_mut`].
+    pub(crate) fn first_layer_widths(&self) -> [usize; 2] {
+        [self.policy.hidden_size, self.value.hidden_size]
+    }
+
+    /// The first layers' rows: one per input.
+    pub(crate) fn first_layer_rows(&self) -> usize {
+        self.policy.hidden_weight.len() / self.policy.hidden_size.max(1)
+    }
+
     /// The lengths of [`ActorCriticSnapshot::parts_mut`], to check saved state against.
     pub(crate) fn shapes(&self) -> Vec<usize> {
         let (p, v) = (&self.policy, &self.value);
@@ -408,28 +445,30 @@ impl ActorCriticSnapshot {
     /// logarithm into `out`; returns V(s).
     #[inline(always)]
     fn heads(&self, out: &mut Activations) -> f32 {
+        with_actions!(self.policy.num_actions, |actions| {
+            self.heads_for(out, actions)
+        })
+    }
+
+    #[inline(always)]
+    fn heads_for(&self, out: &mut Activations, actions: impl Actions) -> f32 {
         let p = &self.policy;
-        let a = p.num_actions;
-        out.log_probabilities.resize(a, 0.0);
-        out.probabilities.resize(a, 0.0);
-        let logits = &mut out.log_probabilities;
+        let a = actions.count();
+        let mut logits = [0.0f32; MAX_ACTIONS];
+        let logits = &mut logits[..a];
         logits.copy_from_slice(&p.output_bias);
-        for (j, &x) in out.hidden.iter().enumerate() {
-            if x != 0.0 {
-                let row = &p.output_weight[j * a..(j + 1) * a];
-                for (l, w) in logits.iter_mut().zip(row) {
-                    *l += x * w;
-                }
+        // Every unit is added, an inactive one as 0 x w, which changes no sum, without a
+        // branch the CPU cannot predict.
+        for (&x, row) in out.hidden.iter().zip(p.output_weight.chunks_exact(a)) {
+            for k in 0..a {
+                logits[k] += x * row[k];
             }
         }
         log_softmax_in_place(logits);
-        for (prob, l) in out
-            .probabilities
-            .iter_mut()
-            .zip(out.log_probabilities.iter())
-        {
-            *prob = l.exp();
-        }
+        out.log_probabilities.clear();
+        out.log_probabilities.extend_from_slice(logits);
+        out.probabilities.clear();
+        out.probabilities.extend(logits.iter().map(|l| l.exp()));
         let v = &self.value;
         let reads: &[f32] = if v.hidden_size > 0 {
             &out.value_hidden
@@ -595,9 +634,23 @@ impl ActorCriticSnapshot {
         d_hidden: &mut [f32],
         d_value_hidden: &mut [f32],
     ) {
+        with_actions!(self.policy.num_actions, |actions| {
+            self.hidden_derivatives_for(activations, at_output, d_hidden, d_value_hidden, actions)
+        })
+    }
+
+    #[inline(always)]
+    fn hidden_derivatives_for(
+        &self,
+        activations: &Activations,
+        at_output: &AtOutput,
+        d_hidden: &mut [f32],
+        d_value_hidden: &mut [f32],
+        actions: impl Actions,
+    ) {
         let p = &self.policy;
         let v = &self.value;
-        let a = p.num_actions;
+        let a = actions.count();
         let shared = v.hidden_size == 0;
         let d_logits = &at_output.d_logits[..a];
         // Computed for every unit and then kept or not, without a branch: whether a unit is
@@ -634,34 +687,103 @@ impl ActorCriticSnapshot {
         hidden: &Hidden,
         at_output: &AtOutput,
     ) {
-        let a = self.policy.num_actions;
+        let mut shares = gradient.output_shares(1);
+        self.add_output_share(&mut shares[0], hidden, at_output);
+    }
+
+    /// [`Self::add_output_layers`] for the hidden units of `share`.
+    #[inline(always)]
+    fn add_output_share(&self, share: &mut OutputShare, hidden: &Hidden, at_output: &AtOutput) {
+        with_actions!(self.policy.num_actions, |actions| {
+            self.add_output_share_for(share, hidden, at_output, actions)
+        })
+    }
+
+    #[inline(always)]
+    fn add_output_share_for(
+        &self,
+        share: &mut OutputShare,
+        hidden: &Hidden,
+        at_output: &AtOutput,
+        actions: impl Actions,
+    ) {
+        let a = actions.count();
         let shared = self.value.hidden_size == 0;
         let d_logits = &at_output.d_logits[..a];
-        let g = &mut gradient.policy;
-        for (b, d) in g.output_bias.iter_mut().zip(d_logits) {
-            *b += d;
+        if let Some((output_bias, value_output_bias)) = share.biases.as_mut() {
+            for (b, d) in output_bias.iter_mut().zip(d_logits) {
+                *b += d;
+            }
+            **value_output_bias += at_output.d_value;
         }
+        let (units, value_units) = (share.units.clone(), share.value_units.clone());
         // An inactive unit adds x d = 0, which leaves every sum as it is (a sum of gradients
         // is never -0), without a branch the CPU cannot predict.
-        for (g_row, &x) in g.output_weight.chunks_exact_mut(a).zip(hidden.policy) {
+        let x = &hidden.policy[units.clone()];
+        for (g_row, &x) in share.output_weight.chunks_exact_mut(a).zip(x) {
             let x = if x > 0.0 { x } else { 0.0 };
             for k in 0..a {
                 g_row[k] += x * d_logits[k];
             }
         }
-        for (b, d) in g.hidden_bias.iter_mut().zip(hidden.d_policy) {
+        let d_policy = &hidden.d_policy[units.clone()];
+        for (b, d) in share.hidden_bias.iter_mut().zip(d_policy) {
             *b += d;
         }
-        let gv = &mut gradient.value;
-        gv.output_bias[0] += at_output.d_value;
-        let reads = if shared { hidden.policy } else { hidden.value };
-        for (g, x) in gv.output_weight.iter_mut().zip(reads) {
+        let reads = if shared {
+            &hidden.policy[units]
+        } else {
+            &hidden.value[value_units.clone()]
+        };
+        for (g, x) in share.value_output_weight.iter_mut().zip(reads) {
             *g += x * at_output.d_value;
         }
-        for (b, d) in gv.hidden_bias.iter_mut().zip(hidden.d_value) {
+        let d_value = &hidden.d_value[value_units];
+        for (b, d) in share.value_hidden_bias.iter_mut().zip(d_value) {
             *b += d;
         }
     }
+}
+
+/// The number of actions, a constant where it is one of the action sets' (2, 3 or 6) so that
+/// the loops over the actions unroll and the loops around them vectorise.
+trait Actions: Copy {
+    fn count(self) -> usize;
+}
+
+impl Actions for usize {
+    #[inline(always)]
+    fn count(self) -> usize {
+        self
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct ConstActions<const A: usize>;
+
+impl<const A: usize> Actions for ConstActions<A> {
+    #[inline(always)]
+    fn count(self) -> usize {
+        A
+    }
+}
+
+/// The part of a gradient that [`ActorCriticSnapshot::add_output_layers`] writes for the
+/// policy's hidden units `units` and the value's own `value_units`: one thread's share of a
+/// minibatch's. One share holds the output biases.
+struct OutputShare<'a> {
+    units: std::ops::Range<usize>,
+    value_units: std::ops::Range<usize>,
+    /// The policy's output weights of `units` (a row of one per action each) and their
+    /// first-layer biases.
+    output_weight: &'a mut [f32],
+    hidden_bias: &'a mut [f32],
+    /// The value's output weights of the units it reads among `units` (shared) or
+    /// `value_units` (its own), and its first-layer biases of `value_units` (none when shared).
+    value_output_weight: &'a mut [f32],
+    value_hidden_bias: &'a mut [f32],
+    /// The policy's output biases and the value's.
+    biases: Option<(&'a mut [f32], &'a mut f32)>,
 }
 
 /// One sample's derivatives of its weighted loss at the logits and at V, and its terms.
@@ -923,10 +1045,52 @@ impl ActorCriticGradient {
         .sqrt()
     }
 
+    /// The first-layer rows written since the last clear, once each, in no order; `None`
+    /// where any row may be non-zero.
+    pub(crate) fn touched_rows(&self) -> Option<&[u32]> {
+        (!self.touched.everything).then_some(&self.touched.rows[..])
+    }
+
     /// The values per row of the policy's first-layer weight and of the value's own (0 when
     /// it reads the policy's).
     fn first_layer_widths(&self) -> [usize; 2] {
         [self.policy.hidden_bias.len(), self.value.hidden_bias.len()]
+    }
+
+    /// The output layers' and first-layer biases' gradient in `count` shares (at most), each
+    /// a range of hidden units, the first with the output biases.
+    fn output_shares(&mut self, count: usize) -> Vec<OutputShare<'_>> {
+        let [h, vh] = self.first_layer_widths();
+        let a = self.policy.output_bias.len();
+        let shared = vh == 0;
+        let count = count.clamp(1, h.max(1));
+        let [_, hidden_bias, output_weight, output_bias] = self.policy.parts_mut();
+        let v = &mut self.value;
+        let (mut output_weight, mut hidden_bias) = (output_weight, hidden_bias);
+        let mut value_output_weight = &mut v.output_weight[..];
+        let mut value_hidden_bias = &mut v.hidden_bias[..];
+        let mut biases = Some((output_bias, &mut v.output_bias[0]));
+        let bounds = |n: usize, k: usize| n * k / count;
+        (0..count)
+            .map(|k| {
+                let units = bounds(h, k)..bounds(h, k + 1);
+                let value_units = bounds(vh, k)..bounds(vh, k + 1);
+                let value_reads = if shared {
+                    units.len()
+                } else {
+                    value_units.len()
+                };
+                OutputShare {
+                    output_weight: split_off_front(&mut output_weight, units.len() * a),
+                    hidden_bias: split_off_front(&mut hidden_bias, units.len()),
+                    value_output_weight: split_off_front(&mut value_output_weight, value_reads),
+                    value_hidden_bias: split_off_front(&mut value_hidden_bias, value_units.len()),
+                    biases: biases.take(),
+                    units,
+                    value_units,
+                }
+            })
+            .collect()
     }
 
     /// Multiplies every value by `factor`.

@@ -28,6 +28,7 @@ mod optim;
 mod ppo_loss;
 mod record;
 mod reductions;
+mod split;
 
 use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};

@@ -12,11 +12,12 @@
 //!    the threads, the first layers added row after row (each sample's active inputs come in
 //!    ascending order, so each sample's sum adds its rows in the order its forward pass would);
 //! 2. the output layers' and biases' gradients (a few hundred values a sample), and the loss
-//!    terms, added sample after sample on one thread;
+//!    terms, added sample after sample, the hidden units split over the threads;
 //! 3. the first-layer rows' gradients, each row adding its samples in their order: the rows
 //!    split over the threads at the rows that share the work out evenly.
 
 use super::*;
+use crate::split::{on_threads, split_at_rows};
 
 /// What the threads of a minibatch step write and read, reused from step to step.
 #[derive(Debug, Clone, Default)]
@@ -141,16 +142,17 @@ impl ActorCriticSnapshot {
             );
         });
 
-        // 2. The small parameters and the terms, sample after sample.
-        let terms = add_small_parameters(self, gradient, &scratch);
+        // 2. The small parameters and the terms, sample after sample, the hidden units split
+        // over the threads.
+        let terms = add_small_parameters(self, gradient, &scratch, threads);
 
         // 3. The first-layer rows, each adding its samples in their order, the rows split
         // where they share the work out evenly.
         let index = &scratch.index;
         gradient.touched.add(&index.rows);
         let splits = split_rows(index, inputs, threads);
-        let policy_rows = split_at_rows(&mut gradient.policy.hidden_weight, h, &splits);
-        let value_rows = split_at_rows(&mut gradient.value.hidden_weight, vh, &splits);
+        let policy_rows = split_at_rows(&mut gradient.policy.hidden_weight[..], h, &splits);
+        let value_rows = split_at_rows(&mut gradient.value.hidden_weight[..], vh, &splits);
         let ranges = splits.windows(2).map(|w| w[0]..w[1]);
         let (d_hidden, d_value_hidden) = (&scratch.d_hidden, &scratch.d_value_hidden);
         on_threads(
@@ -254,17 +256,33 @@ fn forward_and_derivatives(
     }
 }
 
-/// Step 2: every parameter's gradient but the first layers' weights, sample after sample;
-/// returns the sum of the samples' terms. Compiled for AVX2 too, chosen at run time (the same
-/// bits).
-#[multiversion::multiversion(targets("x86_64+avx2"))]
+/// Step 2: every parameter's gradient but the first layers' weights, sample after sample, the
+/// hidden units split over `threads`; returns the sum of the samples' terms.
 fn add_small_parameters(
     net: &ActorCriticSnapshot,
     gradient: &mut ActorCriticGradient,
     scratch: &MinibatchScratch,
+    threads: usize,
 ) -> PpoTerms {
-    let (h, vh) = (net.policy.hidden_size, net.value.hidden_size);
     let mut terms = PpoTerms::default();
+    for at_output in &scratch.at_output {
+        terms += at_output.terms;
+    }
+    on_threads(gradient.output_shares(threads).into_iter(), |mut share| {
+        add_output_share(net, &mut share, scratch)
+    });
+    terms
+}
+
+/// Step 2 for one share of the hidden units. Compiled for AVX2 too, chosen at run time (the
+/// same bits).
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn add_output_share<'a>(
+    net: &ActorCriticSnapshot,
+    share: &mut OutputShare<'a>,
+    scratch: &MinibatchScratch,
+) {
+    let (h, vh) = (net.policy.hidden_size, net.value.hidden_size);
     for (s, at_output) in scratch.at_output.iter().enumerate() {
         let hidden = Hidden {
             policy: &scratch.hidden[s * h..(s + 1) * h],
@@ -272,10 +290,8 @@ fn add_small_parameters(
             d_policy: &scratch.d_hidden[s * h..(s + 1) * h],
             d_value: &scratch.d_value_hidden[s * vh..(s + 1) * vh],
         };
-        net.add_output_layers(gradient, &hidden, at_output);
-        terms += at_output.terms;
+        net.add_output_share(share, &hidden, at_output);
     }
-    terms
 }
 
 /// Step 3 for the first-layer rows in `range`: each active row's gradient (in `policy` and
@@ -320,23 +336,6 @@ fn chunks_or_empty(values: &mut [f32], size: usize) -> Box<dyn Iterator<Item = &
     }
 }
 
-/// Runs `f` on each item of `work`, the first on this thread and the rest on threads of
-/// their own.
-fn on_threads<T: Send>(work: impl Iterator<Item = T>, f: impl Fn(T) + Sync) {
-    let mut work = work.peekable();
-    let Some(first) = work.next() else { return };
-    if work.peek().is_none() {
-        return f(first);
-    }
-    std::thread::scope(|scope| {
-        let f = &f;
-        for item in work {
-            scope.spawn(move || f(item));
-        }
-        f(first);
-    });
-}
-
 /// Row boundaries 0 = b_0 < ... < b_k = `inputs`, k at most `threads`, such that each range
 /// holds about the same number of (row, sample) pairs: the work of adding the rows'
 /// gradients.
@@ -352,23 +351,6 @@ fn split_rows(index: &RowIndex, inputs: usize, threads: usize) -> Vec<u32> {
     }
     splits.push(inputs as u32);
     splits
-}
-
-/// `weight`'s rows (of `width` values) split at the row boundaries `splits`: one slice per
-/// range, each empty where `width` is 0.
-fn split_at_rows<'a>(
-    mut weight: &'a mut [f32],
-    width: usize,
-    splits: &[u32],
-) -> Vec<&'a mut [f32]> {
-    let mut parts = Vec::with_capacity(splits.len());
-    for w in splits.windows(2) {
-        let rows = (w[1] - w[0]) as usize;
-        let (part, rest) = std::mem::take(&mut weight).split_at_mut(rows * width);
-        parts.push(part);
-        weight = rest;
-    }
-    parts
 }
 
 #[cfg(test)]

@@ -273,3 +273,181 @@ fn the_vectorised_step_is_the_plain_formula_to_the_bit() {
         assert_eq!(bits(&w), bits(&w_ref), "weights, step {t}");
     }
 }
+
+/// The reference the deferred steps are held to: every weight of every row stepped at every
+/// step, as the optimizer did before it deferred any.
+fn step_every_row(
+    optimizer: &mut InPlaceOptimizer,
+    learning_rate: f64,
+    weights: &mut ActorCriticSnapshot,
+    gradient: &ActorCriticGradient,
+    scale: f32,
+) {
+    optimizer.steps += 1;
+    let update = Update::new(optimizer.rule, optimizer.steps, learning_rate as f32, scale);
+    let parts = weights
+        .parts_mut()
+        .into_iter()
+        .zip(optimizer.first.parts_mut())
+        .zip(optimizer.second.parts_mut())
+        .zip(gradient.parts());
+    for (((w, m), v), g) in parts {
+        apply(update, w, m, v, g);
+    }
+}
+
+fn bits(snapshot: &ActorCriticSnapshot) -> Vec<u32> {
+    let mut snapshot = snapshot.clone();
+    let parts = snapshot.parts_mut();
+    parts
+        .iter()
+        .flat_map(|p| p.iter().map(|x| x.to_bits()))
+        .collect()
+}
+
+#[test]
+fn deferred_steps_are_every_step_to_the_bit() {
+    // Rows 0-99 are active in most minibatches, rows 100-299 only in the first 300 steps
+    // (their first moments then decay to 0, and only their second moments go on: the
+    // shortcut), rows 300-399 never. The deferred optimizer brings each minibatch's rows up
+    // to date before its gradient reads them, and every row at the end of each update of 4
+    // steps; the gradients, weights and moments must be the reference's to the bit.
+    let loss = PpoLoss {
+        clip: Some(0.1),
+        value_clip: None,
+        value_coefficient: 0.5,
+        entropy_coefficient: 0.01,
+    };
+    let rules = [
+        InPlaceRule::Adam {
+            beta_1: 0.9,
+            beta_2: 0.999,
+            epsilon: 1e-8,
+        },
+        InPlaceRule::RmsProp {
+            alpha: 0.99,
+            epsilon: 1e-5,
+        },
+    ];
+    for (rule, value_hidden) in [(rules[0], None), (rules[0], Some(200)), (rules[1], None)] {
+        let start = network(value_hidden).snapshot();
+        let (mut deferred_weights, mut reference_weights) = (start.clone(), start.clone());
+        let mut deferred = InPlaceOptimizer::new(rule, &start);
+        let mut reference = InPlaceOptimizer::new(rule, &start);
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let steps = 1200u64;
+        for t in 0..steps {
+            let actives: Vec<Vec<u32>> = (0..8)
+                .map(|_| {
+                    (0..300u32)
+                        .filter(|&i| {
+                            let p = if i < 100 {
+                                0.3
+                            } else if t < 300 {
+                                0.2
+                            } else {
+                                0.0
+                            };
+                            rng.random_bool(p)
+                        })
+                        .collect()
+                })
+                .collect();
+            let samples: Vec<PpoSample> = actives
+                .iter()
+                .map(|active| PpoSample {
+                    active,
+                    action: rng.random_range(0..2),
+                    old_log_probability: -0.7,
+                    old_value: 0.0,
+                    advantage: rng.random_range(-2.0..2.0),
+                    target: rng.random_range(-1.0..1.0),
+                })
+                .collect();
+            let gradient_at = |weights: &ActorCriticSnapshot| {
+                let mut gradient = ActorCriticGradient::zeros_like(weights);
+                for sample in &samples {
+                    weights.accumulate_ppo_gradient(&mut gradient, sample, &loss, 1.0 / 8.0);
+                }
+                gradient
+            };
+            let active = actives.iter().map(|a| &a[..]);
+            assert!(deferred.catch_up_inputs(&mut deferred_weights, active, 2));
+            let (g_deferred, g_reference) = (
+                gradient_at(&deferred_weights),
+                gradient_at(&reference_weights),
+            );
+            let gradient_bits =
+                |g: &ActorCriticGradient| -> Vec<u32> { g.values().map(f32::to_bits).collect() };
+            assert_eq!(
+                gradient_bits(&g_deferred),
+                gradient_bits(&g_reference),
+                "{rule:?}, value hidden {value_hidden:?}: the gradient of step {t}"
+            );
+            let learning_rate = 1e-3 * (1.0 - t as f64 / steps as f64);
+            let scale = [1.0, 0.5][t as usize % 2];
+            assert!(deferred.step_deferred(
+                learning_rate,
+                &mut deferred_weights,
+                &g_deferred,
+                scale,
+                2
+            ));
+            step_every_row(
+                &mut reference,
+                learning_rate,
+                &mut reference_weights,
+                &g_reference,
+                scale,
+            );
+            if t % 4 == 3 {
+                assert!(!deferred.is_up_to_date());
+                assert!(deferred.catch_up(&mut deferred_weights, 2));
+                assert!(deferred.is_up_to_date());
+                let at = format!("{rule:?}, value hidden {value_hidden:?}, step {t}");
+                assert_eq!(bits(&deferred_weights), bits(&reference_weights), "{at}");
+                assert_eq!(bits(&deferred.first), bits(&reference.first), "{at}");
+                assert_eq!(bits(&deferred.second), bits(&reference.second), "{at}");
+            }
+        }
+        assert_eq!(deferred.steps(), steps);
+        // The shortcut was taken: rows 100-299 have no first moment left, but a second.
+        let h = start.policy.hidden_size;
+        let rows = |part: &[f32], from: usize, to: usize| part[from * h..to * h].to_vec();
+        let (m, v) = (
+            &deferred.first.policy.hidden_weight,
+            &deferred.second.policy.hidden_weight,
+        );
+        if matches!(rule, InPlaceRule::Adam { .. }) {
+            assert!(rows(m, 100, 300).iter().all(|&x| x == 0.0));
+            assert!(rows(m, 0, 100).iter().any(|&x| x != 0.0));
+        }
+        assert!(rows(v, 100, 300).iter().any(|&x| x != 0.0));
+        assert!(rows(v, 300, 400).iter().all(|&x| x == 0.0));
+    }
+}
+
+#[test]
+fn a_deferred_optimizer_is_saved_only_up_to_date() {
+    let rule = InPlaceRule::Adam {
+        beta_1: 0.9,
+        beta_2: 0.999,
+        epsilon: 1e-8,
+    };
+    let mut weights = network(None).snapshot();
+    let mut optimizer = InPlaceOptimizer::new(rule, &weights);
+    let g = gradient(&weights, 0);
+    assert!(optimizer.step_deferred(1e-3, &mut weights, &g, 1.0, 2));
+    assert!(!optimizer.is_up_to_date());
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("optimizer.mpk");
+    let saved = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        optimizer.save::<NdArray>(&path, &Default::default())
+    }));
+    assert!(saved.is_err(), "saved with rows behind");
+    assert!(!path.exists());
+    assert!(optimizer.catch_up(&mut weights, 2));
+    optimizer
+        .save::<NdArray>(&path, &Default::default())
+        .unwrap();
+}
