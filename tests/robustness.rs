@@ -93,14 +93,20 @@ fn kill_9_then_resume(extra: &[&str], lost_at_most: u64) {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(42);
     let mut kills = 0;
     let mut first = true;
+    // A kill before the process writes its first new checkpoint loses everything it did, and
+    // on a slow machine start-up alone can outlast the window: widen it after each such kill,
+    // so the run always moves on while the moments stay random.
+    let mut latest_kill_ms = 900.0_f64;
     loop {
+        let checkpoint_before = newest_checkpoint(&run);
         let mut args = extra.to_vec();
         if !first {
             args.push("--resume");
         }
         first = false;
         let mut child = train_command(&run, &args).spawn().unwrap();
-        let deadline = Instant::now() + Duration::from_millis(rng.random_range(150..900));
+        let deadline =
+            Instant::now() + Duration::from_millis(rng.random_range(150..latest_kill_ms as u64));
         let mut done = None;
         while Instant::now() < deadline {
             if let Some(status) = child.try_wait().unwrap() {
@@ -123,6 +129,9 @@ fn kill_9_then_resume(extra: &[&str], lost_at_most: u64) {
                 child.kill().unwrap(); // SIGKILL
                 child.wait().unwrap();
                 kills += 1;
+                if newest_checkpoint(&run) == checkpoint_before {
+                    latest_kill_ms *= 1.5;
+                }
             }
         }
         // Every complete row is valid; at most one torn row at the end.
@@ -141,7 +150,10 @@ fn kill_9_then_resume(extra: &[&str], lost_at_most: u64) {
             "{} vs {complete}",
             newest_checkpoint(&run)
         );
-        assert!(kills < 60, "the run never finished");
+        assert!(
+            kills < 60,
+            "the run never finished: {kills} kills, the last window {latest_kill_ms:.0} ms"
+        );
     }
     assert!(
         kills >= 3,
