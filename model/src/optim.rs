@@ -74,6 +74,13 @@ impl Behind {
             since: steps,
         }
     }
+
+    /// Every row has taken `steps` steps, in place: the dense path does this every step.
+    fn catch_up_to(&mut self, steps: u64) {
+        self.taken.fill(steps);
+        self.missed.clear();
+        self.since = steps;
+    }
 }
 
 /// The parts of [`ActorCriticSnapshot::parts_mut`] that are first-layer weights.
@@ -160,7 +167,7 @@ impl InPlaceOptimizer {
             }
         }
         match rows {
-            None => self.behind = Behind::up_to_date(self.behind.taken.len(), self.steps),
+            None => self.behind.catch_up_to(self.steps),
             Some(rows) => {
                 self.behind.missed.push(update);
                 let mut rows = rows.to_vec();
@@ -200,7 +207,7 @@ impl InPlaceOptimizer {
         }
         let rows: Vec<u32> = (0..self.behind.taken.len() as u32).collect();
         let finite = self.bring_rows(weights, &rows, None, threads);
-        self.behind = Behind::up_to_date(rows.len(), self.steps);
+        self.behind.catch_up_to(self.steps);
         finite
     }
 
