@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use burn::tensor::backend::AutodiffBackend;
 use burn::tensor::Device;
-use model::{ActorCritic, ConvPolicy, Policy, Value};
+use model::{ActorCritic, ConvPolicy, Policy, PolicySnapshot, Value};
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{ActorCriticAgent, Agent, ConvAgent};
@@ -65,6 +65,9 @@ pub trait Checkpointed {
     /// Saves the policy (as `<path>.mpk` with its config beside it): the run's model beside
     /// the checkpoints, and its snapshots.
     fn save_policy(&self, path: &Path) -> Result<()>;
+    /// The policy's written-out weights, for the evaluations during training; `None` where
+    /// there are none (the config refuses those evaluations).
+    fn evaluation_policy(&self) -> Option<&PolicySnapshot>;
 }
 
 /// The device of a learner's backend.
@@ -99,6 +102,10 @@ impl<B: AutodiffBackend> Checkpointed for Agent<B> {
         self.inference_policy().save(path)?;
         Ok(())
     }
+
+    fn evaluation_policy(&self) -> Option<&PolicySnapshot> {
+        Some(self.snapshot())
+    }
 }
 
 /// A2C's and PPO's: the policy, its value head and the optimizer's state of both.
@@ -132,6 +139,10 @@ impl<B: AutodiffBackend> Checkpointed for ActorCriticAgent<B> {
         self.inference_policy().save(path)?;
         Ok(())
     }
+
+    fn evaluation_policy(&self) -> Option<&PolicySnapshot> {
+        Some(&self.shared_snapshot().policy)
+    }
 }
 
 /// The convolutional network's: the network with its value head and Burn's optimizer state.
@@ -155,6 +166,10 @@ impl<B: AutodiffBackend> Checkpointed for ConvAgent<B> {
     fn save_policy(&self, path: &Path) -> Result<()> {
         self.inference_network().save(path)?;
         Ok(())
+    }
+
+    fn evaluation_policy(&self) -> Option<&PolicySnapshot> {
+        None
     }
 }
 

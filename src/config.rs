@@ -156,7 +156,7 @@ macro_rules! settings {
 }
 
 settings! {
-    /// Episodes to train for; one update per episode.
+    /// Episodes to train for (the run ends at these or at `max_frames`, whichever comes first).
     episodes: u64 = 20000,
     /// Discount factor of the reward-to-go.
     gamma: f64 = 0.99,

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::backend::{self, Compute};
 use crate::config::{TrainingConfig, MAX_FRAMESKIP};
-use crate::ppo::ConvSampler;
+use crate::conv::ConvSampler;
 use crate::run_dir::CONFIG_FILE;
 
 use crate::rollout::{episode_seeds, sample_trajectory, ActionChoice, EpisodePolicy, Keep};

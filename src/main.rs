@@ -7,8 +7,9 @@ use clap::{Parser, Subcommand};
 
 use commands::{bench, eval, experiment, list, record, report, status, sweep, train};
 
-/// Train a neural network to play Atari Pong from pixels with the REINFORCE policy gradient,
-/// reproducing "Pixel Perfect - Playing Atari Pong with Policy Gradient Reinforcement Learning".
+/// Train a neural network to play Atari Pong from pixels with policy gradients (REINFORCE, A2C,
+/// PPO), reproducing "Pixel Perfect - Playing Atari Pong with Policy Gradient Reinforcement
+/// Learning" and going past it.
 #[derive(Parser)]
 #[command(name = "pixel-perfect", version, propagate_version = true)]
 struct Cli {

@@ -21,81 +21,26 @@
 pub mod conv;
 mod emulators;
 
-use std::path::Path;
-use std::time::Instant;
-
-use anyhow::{anyhow, Result};
+use anyhow::Result;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::Tensor;
 use model::{
-    ppo_loss, ActiveInputs, ActorCritic, ActorCriticConfig, ActorCriticGradient,
-    ActorCriticSnapshot, PolicyConfig, PpoLoss, PpoSample, PpoTargets, PpoTerms,
+    ppo_loss, ActiveInputs, ActorCritic, ActorCriticGradient, ActorCriticSnapshot, PpoLoss,
+    PpoSample, PpoTargets, PpoTerms,
 };
-use pong_env::{EnvError, Environment, Observation};
+use pong_env::{Environment, Observation};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-pub use conv::ConvSampler;
-pub use emulators::{Emulators, Finished, RolloutPolicy, Segment};
+pub use emulators::{Emulators, Finished, Segment};
 
-use crate::agent::{ActorCriticAgent, ConvAgent, NotFinite, Reads};
+use crate::agent::{ActorCriticAgent, NotFinite, Reads};
+use crate::algorithm::{self, Diverged, Episode, MakeEnv, Update, UpdateStats, Updates};
 use crate::checkpoint::{Checkpointed, Counters};
-use crate::config::{Algorithm, GradientPath, Network, TrainingConfig};
+use crate::config::{Algorithm, GradientPath, TrainingConfig};
 use crate::gae;
-use crate::metrics::{CsvLog, EpisodeRecord, UpdateRecord};
-use crate::progress::AgentProgress;
-use crate::rollout::episode_seeds;
-use crate::run_dir::{RunDir, StartMode};
-use crate::snapshots::SnapshotTaker;
-use crate::tensorboard::RunEvents;
-use crate::train::{
-    evaluate_during_training, length_reached, save_checkpoint, StopRequest, TrainingSummary,
-};
-
-/// Trains one agent with A2C or PPO (`config.algorithm`) into the run directory `out`, on
-/// `num_envs` emulators made by `make_env`, until `episodes` episodes or `max_frames` frames
-/// have been played or `stop` asks (read once per update).
-pub fn train<B: AutodiffBackend, E: Environment>(
-    config: &TrainingConfig,
-    make_env: &(dyn Fn() -> Result<E, EnvError> + Sync),
-    out: &Path,
-    mode: StartMode,
-    progress: &mut AgentProgress,
-    stop: &dyn StopRequest,
-    device: &B::Device,
-) -> Result<TrainingSummary> {
-    let probe = make_env()?;
-    let (inputs, actions) = (probe.observation_size(), probe.num_actions());
-    drop(probe);
-    match config.network {
-        // The policy and its value head (their own hidden layer, or the policy's).
-        Network::Mlp => {
-            let policy = PolicyConfig::new()
-                .with_input_size(inputs)
-                .with_hidden_size(config.hidden_size)
-                .with_num_actions(actions);
-            let network =
-                ActorCriticConfig::new(policy).with_value_hidden_size(config.value_hidden());
-            let fresh = ActorCriticAgent::new(
-                network.init::<B>(config.seed, device),
-                config.optimizer,
-                config.max_grad_norm,
-                device,
-            );
-            train_learner(config, make_env, out, mode, progress, stop, device, fresh)
-        }
-        Network::Conv => {
-            let network = conv::network_config(inputs, actions, config.hidden_size)?;
-            let fresh = ConvAgent::new(
-                network.init::<B>(config.seed, device),
-                config.optimizer,
-                config.max_grad_norm,
-            );
-            train_learner(config, make_env, out, mode, progress, stop, device, fresh)
-        }
-    }
-}
+use crate::rollout::{episode_seeds, RolloutPolicy};
 
 /// What A2C and PPO train: a policy with a value head and the optimizer that steps it.
 pub trait Learner: Checkpointed {
@@ -113,9 +58,6 @@ pub trait Learner: Checkpointed {
         loss: &PpoLoss,
         gradient: GradientPath,
     ) -> Result<(PpoTerms, f64), NotFinite>;
-    /// The policy's written-out weights, for the evaluations during training; `None` where
-    /// there are none (those are refused by the config).
-    fn evaluation_policy(&self) -> Option<&model::PolicySnapshot>;
     /// Ends an update's steps: every weight up to date, to be read.
     fn end_update(&mut self) -> Result<(), NotFinite> {
         Ok(())
@@ -156,51 +98,42 @@ impl<B: AutodiffBackend> Learner for ActorCriticAgent<B> {
         }
     }
 
-    fn evaluation_policy(&self) -> Option<&model::PolicySnapshot> {
-        Some(&self.shared_snapshot().policy)
-    }
-
     fn end_update(&mut self) -> Result<(), NotFinite> {
         ActorCriticAgent::end_update(self)
     }
 }
 
-/// Trains `fresh` (or the learner its last checkpoint holds) with A2C or PPO.
-#[allow(clippy::too_many_arguments)]
-fn train_learner<L: Learner, E: Environment>(
-    config: &TrainingConfig,
-    make_env: &(dyn Fn() -> Result<E, EnvError> + Sync),
-    out: &Path,
-    mode: StartMode,
-    progress: &mut AgentProgress,
-    stop: &dyn StopRequest,
-    device: &crate::checkpoint::DeviceOf<L>,
-    fresh: L,
-) -> Result<TrainingSummary> {
-    let run = RunDir::new(out);
-    let _lock = run.lock()?;
-    let (mut agent, mut counters) = run.prepare(config, mode, fresh, device)?;
-    let mut metrics = run.open_metrics(counters.episodes)?;
-    let mut updates = CsvLog::<UpdateRecord>::open(&run.updates(), counters.updates)?;
-    let mut evaluations = match config.eval_every {
-        Some(_) => Some(run.open_evaluations(counters.episodes)?),
-        None => None,
-    };
-    let mut events = RunEvents::open(&run, &counters, config.num_envs)?;
-    let elapsed_before = counters.elapsed_s;
-    let mut snapshots = SnapshotTaker::new(config.snapshot_every_minutes, counters.elapsed_s);
+/// A2C or PPO with `config`'s settings, for the run loop.
+pub struct Ppo<'a> {
+    config: &'a TrainingConfig,
+}
 
-    let mut loss = loss_of(config);
-    let (epochs, minibatches) = match config.algorithm {
-        Algorithm::Ppo => (config.update_epochs, config.minibatches),
-        _ => (1, 1),
-    };
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .min(config.num_envs);
+impl<'a> Ppo<'a> {
+    pub fn new(config: &'a TrainingConfig) -> Self {
+        Self { config }
+    }
+}
 
-    std::thread::scope(|scope| -> Result<TrainingSummary> {
-        // N emulators over every core, each going on from where a checkpoint left it.
+impl<L: Learner, E: Environment> algorithm::Algorithm<L, E> for Ppo<'_> {
+    fn logs_updates(&self) -> bool {
+        true
+    }
+
+    /// `num_envs` emulators over every core, each going on from where `counters` leaves it.
+    fn start<'s, 'e: 's>(
+        &'e self,
+        scope: &'s std::thread::Scope<'s, 'e>,
+        make_env: &'e MakeEnv<'e, E>,
+        counters: &Counters,
+    ) -> Result<Box<dyn Updates<L> + 's>>
+    where
+        L: 's,
+        E: 's,
+    {
+        let config = self.config;
+        let threads = std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .min(config.num_envs);
         let emulators = Emulators::start(
             scope,
             make_env,
@@ -209,77 +142,95 @@ fn train_learner<L: Learner, E: Environment>(
             threads,
             &counters.emulators,
         );
-        let started = Instant::now();
-        let (mut checkpointed_updates, mut checkpointed_episodes) =
-            (counters.updates, counters.episodes);
-        while !length_reached(config, &counters)
-            && !stop.requested(counters.elapsed_s - elapsed_before)
-        {
-            let update = counters.updates + 1;
-            let episodes_before = counters.episodes;
-            // Anneal the learning rate (and the entropy bonus, if asked) linearly to 0 over
-            // the run.
-            let remaining = 1.0 - fraction_done(config, &counters);
-            let learning_rate =
-                config.learning_rate * if config.anneal_lr { remaining } else { 1.0 };
-            loss.entropy_coefficient = entropy_coefficient(config, remaining);
+        let (epochs, minibatches) = match config.algorithm {
+            Algorithm::Ppo => (config.update_epochs, config.minibatches),
+            _ => (1, 1),
+        };
+        Ok(Box::new(Rollouts {
+            config,
+            emulators,
+            loss: loss_of(config),
+            epochs,
+            minibatches,
+        }))
+    }
+}
 
-            // The rollout: T steps on each of the N emulators with the current policy, its
-            // log-probabilities and values kept.
-            let rollout = emulators.rollout(&agent.rollout_policy(), config.rollout_steps)?;
+/// Started A2C or PPO: its emulators and its loss.
+struct Rollouts<'a, L: Learner> {
+    config: &'a TrainingConfig,
+    emulators: Emulators<L::Rollout>,
+    loss: PpoLoss,
+    epochs: usize,
+    minibatches: usize,
+}
 
-            // Advantages by GAE and the value targets, returns = A + V.
-            let batch = Batch::new(&rollout, config.gamma as f32, config.gae_lambda as f32);
-            let explained = explained_variance(&batch.values, &batch.returns);
+impl<L: Learner> Updates<L> for Rollouts<'_, L> {
+    /// A rollout on every emulator, its advantages, then the epochs of minibatch steps.
+    fn update(&mut self, agent: &mut L, counters: &Counters) -> Result<Update> {
+        let (config, loss) = (self.config, &mut self.loss);
+        let update = counters.updates + 1;
+        let diverged = |not_finite| Diverged {
+            at: format!("update {update}"),
+            not_finite,
+        };
+        // Anneal the learning rate (and the entropy bonus, if asked) linearly to 0 over the
+        // run.
+        let remaining = 1.0 - fraction_done(config, counters);
+        let learning_rate = config.learning_rate * if config.anneal_lr { remaining } else { 1.0 };
+        loss.entropy_coefficient = entropy_coefficient(config, remaining);
 
-            // K epochs over the rollout in M shuffled minibatches, a step each.
-            let mut order: Vec<usize> = (0..batch.len()).collect();
-            let mut rng = ChaCha8Rng::seed_from_u64(shuffle_seed(config.seed, update));
-            let mut last = PpoTerms::default();
-            let (mut clipped, mut steps, mut epochs_done, mut grad_norm) = (0.0, 0, 0, 0.0);
-            for _ in 0..epochs {
-                order.shuffle(&mut rng);
-                for m in 0..minibatches {
-                    let indices = minibatch(&order, m, minibatches);
-                    let minibatch = batch.minibatch(indices, config.normalize_advantages);
-                    let stepped = agent.step(learning_rate, &minibatch, &loss, config.gradient);
-                    let (terms, norm) = stepped.map_err(|e| {
-                        stopped_on(e, update, checkpointed_episodes, &run.checkpoints())
-                    })?;
-                    last = terms;
-                    clipped += terms.clipped as f64;
-                    steps += 1;
-                    grad_norm = norm;
-                }
-                epochs_done += 1;
-                // End the epochs early once the policy has moved past the KL target.
-                if let Some(target) = config.target_kl.filter(|_| loss.clip.is_some()) {
-                    if last.approx_kl as f64 > target {
-                        break;
-                    }
+        // The rollout: T steps on each of the N emulators with the current policy, its
+        // log-probabilities and values kept.
+        let rollout = self
+            .emulators
+            .rollout(&agent.rollout_policy(), config.rollout_steps)?;
+
+        // Advantages by GAE and the value targets, returns = A + V.
+        let batch = Batch::new(&rollout, config.gamma as f32, config.gae_lambda as f32);
+        let explained = explained_variance(&batch.values, &batch.returns);
+
+        // K epochs over the rollout in M shuffled minibatches, a step each.
+        let mut order: Vec<usize> = (0..batch.len()).collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(shuffle_seed(config.seed, update));
+        let mut last = PpoTerms::default();
+        let (mut clipped, mut steps, mut epochs_done, mut grad_norm) = (0.0, 0, 0, 0.0);
+        for _ in 0..self.epochs {
+            order.shuffle(&mut rng);
+            for m in 0..self.minibatches {
+                let indices = minibatch(&order, m, self.minibatches);
+                let minibatch = batch.minibatch(indices, config.normalize_advantages);
+                let (terms, norm) = agent
+                    .step(learning_rate, &minibatch, loss, config.gradient)
+                    .map_err(diverged)?;
+                last = terms;
+                clipped += terms.clipped as f64;
+                steps += 1;
+                grad_norm = norm;
+            }
+            epochs_done += 1;
+            // End the epochs early once the policy has moved past the KL target.
+            if let Some(target) = config.target_kl.filter(|_| loss.clip.is_some()) {
+                if last.approx_kl as f64 > target {
+                    break;
                 }
             }
-            agent
-                .end_update()
-                .map_err(|e| stopped_on(e, update, checkpointed_episodes, &run.checkpoints()))?;
+        }
+        agent.end_update().map_err(diverged)?;
 
-            // The episodes that ended in the rollout (by step, then emulator), the update.
-            counters.updates = update;
-            counters.emulators = rollout.iter().map(|s| s.state.clone()).collect();
-            counters.elapsed_s = elapsed_before + started.elapsed().as_secs_f64();
-            for finished in ended_in_order(&rollout) {
-                counters.episodes += 1;
-                counters.total_frames += finished.info.episode_frames;
-                let record = episode_record(&counters, finished, last.loss);
-                metrics.append(&record)?;
-                events.episode(&record)?;
-                progress.episode(&record);
-            }
-            let record = UpdateRecord {
-                update,
-                episodes: counters.episodes,
-                total_frames: counters.total_frames,
-                wall_clock_s: counters.elapsed_s,
+        // The episodes that ended in the rollout (by step, then emulator), and the update.
+        let episodes = ended_in_order(&rollout)
+            .into_iter()
+            .map(|finished| Episode {
+                steps: finished.steps,
+                total_reward: finished.total_reward,
+                info: finished.info,
+                loss: last.loss,
+            })
+            .collect();
+        Ok(Update {
+            episodes,
+            stats: Some(UpdateStats {
                 learning_rate,
                 policy_loss: last.policy_loss,
                 value_loss: last.value_loss,
@@ -289,36 +240,10 @@ fn train_learner<L: Learner, E: Environment>(
                 explained_variance: explained,
                 epochs: epochs_done,
                 grad_norm,
-            };
-            updates.append(&record)?;
-            events.update(&record)?;
-
-            snapshots.take_due(&run.snapshots(), &counters, |path| agent.save_policy(path))?;
-            let crossed = |every: u64| counters.episodes / every > episodes_before / every;
-            if let (Some(every), Some(log)) = (config.eval_every, evaluations.as_mut()) {
-                if let (true, Some(policy)) = (crossed(every), agent.evaluation_policy()) {
-                    evaluate_during_training(policy, config, &counters, threads, log, &mut events)?;
-                }
-            }
-            if crossed(config.checkpoint_every) {
-                events.sync()?;
-                updates.sync()?;
-                save_checkpoint(&run, &mut metrics, evaluations.as_mut(), &agent, &counters)?;
-                (checkpointed_updates, checkpointed_episodes) =
-                    (counters.updates, counters.episodes);
-            }
-        }
-        if counters.updates > checkpointed_updates {
-            events.sync()?;
-            updates.sync()?;
-            save_checkpoint(&run, &mut metrics, evaluations.as_mut(), &agent, &counters)?;
-        }
-        Ok(TrainingSummary {
-            stopped: !length_reached(config, &counters),
-            counters: counters.clone(),
-            recent_reward: progress.mean_recent_reward(),
+            }),
+            emulators: Some(rollout.iter().map(|s| s.state.clone()).collect()),
         })
-    })
+    }
 }
 
 /// The loss the algorithm minimises: PPO's clipped one, or A2C's without clipping.
@@ -519,42 +444,6 @@ fn ended_in_order(rollout: &[Segment]) -> Vec<&Finished> {
         .collect();
     ended.sort_by_key(|&(step, k, _)| (step, k));
     ended.into_iter().map(|(_, _, f)| f).collect()
-}
-
-fn episode_record(counters: &Counters, finished: &Finished, loss: f32) -> EpisodeRecord {
-    EpisodeRecord {
-        episode: counters.episodes,
-        steps: finished.steps,
-        episode_frames: finished.info.episode_frames,
-        total_frames: counters.total_frames,
-        total_reward: finished.total_reward,
-        mean_reward_per_step: finished.total_reward / finished.steps.max(1) as f32,
-        loss,
-        agent_points: finished.info.agent_points,
-        computer_points: finished.info.computer_points,
-        wall_clock_s: counters.elapsed_s,
-    }
-}
-
-/// The error a number that is not finite stops training with.
-fn stopped_on(
-    not_finite: NotFinite,
-    update: u64,
-    checkpointed_episodes: u64,
-    checkpoints: &Path,
-) -> anyhow::Error {
-    let kept = if checkpointed_episodes > 0 {
-        format!(
-            "the last good checkpoint, of episode {checkpointed_episodes}, is kept in {}",
-            checkpoints.display()
-        )
-    } else {
-        "no checkpoint had been written yet".to_string()
-    };
-    anyhow!(
-        "update {update}: {not_finite}. Training stopped; {kept} (a smaller learning rate may \
-         help)"
-    )
 }
 
 #[cfg(test)]

@@ -1,7 +1,8 @@
 //! REINFORCE as the paper states it (Algorithm 1, one iteration): sample trajectories with the
 //! current policy, compute their reward-to-go (Algorithm 2), subtract a baseline, and take one
-//! optimizer step on L = sum_t -log pi(a_t | s_t) * (R_t - b). The loop around it, with the
-//! run's bookkeeping, is [`crate::train::train`]. The policy is the paper's network (its
+//! optimizer step on L = sum_t -log pi(a_t | s_t) * (R_t - b): [`Reinforce`], one
+//! [`iteration`] per update. The loop around it, with the run's bookkeeping, is
+//! [`crate::train::train`]. The policy is the paper's network (its
 //! gradient written out, or Burn's autodiff) or the convolutional one (Burn's autodiff), each
 //! a [`ReinforceLearner`].
 
@@ -17,10 +18,88 @@ use model::{ActiveInputs, ConvPolicy, ConvPolicyConfig, Policy, PolicyGradient, 
 use pong_env::{Environment, Observation};
 
 use crate::agent::{Agent, ConvAgent, NotFinite};
-use crate::checkpoint::Checkpointed;
+use crate::algorithm::{Algorithm, Diverged, Episode, MakeEnv, Update, Updates};
+use crate::checkpoint::{Checkpointed, Counters};
 use crate::config::{Baseline, GradientPath, TrainingConfig};
-use crate::ppo::conv::{self, ConvSampler};
+use crate::conv::{self, ConvSampler};
 use crate::rollout::{sample_batch, EpisodePolicy, Trajectory, Workers};
+
+/// REINFORCE with `config`'s settings, for the run loop.
+pub struct Reinforce<'a> {
+    config: &'a TrainingConfig,
+}
+
+impl<'a> Reinforce<'a> {
+    pub fn new(config: &'a TrainingConfig) -> Self {
+        Self { config }
+    }
+}
+
+impl<L: ReinforceLearner, E: Environment> Algorithm<L, E> for Reinforce<'_> {
+    fn logs_updates(&self) -> bool {
+        false
+    }
+
+    /// `trajectories_per_update` emulators: one on this thread, the others a thread each.
+    fn start<'s, 'e: 's>(
+        &'e self,
+        scope: &'s std::thread::Scope<'s, 'e>,
+        make_env: &'e MakeEnv<'e, E>,
+        _counters: &Counters,
+    ) -> Result<Box<dyn Updates<L> + 's>>
+    where
+        L: 's,
+        E: 's,
+    {
+        let env = make_env()?;
+        let workers = Workers::start(scope, make_env, self.config.trajectories_per_update - 1);
+        Ok(Box::new(Iterations {
+            config: self.config,
+            env,
+            workers,
+        }))
+    }
+}
+
+/// Started REINFORCE: its emulators.
+struct Iterations<'a, L: ReinforceLearner, E> {
+    config: &'a TrainingConfig,
+    env: E,
+    workers: Workers<L::Sampler>,
+}
+
+impl<L: ReinforceLearner, E: Environment> Updates<L> for Iterations<'_, L, E> {
+    /// The next `trajectories_per_update` episodes of the run (fewer at its end), one step.
+    fn update(&mut self, agent: &mut L, counters: &Counters) -> Result<Update> {
+        let config = self.config;
+        let first = counters.episodes;
+        let n = (config.episodes - first).min(config.trajectories_per_update as u64) as usize;
+        let played =
+            iteration(config, &mut self.env, &self.workers, agent, first, n).map_err(|e| {
+                match e.downcast::<NotFinite>() {
+                    Ok(not_finite) => Diverged {
+                        at: format!("episode {}", first + 1),
+                        not_finite,
+                    }
+                    .into(),
+                    Err(e) => e,
+                }
+            })?;
+        let episodes = played
+            .into_iter()
+            .map(|(trajectory, loss)| Episode {
+                steps: trajectory.len() as u64,
+                total_reward: trajectory.total_reward(),
+                info: trajectory.info,
+                loss,
+            })
+            .collect();
+        Ok(Update {
+            episodes,
+            ..Update::default()
+        })
+    }
+}
 
 /// What REINFORCE trains: a policy, the copy of it that samples the episodes, and the optimizer
 /// that steps it.
@@ -37,9 +116,6 @@ pub trait ReinforceLearner: Checkpointed {
         config: &TrainingConfig,
         batch: &[(&Trajectory, &[f32])],
     ) -> Result<Vec<f32>, NotFinite>;
-    /// The policy's written-out weights, for the evaluations during training; `None` where
-    /// there are none (those are refused by the config).
-    fn evaluation_policy(&self) -> Option<&PolicySnapshot>;
 }
 
 /// The paper's network: its gradient written out, or by Burn's autodiff.
@@ -59,10 +135,6 @@ impl<B: AutodiffBackend> ReinforceLearner for Agent<B> {
             GradientPath::Written => update(self, batch),
             GradientPath::Autodiff => update_autodiff(self, batch),
         }
-    }
-
-    fn evaluation_policy(&self) -> Option<&PolicySnapshot> {
-        Some(self.snapshot())
     }
 }
 
@@ -103,10 +175,6 @@ impl<B: AutodiffBackend> ReinforceLearner for ConvAgent<B> {
             (losses.iter().sum(), gradients.grads(), losses)
         });
         step.map(|(losses, _norm)| losses)
-    }
-
-    fn evaluation_policy(&self) -> Option<&PolicySnapshot> {
-        None
     }
 }
 

@@ -1,13 +1,13 @@
 //! Playing episodes with a policy: the trajectories that training learns from and the games
 //! that evaluation counts, seeded per episode, on one emulator or on several threads at once.
 //! The policy is the paper's network's weight copy or any [`EpisodePolicy`] (the convolutional
-//! network on the backend).
+//! network on the backend); A2C and PPO's emulators play a [`RolloutPolicy`], with its value.
 
 use std::sync::mpsc::{channel, Receiver, Sender};
 use std::sync::Arc;
 
 use anyhow::Result;
-use model::PolicySnapshot;
+use model::{Activations, ActorCriticSnapshot, PolicySnapshot};
 use pong_env::{EnvError, Environment, Info, Observation};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -105,6 +105,22 @@ impl EpisodePolicy for PolicySnapshot {
 
     fn forward(&self, observation: &Observation, hidden: &mut [f32], probabilities: &mut [f32]) {
         self.forward_into(observation.active(), hidden, probabilities);
+    }
+}
+
+/// The policy a rollout plays, as each emulator thread holds it: for a batch of observations,
+/// each one's action probabilities and log-probabilities (into its [`Activations`]) and its
+/// value V(s).
+pub trait RolloutPolicy: Clone + Send + 'static {
+    fn evaluate(&self, observations: &[&Observation], out: &mut [Activations], values: &mut [f32]);
+}
+
+/// The written-out network: one sparse forward pass per observation.
+impl RolloutPolicy for Arc<ActorCriticSnapshot> {
+    fn evaluate(&self, observations: &[&Observation], out: &mut [Activations], values: &mut [f32]) {
+        for ((observation, out), value) in observations.iter().zip(out).zip(values) {
+            *value = self.forward(observation.active(), out);
+        }
     }
 }
 

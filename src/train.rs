@@ -1,6 +1,8 @@
-//! The training loop: the paper's Algorithm 1, one [`reinforce::iteration`] after another,
-//! with the bookkeeping that makes a run resumable (metrics, checkpoints, stop requests)
-//! around it.
+//! The run loop, for every algorithm and network: one update after another (the paper's
+//! Algorithm 1 for REINFORCE, rollouts and epochs for A2C and PPO, each an
+//! [`crate::algorithm::Algorithm`]), with the bookkeeping that makes a run resumable around
+//! it: the run's lock, start or resume, metrics, evaluations during training, snapshots,
+//! checkpoints, stop requests and the summary.
 
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -8,18 +10,20 @@ use std::time::Instant;
 
 use anyhow::{anyhow, Result};
 use burn::tensor::backend::AutodiffBackend;
-use model::{PolicyConfig, PolicySnapshot};
-use pong_env::{EnvError, Environment};
+use model::{ActorCriticConfig, PolicyConfig, PolicySnapshot};
+use pong_env::Environment;
 
-use crate::agent::{Agent, ConvAgent, NotFinite};
-use crate::checkpoint::{Checkpointed, Counters};
-use crate::config::{Algorithm, Network, TrainingConfig};
+use crate::agent::{ActorCriticAgent, Agent, ConvAgent};
+use crate::algorithm::{Algorithm, Diverged, MakeEnv};
+use crate::checkpoint::{Checkpointed, Counters, DeviceOf};
+use crate::config::{self, Network, TrainingConfig};
+use crate::conv;
 use crate::eval::{evaluate, GameRules};
-use crate::metrics::{CsvLog, EpisodeRecord, EvaluationRecord, MetricsWriter};
-use crate::ppo::conv;
+use crate::metrics::{CsvLog, EvaluationRecord, MetricsWriter, UpdateRecord};
+use crate::ppo::Ppo;
 use crate::progress::AgentProgress;
-use crate::reinforce::{self, ReinforceLearner};
-use crate::rollout::{ActionChoice, Trajectory, Workers};
+use crate::reinforce::Reinforce;
+use crate::rollout::ActionChoice;
 use crate::run_dir::{RunDir, StartMode};
 use crate::snapshots::SnapshotTaker;
 use crate::tensorboard::RunEvents;
@@ -92,165 +96,249 @@ pub struct TrainingSummary {
 }
 
 /// Trains one agent with `config` (resolved and checked, see [`crate::config::resolve`]) into
-/// the run directory `out`, following Algorithm 1: each iteration samples trajectories with
-/// the current policy and takes one gradient step ([`reinforce::iteration`]). With
-/// `trajectories_per_update = N`, N emulators made by `make_env` play N episodes at once, one
-/// per thread. Episode `e` is seeded from the run's seed and `e` alone, whichever thread plays
-/// it, so a resumed run plays exactly the episodes an uninterrupted one would.
+/// the run directory `out`, on emulators made by `make_env`, until its length (`episodes`, or
+/// `max_frames`) is played or `stop` asks (read once per update). Episode `e` of REINFORCE and
+/// emulator `k` of A2C and PPO are seeded from the run's seed and `e` or `k` alone, whichever
+/// thread plays them, so a resumed run plays exactly what an uninterrupted one would.
 ///
 /// A checkpoint is written every `checkpoint_every` episodes and, when training ends (done,
-/// or stopped on request), of its last episode, unless that one is already there.
+/// or stopped on request), of where it ended, unless that one is already there.
 pub fn train<B: AutodiffBackend, E: Environment>(
     config: &TrainingConfig,
-    make_env: &(dyn Fn() -> Result<E, EnvError> + Sync),
+    make_env: &MakeEnv<E>,
     out: &Path,
     mode: StartMode,
     progress: &mut AgentProgress,
     stop: &dyn StopRequest,
     device: &B::Device,
 ) -> Result<TrainingSummary> {
-    if config.algorithm != Algorithm::Reinforce {
-        return crate::ppo::train::<B, E>(config, make_env, out, mode, progress, stop, device);
-    }
-    let env = make_env()?;
-    let (inputs, actions) = (env.observation_size(), env.num_actions());
-    match config.network {
-        Network::Mlp => {
-            let policy = PolicyConfig::new()
-                .with_input_size(inputs)
-                .with_hidden_size(config.hidden_size)
-                .with_num_actions(actions);
-            let fresh = Agent::with_optimizer(
+    let probe = make_env()?;
+    let (inputs, actions) = (probe.observation_size(), probe.num_actions());
+    drop(probe);
+    let run = Run {
+        config,
+        make_env,
+        out,
+        mode,
+        progress,
+        stop,
+    };
+    let conv_agent = || -> Result<ConvAgent<B>> {
+        let network = conv::network_config(inputs, actions, config.hidden_size)?;
+        Ok(ConvAgent::new(
+            network.init::<B>(config.seed, device),
+            config.optimizer,
+            config.max_grad_norm,
+        ))
+    };
+    let policy = PolicyConfig::new()
+        .with_input_size(inputs)
+        .with_hidden_size(config.hidden_size)
+        .with_num_actions(actions);
+    match (config.algorithm, config.network) {
+        (config::Algorithm::Reinforce, Network::Mlp) => {
+            let agent = Agent::with_optimizer(
                 policy.init::<B>(config.seed, device),
                 config.learning_rate,
                 config.optimizer,
                 config.max_grad_norm,
             );
-            train_learner(
-                config, env, make_env, out, mode, progress, stop, device, fresh,
-            )
+            run.until_done(agent, &Reinforce::new(config), device)
         }
-        Network::Conv => {
-            let network = conv::network_config(inputs, actions, config.hidden_size)?;
-            let fresh = ConvAgent::new(
+        (config::Algorithm::Reinforce, Network::Conv) => {
+            run.until_done(conv_agent()?, &Reinforce::new(config), device)
+        }
+        // The policy and its value head (their own hidden layer, or the policy's).
+        (_, Network::Mlp) => {
+            let network =
+                ActorCriticConfig::new(policy).with_value_hidden_size(config.value_hidden());
+            let agent = ActorCriticAgent::new(
                 network.init::<B>(config.seed, device),
                 config.optimizer,
                 config.max_grad_norm,
+                device,
             );
-            train_learner(
-                config, env, make_env, out, mode, progress, stop, device, fresh,
-            )
+            run.until_done(agent, &Ppo::new(config), device)
         }
+        (_, Network::Conv) => run.until_done(conv_agent()?, &Ppo::new(config), device),
     }
 }
 
-/// Trains `fresh` (or the learner its last checkpoint holds) with REINFORCE, its first
-/// trajectory of each update played on `env`.
-#[allow(clippy::too_many_arguments)]
-fn train_learner<L: ReinforceLearner, E: Environment>(
-    config: &TrainingConfig,
-    mut env: E,
-    make_env: &(dyn Fn() -> Result<E, EnvError> + Sync),
-    out: &Path,
+/// One run to train: where, how it starts, and what stops it.
+struct Run<'a, E> {
+    config: &'a TrainingConfig,
+    make_env: &'a MakeEnv<'a, E>,
+    out: &'a Path,
     mode: StartMode,
-    progress: &mut AgentProgress,
-    stop: &dyn StopRequest,
-    device: &crate::checkpoint::DeviceOf<L>,
-    fresh: L,
-) -> Result<TrainingSummary> {
-    let run = RunDir::new(out);
-    let _lock = run.lock()?;
-    let (mut agent, mut counters) = run.prepare(config, mode, fresh, device)?;
-    let mut metrics = run.open_metrics(counters.episodes)?;
-    let mut evaluations = match config.eval_every {
-        Some(_) => Some(run.open_evaluations(counters.episodes)?),
-        None => None,
-    };
-    let mut events = RunEvents::open(&run, &counters, config.trajectories_per_update)?;
-    let elapsed_before = counters.elapsed_s;
-    let mut snapshots = SnapshotTaker::new(config.snapshot_every_minutes, counters.elapsed_s);
+    progress: &'a mut AgentProgress,
+    stop: &'a dyn StopRequest,
+}
 
-    std::thread::scope(|scope| -> Result<TrainingSummary> {
-        let workers =
-            Workers::<L::Sampler>::start(scope, make_env, config.trajectories_per_update - 1);
-        // Training time counts from when every emulator is ready (loading one takes ~0.1 s).
-        let started = Instant::now();
-        // The episodes of the newest checkpoint: a resumed run starts from one.
-        let mut checkpointed = counters.episodes;
-        // The stop request is read once per iteration, here: whatever moment it arrives at,
-        // the loop ends with the checkpoint after it.
-        while !length_reached(config, &counters)
-            && !stop.requested(counters.elapsed_s - elapsed_before)
-        {
-            let first = counters.episodes;
-            let n = (config.episodes - first).min(config.trajectories_per_update as u64) as usize;
-            let played = reinforce::iteration(config, &mut env, &workers, &mut agent, first, n)
-                .map_err(|e| match e.downcast::<NotFinite>() {
-                    Ok(not_finite) => {
-                        let kept = if checkpointed > 0 {
-                            format!(
-                                "the last good checkpoint, of episode {checkpointed}, is kept in {}",
-                                run.checkpoints().display()
-                            )
-                        } else {
-                            "no checkpoint had been written yet".to_string()
-                        };
-                        anyhow!(
-                            "episode {}: {not_finite}. Training stopped; {kept} (a smaller \
-                             learning rate may help)",
-                            first + 1,
-                        )
-                    }
-                    Err(e) => e,
-                })?;
+impl<E: Environment> Run<'_, E> {
+    /// Trains `fresh` (or the agent its last checkpoint holds) with `algorithm`.
+    fn until_done<A: Checkpointed>(
+        self,
+        fresh: A,
+        algorithm: &dyn Algorithm<A, E>,
+        device: &DeviceOf<A>,
+    ) -> Result<TrainingSummary> {
+        let Run {
+            config,
+            make_env,
+            out,
+            mode,
+            progress,
+            stop,
+        } = self;
+        let run = RunDir::new(out);
+        let _lock = run.lock()?;
+        let (mut agent, mut counters) = run.prepare(config, mode, fresh, device)?;
+        let mut metrics = run.open_metrics(counters.episodes)?;
+        let mut updates = match algorithm.logs_updates() {
+            true => Some(CsvLog::<UpdateRecord>::open(
+                &run.updates(),
+                counters.updates,
+            )?),
+            false => None,
+        };
+        let mut evaluations = match config.eval_every {
+            Some(_) => Some(run.open_evaluations(counters.episodes)?),
+            None => None,
+        };
+        let mut events = RunEvents::open(&run, &counters, config.threads())?;
+        let elapsed_before = counters.elapsed_s;
+        let mut snapshots = SnapshotTaker::new(config.snapshot_every_minutes, counters.elapsed_s);
+        let evaluation_threads = std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .min(config.threads());
 
-            for (trajectory, loss) in &played {
-                counters.episodes += 1;
-                counters.total_frames += trajectory.info.episode_frames;
+        std::thread::scope(|scope| -> Result<TrainingSummary> {
+            let mut updater = algorithm.start(scope, make_env, &counters)?;
+            // Training time counts from when every emulator is ready.
+            let started = Instant::now();
+            // Where the newest checkpoint stands: a resumed run starts from one.
+            let mut checkpointed = (counters.episodes, counters.updates);
+            // The stop request is read once per update, here: whatever moment it arrives at,
+            // the loop ends with the checkpoint after it.
+            while !length_reached(config, &counters)
+                && !stop.requested(counters.elapsed_s - elapsed_before)
+            {
+                let episodes_before = counters.episodes;
+                let update = updater
+                    .update(&mut agent, &counters)
+                    .map_err(|e| stopped_on(e, checkpointed.0, &run))?;
+
+                if update.stats.is_some() {
+                    counters.updates += 1;
+                }
+                if let Some(states) = update.emulators {
+                    counters.emulators = states;
+                }
+                // The update's episodes and its row share its end's training time.
                 counters.elapsed_s = elapsed_before + started.elapsed().as_secs_f64();
-                let record = episode_record(&counters, trajectory, *loss);
-                metrics.append(&record)?;
-                events.episode(&record)?;
-                progress.episode(&record);
-            }
-            snapshots.take_due(&run.snapshots(), &counters, |path| agent.save_policy(path))?;
-            let crossed = |every: u64| counters.episodes / every > first / every;
-            if let (Some(every), Some(log), Some(policy)) = (
-                config.eval_every,
-                evaluations.as_mut(),
-                agent.evaluation_policy(),
-            ) {
-                if crossed(every) {
-                    evaluate_during_training(
-                        policy,
-                        config,
+                for episode in &update.episodes {
+                    counters.episodes += 1;
+                    counters.total_frames += episode.info.episode_frames;
+                    let record = episode.record(&counters);
+                    metrics.append(&record)?;
+                    events.episode(&record)?;
+                    progress.episode(&record);
+                }
+                if let (Some(stats), Some(log)) = (update.stats, updates.as_mut()) {
+                    let record = stats.record(&counters);
+                    log.append(&record)?;
+                    events.update(&record)?;
+                }
+
+                snapshots.take_due(&run.snapshots(), &counters, |path| agent.save_policy(path))?;
+                let crossed = |every: u64| counters.episodes / every > episodes_before / every;
+                if let (Some(every), Some(log), Some(policy)) = (
+                    config.eval_every,
+                    evaluations.as_mut(),
+                    agent.evaluation_policy(),
+                ) {
+                    if crossed(every) {
+                        evaluate_during_training(
+                            policy,
+                            config,
+                            &counters,
+                            evaluation_threads,
+                            log,
+                            &mut events,
+                        )?;
+                    }
+                }
+                if crossed(config.checkpoint_every) {
+                    save_checkpoint(
+                        &run,
+                        &mut logs(&mut metrics, &mut updates, &mut evaluations, &mut events),
+                        &agent,
                         &counters,
-                        config.trajectories_per_update,
-                        log,
-                        &mut events,
                     )?;
+                    checkpointed = (counters.episodes, counters.updates);
                 }
             }
-            if crossed(config.checkpoint_every) {
-                events.sync()?;
-                save_checkpoint(&run, &mut metrics, evaluations.as_mut(), &agent, &counters)?;
-                checkpointed = counters.episodes;
+            if (counters.episodes, counters.updates) != checkpointed {
+                save_checkpoint(
+                    &run,
+                    &mut logs(&mut metrics, &mut updates, &mut evaluations, &mut events),
+                    &agent,
+                    &counters,
+                )?;
             }
-        }
-        if counters.episodes > checkpointed {
-            events.sync()?;
-            save_checkpoint(&run, &mut metrics, evaluations.as_mut(), &agent, &counters)?;
-        }
-        Ok(TrainingSummary {
-            stopped: !length_reached(config, &counters),
-            counters: counters.clone(),
-            recent_reward: progress.mean_recent_reward(),
+            Ok(TrainingSummary {
+                stopped: !length_reached(config, &counters),
+                counters: counters.clone(),
+                recent_reward: progress.mean_recent_reward(),
+            })
         })
-    })
+    }
+}
+
+/// The error a number that is not finite stops training with, naming the checkpoint kept.
+fn stopped_on(e: anyhow::Error, checkpointed_episodes: u64, run: &RunDir) -> anyhow::Error {
+    match e.downcast::<Diverged>() {
+        Ok(Diverged { at, not_finite }) => {
+            let kept = if checkpointed_episodes > 0 {
+                format!(
+                    "the last good checkpoint, of episode {checkpointed_episodes}, is kept in {}",
+                    run.checkpoints().display()
+                )
+            } else {
+                "no checkpoint had been written yet".to_string()
+            };
+            anyhow!(
+                "{at}: {not_finite}. Training stopped; {kept} (a smaller learning rate may help)"
+            )
+        }
+        Err(e) => e,
+    }
+}
+
+/// The run's logs, made durable before each checkpoint.
+pub(crate) struct Logs<'a> {
+    metrics: &'a mut MetricsWriter,
+    updates: Option<&'a mut CsvLog<UpdateRecord>>,
+    evaluations: Option<&'a mut CsvLog<EvaluationRecord>>,
+    events: &'a mut RunEvents,
+}
+
+fn logs<'a>(
+    metrics: &'a mut MetricsWriter,
+    updates: &'a mut Option<CsvLog<UpdateRecord>>,
+    evaluations: &'a mut Option<CsvLog<EvaluationRecord>>,
+    events: &'a mut RunEvents,
+) -> Logs<'a> {
+    Logs {
+        metrics,
+        updates: updates.as_mut(),
+        evaluations: evaluations.as_mut(),
+        events,
+    }
 }
 
 /// Whether the run has played its length: `episodes`, or `max_frames` when given.
-pub(crate) fn length_reached(config: &TrainingConfig, counters: &Counters) -> bool {
+pub fn length_reached(config: &TrainingConfig, counters: &Counters) -> bool {
     counters.episodes >= config.episodes
         || config
             .max_frames
@@ -258,39 +346,26 @@ pub(crate) fn length_reached(config: &TrainingConfig, counters: &Counters) -> bo
 }
 
 /// Makes the logs durable, then writes the checkpoint, so that no checkpoint is ahead of them.
-pub(crate) fn save_checkpoint<A: Checkpointed>(
+fn save_checkpoint<A: Checkpointed>(
     run: &RunDir,
-    metrics: &mut MetricsWriter,
-    evaluations: Option<&mut CsvLog<EvaluationRecord>>,
+    logs: &mut Logs,
     agent: &A,
     counters: &Counters,
 ) -> Result<()> {
-    metrics.sync()?;
-    if let Some(log) = evaluations {
+    logs.events.sync()?;
+    if let Some(log) = logs.updates.as_mut() {
+        log.sync()?;
+    }
+    logs.metrics.sync()?;
+    if let Some(log) = logs.evaluations.as_mut() {
         log.sync()?;
     }
     run.save_checkpoint(agent, counters)
 }
 
-fn episode_record(counters: &Counters, trajectory: &Trajectory, loss: f32) -> EpisodeRecord {
-    let steps = trajectory.len() as u64;
-    EpisodeRecord {
-        episode: counters.episodes,
-        steps,
-        episode_frames: trajectory.info.episode_frames,
-        total_frames: counters.total_frames,
-        total_reward: trajectory.total_reward(),
-        mean_reward_per_step: trajectory.total_reward() / steps.max(1) as f32,
-        loss,
-        agent_points: trajectory.info.agent_points,
-        computer_points: trajectory.info.computer_points,
-        wall_clock_s: counters.elapsed_s,
-    }
-}
-
 /// A few games with the current policy, sampled and greedy, on `threads` threads, appended to
 /// `evaluations.csv`.
-pub(crate) fn evaluate_during_training(
+fn evaluate_during_training(
     policy: &PolicySnapshot,
     config: &TrainingConfig,
     counters: &Counters,

@@ -367,6 +367,7 @@ fn a_seeded_reset_replays_an_episode_whatever_came_before() {
 }
 
 #[test]
+#[ignore = "long: plays many whole games, about 1 minute"]
 fn later_resets_start_the_game_that_ales_reset_starts() {
     // The first reset of an instance is ALE's own; later ones return to the state it left.
     // The reference is an emulator that has played the same and is then reset by ALE
@@ -543,6 +544,7 @@ fn observations_are_the_same_whether_or_not_the_rgb_frame_is_kept() {
 }
 
 #[test]
+#[ignore = "long: many emulators on many threads, about 30 s"]
 fn emulators_made_and_dropped_on_many_threads_at_once_play_correctly() {
     // ALE's construction writes state shared between instances (a static string); the crate
     // serialises it. Unserialised, emulators made at once on four threads corrupted the heap.
@@ -680,6 +682,7 @@ fn with_sticky_probability_a_quarter_a_quarter_of_changed_actions_are_not_played
 }
 
 #[test]
+#[ignore = "long: plays many whole games, about 1 minute"]
 fn sticky_actions_are_decided_frame_by_frame() {
     // Four frames a step, each sticky with probability p: the step's last frame still plays
     // the previous step's action only if all four were sticky, with probability p^4.

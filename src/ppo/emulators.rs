@@ -10,17 +10,16 @@
 //! actions so far ([`EmulatorState`]).
 
 use std::sync::mpsc::{channel, Receiver, Sender};
-use std::sync::Arc;
 
 use anyhow::{anyhow, bail, Result};
-use model::{Activations, ActorCriticSnapshot};
+use model::Activations;
 use pong_env::{EnvError, Environment, Info, Observation};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::EmulatorState;
 use crate::gae::Next;
-use crate::rollout::{choose_action, episode_seeds, ActionChoice};
+use crate::rollout::{choose_action, episode_seeds, ActionChoice, RolloutPolicy};
 
 /// What one emulator played in a rollout: per step t, s_t, a_t, log pi_old(a_t | s_t),
 /// V_old(s_t), r_t and how the step ended.
@@ -50,22 +49,6 @@ pub struct Finished {
     pub total_reward: f32,
     /// The environment's info after its last step.
     pub info: Info,
-}
-
-/// The policy a rollout plays, as each emulator thread holds it: for a batch of observations,
-/// each one's action probabilities and log-probabilities (into its [`Activations`]) and its
-/// value V(s).
-pub trait RolloutPolicy: Clone + Send + 'static {
-    fn evaluate(&self, observations: &[&Observation], out: &mut [Activations], values: &mut [f32]);
-}
-
-/// The written-out network: one sparse forward pass per observation.
-impl RolloutPolicy for Arc<ActorCriticSnapshot> {
-    fn evaluate(&self, observations: &[&Observation], out: &mut [Activations], values: &mut [f32]) {
-        for ((observation, out), value) in observations.iter().zip(out).zip(values) {
-            *value = self.forward(observation.active(), out);
-        }
-    }
 }
 
 /// One emulator with its episode in progress.

@@ -3,12 +3,14 @@
 //! with the paper's numbers beside them in `report.md`.
 //!
 //! Each section has its module: `statistics` (Table I), `curves`, `weights` (Figure 3),
-//! `win_rates`, `milestones` (times to the targets, snapshots evaluated at the same training
+//! `win_rates` (whole games), `episode_wins` (the training episodes won, the paper's measure
+//! most likely), `milestones` (times to the targets, snapshots evaluated at the same training
 //! times), `markdown` (the rest of `report.md`), and `runs` finds what to report on. A
 //! sweep (`DIR/<agent>/seed-<S>/`) gets its own report (`sweep`, `sweep_curves`), made with
 //! the statistics across seeds in `seeds`.
 
 mod curves;
+mod episode_wins;
 mod markdown;
 mod milestones;
 mod runs;
@@ -25,6 +27,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 
 use crate::eval::{RulesOverride, SavedPolicy};
+use crate::files::write_atomically;
 
 pub use statistics::{smooth, summarize, Summary};
 pub use weights::structure;
@@ -95,6 +98,9 @@ fn write_runs_report(
         win_rows.push((run, win_rates::win_rate(run, &policy, options)?));
     }
     win_rates::write_win_rate_table(&mut md, &win_rows)?;
+    let wins = episode_wins::write_runs(&mut md, runs, win_rates::paper_win_rate)?;
+    let path = out.join(episode_wins::FILE);
+    write_atomically(&path, serde_json::to_string_pretty(&wins)?.as_bytes())?;
     let milestone_runs: milestones::Runs =
         runs.iter().map(|r| (r.name.as_str(), None, r)).collect();
     milestones::write_milestones(&mut md, &milestone_runs, out, options)?;

@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Result;
 use serde::Serialize;
 
+use super::episode_wins::{self, EpisodeWins};
 use super::markdown::{self, hours};
 use super::runs::{AgentRun, SweepAgent};
 use super::seeds::{
@@ -87,6 +88,17 @@ struct SweepResult {
     resamples: usize,
     bootstrap_seed: u64,
     agents: Vec<AgentResult>,
+    /// The share of training episodes won, per seed and across seeds, by window.
+    training_episode_wins: Vec<AgentEpisodeWins>,
+}
+
+/// An agent's training-episode win rates: each seed's, and across seeds by window.
+#[derive(Serialize)]
+struct AgentEpisodeWins {
+    agent: String,
+    seeds: Vec<(u64, Vec<EpisodeWins>)>,
+    /// Per window (as [`episode_wins::WINDOWS`]), the seeds' win rates across seeds.
+    across_seeds: Vec<(&'static str, AcrossSeeds)>,
 }
 
 /// Writes the report of the sweep in `root` into `out`.
@@ -102,7 +114,17 @@ pub(super) fn write_sweep_report(
     write_intro(&mut md, agents, left_out)?;
     write_table_i(&mut md, agents, out)?;
     sweep_curves::write_curves(&mut md, agents, out)?;
-    write_win_rates(&mut md, agents, out, options)?;
+    let results = write_win_rates(&mut md, agents, options)?;
+    let training_episode_wins = write_episode_wins(&mut md, agents)?;
+    let sweep = SweepResult {
+        method: method(),
+        resamples: RESAMPLES,
+        bootstrap_seed: BOOTSTRAP_SEED,
+        agents: results,
+        training_episode_wins,
+    };
+    let path = out.join(SWEEP_FILE);
+    write_atomically(&path, serde_json::to_string_pretty(&sweep)?.as_bytes())?;
     milestones::write_milestones(&mut md, &milestones::sweep_runs(agents), out, options)?;
     markdown::save(&md, out)
 }
@@ -229,14 +251,13 @@ fn evaluate_seeds<'a>(
     Ok(evaluated)
 }
 
-/// The final win rate and score of every seed, and across each agent's seeds, into `md` and
+/// The final win rate and score of every seed, and across each agent's seeds, into `md`; for
 /// `sweep.json`.
 fn write_win_rates(
     md: &mut String,
     agents: &[SweepAgent],
-    out: &Path,
     options: &ReportOptions,
-) -> Result<()> {
+) -> Result<Vec<AgentResult>> {
     writeln!(md, "## Final win rate and score across seeds\n")?;
     writeln!(
         md,
@@ -275,14 +296,91 @@ fn write_win_rates(
     writeln!(md, "|---|---|---|---|---|---|---|---|---|")?;
     md.push_str(&per_seed);
     writeln!(md)?;
-    let sweep = SweepResult {
-        method: method(),
-        resamples: RESAMPLES,
-        bootstrap_seed: BOOTSTRAP_SEED,
-        agents: results,
-    };
-    let path = out.join(SWEEP_FILE);
-    write_atomically(&path, serde_json::to_string_pretty(&sweep)?.as_bytes())
+    Ok(results)
+}
+
+/// The share of training episodes won by every seed, and across each agent's seeds (the
+/// mean and IQM of the seeds' rates, with their bootstrap intervals), into `md`; for
+/// `sweep.json`.
+fn write_episode_wins(md: &mut String, agents: &[SweepAgent]) -> Result<Vec<AgentEpisodeWins>> {
+    writeln!(
+        md,
+        "## Win rate in the training episodes, per seed and across seeds
+"
+    )?;
+    writeln!(
+        md,
+        "{}
+",
+        episode_wins::EXPLANATION
+    )?;
+    writeln!(
+        md,
+        "Across seeds: {}
+",
+        method()
+    )?;
+    let mut all = Vec::new();
+    let mut across_md = String::new();
+    episode_wins::write_header(md, "agent, seed")?;
+    for agent in agents {
+        let mut seeds = Vec::new();
+        for (seed, run) in &agent.seeds {
+            let windows = episode_wins::episode_wins(&run.metrics);
+            let name = format!("{}, seed {seed}", agent.name);
+            episode_wins::write_row(md, &name, &windows, paper_win_rate(&agent.name))?;
+            seeds.push((*seed, windows));
+        }
+        let across_seeds: Vec<(&'static str, AcrossSeeds)> = episode_wins::WINDOWS
+            .iter()
+            .enumerate()
+            .map(|(i, (window, _))| {
+                let rates: Vec<f64> = seeds.iter().map(|(_, w)| w[i].win_rate).collect();
+                (*window, across_seeds(&rates))
+            })
+            .collect();
+        let cells: Vec<String> = across_seeds
+            .iter()
+            .map(|(_, a)| {
+                format!(
+                    "{} | {}",
+                    percent(a.mean, a.mean_ci),
+                    percent(a.iqm, a.iqm_ci)
+                )
+            })
+            .collect();
+        writeln!(
+            across_md,
+            "| {} | {} | {} | {} |",
+            agent.name,
+            seeds.len(),
+            cells.join(" | "),
+            paper_win_rate(&agent.name).unwrap_or("-")
+        )?;
+        all.push(AgentEpisodeWins {
+            agent: agent.name.clone(),
+            seeds,
+            across_seeds,
+        });
+    }
+    let windows: Vec<String> = episode_wins::WINDOWS
+        .iter()
+        .map(|(w, _)| format!("{w}: mean (95% CI) | IQM (95% CI)"))
+        .collect();
+    writeln!(md, "\nAcross seeds:\n")?;
+    writeln!(
+        md,
+        "| agent | seeds | {} | paper: win rate |",
+        windows.join(" | ")
+    )?;
+    writeln!(
+        md,
+        "|---|---|{}---|",
+        "---|---|".repeat(episode_wins::WINDOWS.len())
+    )?;
+    md.push_str(&across_md);
+    writeln!(md)?;
+    Ok(all)
 }
 
 /// An agent's seeds' results and the statistics across them.

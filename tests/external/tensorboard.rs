@@ -3,13 +3,12 @@
 //! `metrics.csv` and `evaluations.csv`, a point per PPO update equal to its row of
 //! `updates.csv`, and exactly one per episode and update after a resume that replayed some.
 
-mod common;
-
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
 
-use common::{train_in, Lights};
+use crate::common::{train_in, Lights};
+use libtest_mimic::{Completion, Trial};
 use pixel_perfect::config::{Algorithm, TrainingConfig};
 use pixel_perfect::metrics::{
     read_metrics, read_rows, EpisodeRecord, EvaluationRecord, UpdateRecord,
@@ -34,14 +33,88 @@ print(json.dumps({tag: [[s.step, s.value, s.wall_time] for s in acc.Scalars(tag)
                   for tag in acc.Tags()["scalars"]}))
 "#;
 
-/// The scalars TensorBoard reads from the run directory `dir`, by tag.
-fn scalars(dir: &Path) -> BTreeMap<String, Vec<Point>> {
-    let python = std::env::var("TENSORBOARD_PYTHON").unwrap_or_else(|_| "python3".into());
-    let install = format!(
+/// The tests of this file, each reported as ignored (with the reason) where Python's
+/// `tensorboard` package is missing, and failed there with `PIXEL_PERFECT_REQUIRE_TENSORBOARD`.
+pub fn trials() -> Vec<Trial> {
+    let tests: [(&str, fn()); 5] = [
+        (
+            "each_episode_is_a_point_of_each_tag_equal_to_its_metrics_row",
+            each_episode_is_a_point_of_each_tag_equal_to_its_metrics_row,
+        ),
+        (
+            "evaluations_during_training_are_points_too",
+            evaluations_during_training_are_points_too,
+        ),
+        (
+            "a_resumed_run_has_exactly_one_point_per_episode",
+            a_resumed_run_has_exactly_one_point_per_episode,
+        ),
+        (
+            "a_run_started_over_keeps_no_point_of_the_old_one",
+            a_run_started_over_keeps_no_point_of_the_old_one,
+        ),
+        (
+            "ppo_updates_are_points_too_once_each_after_a_resume",
+            ppo_updates_are_points_too_once_each_after_a_resume,
+        ),
+    ];
+    tests
+        .into_iter()
+        .map(|(name, test)| {
+            Trial::ignorable_test(
+                format!("tensorboard::{name}"),
+                move || match reader_missing() {
+                    None => {
+                        test();
+                        Ok(Completion::Completed)
+                    }
+                    Some(why) => crate::missing("PIXEL_PERFECT_REQUIRE_TENSORBOARD", why),
+                },
+            )
+        })
+        .collect()
+}
+
+/// Why TensorBoard's reader cannot run here, if it cannot.
+fn reader_missing() -> Option<String> {
+    let python = python();
+    let check = Command::new(&python)
+        .args(["-c", "import tensorboard"])
+        .output();
+    match check {
+        Ok(output) if output.status.success() => None,
+        Ok(output) => Some(format!(
+            "{python} has no tensorboard module ({}): {}",
+            String::from_utf8_lossy(&output.stderr)
+                .trim()
+                .lines()
+                .last()
+                .unwrap_or(""),
+            install_hint(&python)
+        )),
+        Err(e) => Some(format!(
+            "could not run {python} ({e}): {}",
+            install_hint(&python)
+        )),
+    }
+}
+
+fn python() -> String {
+    std::env::var("TENSORBOARD_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
+fn install_hint(python: &str) -> String {
+    format!(
         "these tests read event files with TensorBoard's own reader, the Python `tensorboard` \
          package: install it with `{python} -m pip install tensorboard` (or set \
          TENSORBOARD_PYTHON to a Python that has it; .ci/run installs it)"
-    );
+    )
+}
+
+/// The scalars TensorBoard reads from the run directory `dir`, by tag.
+fn scalars(dir: &Path) -> BTreeMap<String, Vec<Point>> {
+    let python = python();
+    let install = install_hint(&python);
     let output = Command::new(&python)
         .arg("-c")
         .arg(READER)
@@ -174,7 +247,6 @@ fn one_event_file(dir: &Path) -> String {
     name
 }
 
-#[test]
 fn each_episode_is_a_point_of_each_tag_equal_to_its_metrics_row() {
     for per_update in [1, 3] {
         let dir = tempfile::tempdir().unwrap();
@@ -193,7 +265,6 @@ fn each_episode_is_a_point_of_each_tag_equal_to_its_metrics_row() {
     }
 }
 
-#[test]
 fn evaluations_during_training_are_points_too() {
     let dir = tempfile::tempdir().unwrap();
     let config = TrainingConfig::new()
@@ -219,7 +290,6 @@ fn evaluations_during_training_are_points_too() {
     assert_eq!(tags["eval/sampled/win_rate"].len(), 2);
 }
 
-#[test]
 fn a_resumed_run_has_exactly_one_point_per_episode() {
     let config = TrainingConfig::new()
         .with_episodes(6)
@@ -256,7 +326,6 @@ fn a_resumed_run_has_exactly_one_point_per_episode() {
     assert_ne!(before, after, "the old event file is replaced");
 }
 
-#[test]
 fn a_run_started_over_keeps_no_point_of_the_old_one() {
     let dir = tempfile::tempdir().unwrap();
     let config = TrainingConfig::new().with_episodes(5).with_hidden_size(8);
@@ -299,7 +368,6 @@ fn assert_update_points(dir: &Path, tags: &BTreeMap<String, Vec<Point>>) -> usiz
     rows.len()
 }
 
-#[test]
 fn ppo_updates_are_points_too_once_each_after_a_resume() {
     // The lights on 4 emulators, 32 steps each per update: about 6 episodes an update.
     let config = TrainingConfig::new()
@@ -315,7 +383,7 @@ fn ppo_updates_are_points_too_once_each_after_a_resume() {
     let before = assert_update_points(dir.path(), &scalars(dir.path()));
 
     // Lose the last checkpoint: the resumed run replays the updates after the one before it.
-    let newest = common::checkpoint_names(dir.path()).pop().unwrap();
+    let newest = crate::common::checkpoint_names(dir.path()).pop().unwrap();
     std::fs::remove_dir_all(dir.path().join("checkpoints").join(newest)).unwrap();
     // A second later, so that the new event file has a name of its own.
     std::thread::sleep(std::time::Duration::from_millis(1100));

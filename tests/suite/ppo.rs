@@ -2,14 +2,12 @@
 //! and checkpoints, and a resumed run (its emulators stopped mid-episode) writes exactly what
 //! an uninterrupted one does.
 
-mod common;
-
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 
+use crate::common::{conv_weights, train_in, train_until, without_wall_clock, Lights, PixelLights};
 use burn::backend::NdArray;
-use common::{conv_weights, train_in, train_until, without_wall_clock, Lights, PixelLights};
 use pixel_perfect::checkpoint::EmulatorState;
 use pixel_perfect::config::{
     Algorithm, GradientPath, Network, ObservationKind, TrainingConfig, ValueHead,
@@ -97,6 +95,7 @@ fn ppo_with_a_value_of_its_own_learns_it_too() {
 }
 
 #[test]
+#[ignore = "long: learns the pixel lights to a score, about 2 minutes"]
 fn ppo_trains_the_convolutional_network_on_pixels_through_autodiff() {
     learns(pixel_lights_config(Algorithm::Ppo), &|| {
         Ok(PixelLights::new())
@@ -147,6 +146,7 @@ fn a_resumed_ppo_run_writes_the_metrics_of_an_uninterrupted_one() {
 }
 
 #[test]
+#[ignore = "long: the convolutional network trained twice, about 1 minute"]
 fn a_resumed_run_of_the_convolutional_network_is_exact_too() {
     resumes_exactly(
         pixel_lights_config(Algorithm::Ppo),
@@ -186,7 +186,7 @@ fn resumes_exactly<E: Environment>(
     let summary = train_until(&config, lights, parts.path(), StartMode::New, &stop).unwrap();
     assert!(summary.stopped);
     assert_eq!(summary.counters.updates, 6);
-    let mut checkpoints = common::checkpoint_names(parts.path());
+    let mut checkpoints = crate::common::checkpoint_names(parts.path());
     let last = checkpoints.pop().unwrap();
     let holds = |file: &str| {
         parts

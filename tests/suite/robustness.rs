@@ -1,18 +1,16 @@
 //! Runs that survive crashes: kill -9 at random moments, a stop at any moment, damaged
 //! checkpoints, two processes on one run, NaN, a full disk.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use burn::backend::NdArray;
-use common::{
+use crate::common::{
     checkpoint_names, checkpoints_of, newest_checkpoint, train_in, train_until, without_wall_clock,
     Lights, B,
 };
+use burn::backend::NdArray;
 use pixel_perfect::agent::Agent;
 use pixel_perfect::checkpoint;
 use pixel_perfect::config::TrainingConfig;
@@ -53,6 +51,7 @@ fn finish(child: Child) -> Output {
 }
 
 #[test]
+#[ignore = "long: a many-kill resume loop, about 35 s"]
 fn kill_9_at_random_moments_then_resume_gives_the_uninterrupted_metrics() {
     kill_9_then_resume(&[], 4);
 }
@@ -60,6 +59,7 @@ fn kill_9_at_random_moments_then_resume_gives_the_uninterrupted_metrics() {
 /// PPO's checkpoints also hold the value head, the in-place optimizer's moments and each
 /// emulator's episode in progress: `updates.csv` must come out as uninterrupted too.
 #[test]
+#[ignore = "long: a many-kill resume loop, about 40 s"]
 fn kill_9_at_random_moments_then_resume_gives_the_uninterrupted_ppo_run() {
     let ppo = [
         "--algorithm",

@@ -9,8 +9,6 @@
 //! with `PIXEL_PERFECT_REQUIRE_SLURM=1` (as `.ci/run` sets, having installed the packages)
 //! that is a failure instead. The harness is libtest-mimic's, which can ignore at run time.
 
-mod common;
-
 use std::fmt::Write as _;
 use std::io::Read;
 use std::net::TcpListener;
@@ -18,8 +16,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{episodes_done, metrics};
-use libtest_mimic::{Arguments, Completion, Trial};
+use crate::common::{episodes_done, metrics};
+use libtest_mimic::{Completion, Trial};
 
 const BIN: &str = env!("CARGO_BIN_EXE_pixel-perfect");
 const EPISODES: usize = 60;
@@ -381,25 +379,22 @@ fn wait_until(what: &str, seconds: u64, cluster: &Cluster, mut ready: impl FnMut
     }
 }
 
-const TEST: &str = "a_slurm_sweep_survives_a_requeue_and_a_time_limit_and_ends_as_local_runs_do";
+const TEST: &str =
+    "slurm::a_slurm_sweep_survives_a_requeue_and_a_time_limit_and_ends_as_local_runs_do";
 
-fn main() -> std::process::ExitCode {
-    let args = Arguments::from_args();
-    let trial = Trial::ignorable_test(TEST, || match Cluster::start() {
+/// The real-cluster test, in the long tier (`-- --ignored`): it starts a cluster of its own.
+pub fn trial() -> Trial {
+    Trial::ignorable_test(TEST, || match Cluster::start() {
         Ok(cluster) => {
             a_slurm_sweep(cluster);
             Ok(Completion::Completed)
         }
-        Err(why) if std::env::var_os("PIXEL_PERFECT_REQUIRE_SLURM").is_some() => Err(format!(
-            "Slurm could not be started on this machine (PIXEL_PERFECT_REQUIRE_SLURM is set): \
-             {why}"
-        )
-        .into()),
-        Err(why) => Ok(Completion::Ignored {
-            reason: Some(format!("Slurm cannot start here: {why}")),
-        }),
-    });
-    libtest_mimic::run(&args, vec![trial]).exit_code()
+        Err(why) => crate::missing(
+            "PIXEL_PERFECT_REQUIRE_SLURM",
+            format!("Slurm cannot start here: {why}"),
+        ),
+    })
+    .with_ignored_flag(true)
 }
 
 /// The sweep on `cluster`; panics (a failure, with the runs' and daemons' logs) when a check

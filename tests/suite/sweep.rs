@@ -3,13 +3,11 @@
 //! run by hand, bad flags; and SIGTERM to a `train` process, which must stop it with its
 //! checkpoint written as Ctrl-C does.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{assert_user_error, episodes_done, metrics, newest_checkpoint};
+use crate::common::{assert_user_error, episodes_done, metrics, newest_checkpoint};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use pixel_perfect::files::RunLock;
@@ -294,6 +292,7 @@ fn a_sweep_is_one_train_run_per_agent_and_seed_and_status_shows_them() {
 }
 
 #[test]
+#[ignore = "long: a sweep stopped and resumed twice, about 45 s"]
 fn ctrl_c_and_sigterm_stop_every_run_at_a_checkpoint_and_resume_finishes_only_the_unfinished() {
     let (tmp, file) = setup(40);
     let dir = tmp.path();

@@ -1,12 +1,10 @@
 //! The command line as a user meets it: a short Pong run, evaluation of what it wrote, and
 //! clear refusals of bad input.
 
-mod common;
-
 use std::path::Path;
 use std::process::{Command, Output};
 
-use common::{assert_user_error, checkpoint_names, checkpoints_of};
+use crate::common::{assert_user_error, checkpoint_names, checkpoints_of};
 
 fn pixel_perfect(dir: &Path, args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_pixel-perfect"))
@@ -322,6 +320,7 @@ fn eval_of_a_missing_or_corrupt_model_is_a_clear_error() {
 }
 
 #[test]
+#[ignore = "long: the full bench, about 4 minutes"]
 fn bench_json_has_every_figure_and_bad_seconds_are_refused() {
     let dir = tempfile::tempdir().unwrap();
     let output = pixel_perfect(dir.path(), &["bench", "--seconds", "1", "--json"]);

@@ -2,10 +2,8 @@
 //! they accept is a config training can run. The fields and their kinds of values come from
 //! the config itself, so a new setting is covered without touching this file.
 
-mod common;
-
+use crate::common::{train_in, Lights};
 use clap::Args;
-use common::{train_in, Lights};
 use pixel_perfect::config::{Network, Settings, TrainingConfig};
 use pixel_perfect::experiment::parse;
 use pixel_perfect::run_dir::StartMode;
@@ -81,7 +79,7 @@ fn runs_a_step(config: &TrainingConfig) {
         let e = format!("{e:#}");
         // The NaN guard's stop: "episode N: ... Training stopped; the last good checkpoint
         // ...". The lights have no pixels: a convolutional network is refused them by name
-        // (it trains on Pong in tests/ppo.rs).
+        // (it trains on Pong in tests/suite/ppo.rs).
         let no_pixels = config.network == Network::Conv
             && e.contains("network = conv takes observations of 4 square images");
         assert!(

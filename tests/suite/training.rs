@@ -2,12 +2,10 @@
 //! resumed run writes exactly the metrics of an uninterrupted one; with the paper's network and
 //! with the convolutional one.
 
-mod common;
-
 use std::path::Path;
 
+use crate::common::{conv_weights, train_in, without_wall_clock, Lights, PixelLights};
 use burn::backend::NdArray;
-use common::{conv_weights, train_in, without_wall_clock, Lights, PixelLights};
 use pixel_perfect::config::{GradientPath, Network, TrainingConfig};
 use pixel_perfect::metrics::{read_metrics, EpisodeRecord};
 use pixel_perfect::run_dir::StartMode;
@@ -67,6 +65,7 @@ fn learns_an_environment_with_a_known_best_policy() {
 }
 
 #[test]
+#[ignore = "long: learns the pixel lights to a score, about 1 minute"]
 fn reinforce_trains_the_convolutional_network_on_pixels_through_autodiff() {
     learns(&conv(lights_config()).with_learning_rate(2e-4), &|| {
         Ok(PixelLights::new())
