@@ -7,7 +7,7 @@
 //! `cargo test --release --test backends` runs `ndarray`. With `--features flex,wgpu` the
 //! same test also runs `flex` and `wgpu` (which needs a Vulkan driver: on a machine without a
 //! GPU, Mesa's software one, lavapipe, from Debian's `mesa-vulkan-drivers`); `.ci/run` does so
-//! for `flex`. With `--features tch` it also runs LibTorch on the CPU (README.md, Backends, says
+//! for `flex`. With `--features tch` it also runs LibTorch on the CPU (docs/backends.md says
 //! how to get a LibTorch).
 
 mod common;
