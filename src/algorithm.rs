@@ -49,8 +49,9 @@ pub trait Updates<A> {
 pub struct Update {
     /// The episodes it finished, in the order of their rows in `metrics.csv`.
     pub episodes: Vec<Episode>,
-    /// What it measured, for `updates.csv` (A2C, PPO).
-    pub stats: Option<UpdateStats>,
+    /// Its row of `updates.csv` (A2C, PPO): what it measured; the run loop fills in the
+    /// counters (update, episodes, frames, training time).
+    pub record: Option<UpdateRecord>,
     /// Where each emulator stands after it, for the checkpoint (A2C and PPO, whose episodes
     /// run across updates).
     pub emulators: Option<Vec<EmulatorState>>,
@@ -81,41 +82,6 @@ impl Episode {
             agent_points: self.info.agent_points,
             computer_points: self.info.computer_points,
             wall_clock_s: counters.elapsed_s,
-        }
-    }
-}
-
-/// What an A2C or PPO update measured: its row of `updates.csv` less the run's counters.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct UpdateStats {
-    pub learning_rate: f64,
-    pub policy_loss: f32,
-    pub value_loss: f32,
-    pub entropy: f32,
-    pub approx_kl: f32,
-    pub clip_fraction: f32,
-    pub explained_variance: f32,
-    pub epochs: u64,
-    pub grad_norm: f64,
-}
-
-impl UpdateStats {
-    /// Its row of `updates.csv`, `counters` already counting the update and its episodes.
-    pub fn record(&self, counters: &Counters) -> UpdateRecord {
-        UpdateRecord {
-            update: counters.updates,
-            episodes: counters.episodes,
-            total_frames: counters.total_frames,
-            wall_clock_s: counters.elapsed_s,
-            learning_rate: self.learning_rate,
-            policy_loss: self.policy_loss,
-            value_loss: self.value_loss,
-            entropy: self.entropy,
-            approx_kl: self.approx_kl,
-            clip_fraction: self.clip_fraction,
-            explained_variance: self.explained_variance,
-            epochs: self.epochs,
-            grad_norm: self.grad_norm,
         }
     }
 }

@@ -132,7 +132,7 @@ impl CsvRow for EvaluationRecord {
 /// One update of A2C or PPO, a row of `updates.csv`. The losses, the entropy and the
 /// approximate KL are those of the update's last minibatch, the clip fraction the mean over
 /// all its minibatches (as CleanRL logs them).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct UpdateRecord {
     /// 1-based update number.
     pub update: u64,

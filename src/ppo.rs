@@ -36,10 +36,11 @@ use rand_chacha::ChaCha8Rng;
 pub use emulators::{Emulators, Finished, Segment};
 
 use crate::agent::{ActorCriticAgent, NotFinite, Reads};
-use crate::algorithm::{self, Diverged, Episode, MakeEnv, Update, UpdateStats, Updates};
+use crate::algorithm::{self, Diverged, Episode, MakeEnv, Update, Updates};
 use crate::checkpoint::{Checkpointed, Counters};
 use crate::config::{Algorithm, GradientPath, TrainingConfig};
 use crate::gae;
+use crate::metrics::UpdateRecord;
 use crate::rollout::{episode_seeds, RolloutPolicy};
 
 /// What A2C and PPO train: a policy with a value head and the optimizer that steps it.
@@ -230,7 +231,7 @@ impl<L: Learner> Updates<L> for Rollouts<'_, L> {
             .collect();
         Ok(Update {
             episodes,
-            stats: Some(UpdateStats {
+            record: Some(UpdateRecord {
                 learning_rate,
                 policy_loss: last.policy_loss,
                 value_loss: last.value_loss,
@@ -240,6 +241,8 @@ impl<L: Learner> Updates<L> for Rollouts<'_, L> {
                 explained_variance: explained,
                 epochs: epochs_done,
                 grad_norm,
+                // The run loop's counters.
+                ..UpdateRecord::default()
             }),
             emulators: Some(rollout.iter().map(|s| s.state.clone()).collect()),
         })

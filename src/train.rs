@@ -228,7 +228,7 @@ impl<E: Environment> Run<'_, E> {
                     .update(&mut agent, &counters)
                     .map_err(|e| stopped_on(e, checkpointed.0, &run))?;
 
-                if update.stats.is_some() {
+                if update.record.is_some() {
                     counters.updates += 1;
                 }
                 if let Some(states) = update.emulators {
@@ -244,8 +244,11 @@ impl<E: Environment> Run<'_, E> {
                     events.episode(&record)?;
                     progress.episode(&record);
                 }
-                if let (Some(stats), Some(log)) = (update.stats, updates.as_mut()) {
-                    let record = stats.record(&counters);
+                if let (Some(mut record), Some(log)) = (update.record, updates.as_mut()) {
+                    record.update = counters.updates;
+                    record.episodes = counters.episodes;
+                    record.total_frames = counters.total_frames;
+                    record.wall_clock_s = counters.elapsed_s;
                     log.append(&record)?;
                     events.update(&record)?;
                 }
