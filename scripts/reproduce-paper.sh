@@ -19,6 +19,9 @@ out=${1:-artifacts/paper}
 program=${PIXEL_PERFECT:-target/release/pixel-perfect}
 [ -x "$program" ] || { echo "no program at $program: run cargo build --release" >&2; exit 1; }
 mkdir -p "$out"
+# Under Linux's autogroup scheduling a process started in a session of its own (setsid, a
+# terminal) is weighed against other sessions whatever its nice value: lower the whole group.
+if [ -w /proc/self/autogroup ]; then echo 19 > /proc/self/autogroup 2>/dev/null || true; fi
 
 sweep() { nice -n 19 "$program" sweep "$@" --resume; }
 

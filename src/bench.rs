@@ -12,15 +12,20 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::agent::Agent;
+use crate::agent::PolicyAgent;
 use crate::config::{Algorithm, Baseline, GradientPath, TrainingConfig};
-use crate::eval::{evaluate, GameRules};
+use crate::episodes::{sample_trajectory, ActionChoice, Keep};
+use crate::eval::evaluate;
 use crate::metrics::{read_rows, UpdateRecord};
 use crate::progress::ProgressBoard;
 use crate::reinforce::{advantages, reward_to_go, update, update_autodiff};
-use crate::rollout::{sample_trajectory, ActionChoice, Keep};
 use crate::run_dir::{StartMode, METRICS_FILE, UPDATES_FILE};
 use crate::train::train;
+use pong_env::GameRules;
+
+mod table;
+
+pub use table::print;
 
 /// Every figure `bench` measures.
 #[derive(Debug, Clone, Serialize)]
@@ -229,8 +234,7 @@ fn rollout_training_frames_per_s<B: AutodiffBackend>(
     if times.len() < 2 || last <= first {
         anyhow::bail!("fewer than two updates in {seconds:.2} s: give bench more --seconds");
     }
-    let frames_per_update =
-        config.num_envs * config.rollout_steps * config.pong().frameskip as usize;
+    let frames_per_update = config.num_envs * config.rollout_steps * config.frameskip as usize;
     Ok(((times.len() - 1) * frames_per_update) as f64 / (last - first))
 }
 
@@ -327,24 +331,23 @@ fn paired(mut round: impl FnMut() -> Result<(f64, f64)>) -> Result<(f64, f64)> {
     Ok((median(figures), median(ratios)))
 }
 
-/// Runs every measurement, about `seconds` each.
-pub fn run<B: AutodiffBackend>(
-    seconds: f64,
-    backend: &str,
+/// The policy's own costs: a forward pass and updates of two lengths, both ways.
+struct PolicyFigures {
+    forward_us: f64,
+    update_1000: f64,
+    update_5000: f64,
+    autodiff_1000: f64,
+    autodiff_5000: f64,
+}
+
+/// A step's forward pass and an update of 1,000 and 5,000 steps, written out and by Burn's
+/// autodiff, about `duration` / 4 each; with the agent they were measured on.
+fn policy_figures<B: AutodiffBackend>(
+    duration: Duration,
     device: &B::Device,
-) -> Result<BenchReport> {
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let duration = Duration::from_secs_f64(seconds);
-    let say = |what: &str| eprintln!("bench: {what}");
-
-    say("raw emulator");
-    let emulator = raw_alone(duration)?;
-    say("environment with preprocessing");
-    let environment = environment_frames_per_s(seconds)?;
-
-    say("policy forward and update");
+) -> Result<(PolicyAgent<B>, PolicyFigures)> {
     let policy = PolicyConfig::new().init::<B>(0, device);
-    let mut agent = Agent::new(policy, 1e-4);
+    let mut agent = PolicyAgent::new(policy, 1e-4);
     let mut env = Pong::new(PongConfig {
         max_steps: Some(5000),
         ..PongConfig::default()
@@ -397,14 +400,31 @@ pub fn run<B: AutodiffBackend>(
     };
     let update_1000 = update_ms(1000, GradientPath::Written);
     let update_5000 = update_ms(5000, GradientPath::Written);
-    say("update by Burn's autodiff");
+    eprintln!("bench: update by Burn's autodiff");
     let autodiff_1000 = update_ms(1000, GradientPath::Autodiff);
     let autodiff_5000 = update_ms(5000, GradientPath::Autodiff);
-    let peak = peak_resident_mb();
 
-    let reference = duration / (2 * ROUNDS as u32);
-    // Long enough for a few of agent 2's 5,000-step episodes.
-    let round_seconds = seconds / 2.0;
+    Ok((
+        agent,
+        PolicyFigures {
+            forward_us,
+            update_1000,
+            update_5000,
+            autodiff_1000,
+            autodiff_5000,
+        },
+    ))
+}
+
+/// Training's frames/s of each config, each against the emulator measured just before and
+/// after it: the paper's agents, A2C and PPO, and the convolutional network.
+fn training_figures<B: AutodiffBackend>(
+    cores: usize,
+    reference: Duration,
+    round_seconds: f64,
+    device: &B::Device,
+) -> Result<(Vec<TrainingFigure>, Vec<TrainingFigure>, TrainingFigure)> {
+    let say = |what: &str| eprintln!("bench: {what}");
     let mut training = Vec::new();
     for (name, config) in paper_configs() {
         say(&format!("training, {name}"));
@@ -451,6 +471,16 @@ pub fn run<B: AutodiffBackend>(
         ratio_to_emulator: ratio,
     };
 
+    Ok((training, actor_critic, conv_training))
+}
+
+/// Two agents at once against each alone, and two trajectories per update against one:
+/// (both agents' frames/s, its ratio, two trajectories' frames/s, its ratio).
+fn several_at_once<B: AutodiffBackend>(
+    round_seconds: f64,
+    device: &B::Device,
+) -> Result<(f64, f64, f64, f64)> {
+    let say = |what: &str| eprintln!("bench: {what}");
     say("two agents at once");
     let configs = paper_configs();
     let (parallel, parallel_over_one_agent) = paired(|| {
@@ -474,6 +504,40 @@ pub fn run<B: AutodiffBackend>(
         )?;
         Ok((two, two / one))
     })?;
+    Ok((
+        parallel,
+        parallel_over_one_agent,
+        batched,
+        batched_over_one_trajectory,
+    ))
+}
+
+/// Runs every measurement, about `seconds` each.
+pub fn run<B: AutodiffBackend>(
+    seconds: f64,
+    backend: &str,
+    device: &B::Device,
+) -> Result<BenchReport> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let duration = Duration::from_secs_f64(seconds);
+    let say = |what: &str| eprintln!("bench: {what}");
+
+    say("raw emulator");
+    let emulator = raw_alone(duration)?;
+    say("environment with preprocessing");
+    let environment = environment_frames_per_s(seconds)?;
+
+    say("policy forward and update");
+    let (agent, policy) = policy_figures::<B>(duration, device)?;
+    let peak = peak_resident_mb();
+
+    let reference = duration / (2 * ROUNDS as u32);
+    // Long enough for a few of agent 2's 5,000-step episodes.
+    let round_seconds = seconds / 2.0;
+    let (training, actor_critic, conv_training) =
+        training_figures::<B>(cores, reference, round_seconds, device)?;
+    let (parallel, parallel_over_one_agent, batched, batched_over_one_trajectory) =
+        several_at_once::<B>(round_seconds, device)?;
     say("emulators on every core");
     let parallel_emulator = raw_on_every_core(cores, duration)?;
     say("eval on every core");
@@ -505,11 +569,11 @@ pub fn run<B: AutodiffBackend>(
         seconds_per_figure: seconds,
         emulator_frames_per_s: emulator,
         environment_frames_per_s: environment,
-        policy_forward_us: forward_us,
-        update_1000_steps_ms: update_1000,
-        update_5000_steps_ms: update_5000,
-        autodiff_update_1000_steps_ms: autodiff_1000,
-        autodiff_update_5000_steps_ms: autodiff_5000,
+        policy_forward_us: policy.forward_us,
+        update_1000_steps_ms: policy.update_1000,
+        update_5000_steps_ms: policy.update_5000,
+        autodiff_update_1000_steps_ms: policy.autodiff_1000,
+        autodiff_update_5000_steps_ms: policy.autodiff_5000,
         training_frames_per_s: training[0].frames_per_s,
         training,
         actor_critic,
@@ -525,119 +589,4 @@ pub fn run<B: AutodiffBackend>(
         rounds: ROUNDS,
         peak_resident_mb: peak,
     })
-}
-
-/// The report as a table.
-pub fn print(report: &BenchReport) {
-    let e = report.emulator_frames_per_s;
-    println!(
-        "backend {}, {} cores, ~{} s per figure; ratios are medians of {} paired rounds",
-        report.backend, report.cores, report.seconds_per_figure, report.rounds
-    );
-    println!("{:<58} {:>10} {:>10}", "what", "value", "x emulator");
-    let row = |what: &str, value: String, ratio: Option<f64>| {
-        let ratio = ratio.map_or(String::new(), |r| format!("{r:.2}"));
-        println!("{what:<58} {value:>10} {ratio:>10}");
-    };
-    row(
-        "raw emulator (ALE act loop), frames/s",
-        format!("{e:.0}"),
-        Some(1.0),
-    );
-    row(
-        "environment with preprocessing, frames/s",
-        format!("{:.0}", report.environment_frames_per_s),
-        Some(report.environment_frames_per_s / e),
-    );
-    // A step is 4 frames, so a step's share of the emulator's time is its time x frames/s / 4.
-    row(
-        "policy forward per step, us",
-        format!("{:.1}", report.policy_forward_us),
-        Some(report.policy_forward_us * 1e-6 * e / 4.0),
-    );
-    row(
-        "update, 1,000-step episode, ms",
-        format!("{:.1}", report.update_1000_steps_ms),
-        Some(report.update_1000_steps_ms * 1e-3 * e / 4000.0),
-    );
-    row(
-        "update, 5,000-step episode, ms",
-        format!("{:.1}", report.update_5000_steps_ms),
-        Some(report.update_5000_steps_ms * 1e-3 * e / 20000.0),
-    );
-    row(
-        "update by autodiff, 1,000-step episode, ms",
-        format!("{:.1}", report.autodiff_update_1000_steps_ms),
-        Some(report.autodiff_update_1000_steps_ms * 1e-3 * e / 4000.0),
-    );
-    row(
-        "update by autodiff, 5,000-step episode, ms",
-        format!("{:.1}", report.autodiff_update_5000_steps_ms),
-        Some(report.autodiff_update_5000_steps_ms * 1e-3 * e / 20000.0),
-    );
-    for t in &report.training {
-        row(
-            &format!("training {}, frames/s", t.config),
-            format!("{:.0}", t.frames_per_s),
-            Some(t.ratio_to_emulator),
-        );
-    }
-    for t in report.actor_critic.iter().chain([&report.conv_training]) {
-        row(
-            &format!("training {}, frames/s", t.config),
-            format!("{:.0}", t.frames_per_s),
-            Some(t.frames_per_s / e),
-        );
-        row(
-            "  ... x raw emulators on every core",
-            format!("{:.2}", t.ratio_to_emulator),
-            None,
-        );
-    }
-    row(
-        "two agents at once, frames/s (sum)",
-        format!("{:.0}", report.parallel_training_frames_per_s),
-        Some(report.parallel_training_frames_per_s / e),
-    );
-    row(
-        "  ... x the same agents alone",
-        format!("{:.2}", report.parallel_over_one_agent),
-        None,
-    );
-    row(
-        "one agent, 2 trajectories per update, frames/s",
-        format!("{:.0}", report.batched_training_frames_per_s),
-        Some(report.batched_training_frames_per_s / e),
-    );
-    row(
-        "  ... x one trajectory per update",
-        format!("{:.2}", report.batched_over_one_trajectory),
-        None,
-    );
-    row(
-        "raw emulators on every core, frames/s (sum)",
-        format!("{:.0}", report.parallel_emulator_frames_per_s),
-        Some(report.parallel_emulator_frames_per_s / e),
-    );
-    row(
-        &format!(
-            "eval of {} games on every core, frames/s (sum)",
-            report.eval_games
-        ),
-        format!("{:.0}", report.eval_frames_per_s),
-        Some(report.eval_frames_per_s / e),
-    );
-    row(
-        "  ... per core, x raw emulators on every core",
-        format!("{:.0}", report.eval_frames_per_s / report.cores as f64),
-        Some(report.eval_per_core_ratio),
-    );
-    row(
-        "peak resident memory, MB",
-        format!("{:.0}", report.peak_resident_mb),
-        None,
-    );
-    println!(
-        "(the update rows' ratio is the update's time as a share of the episode's emulator time)"
-    );
 }

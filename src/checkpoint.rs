@@ -13,10 +13,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use burn::tensor::backend::AutodiffBackend;
 use burn::tensor::Device;
-use model::{ActorCritic, ConvPolicy, Policy, PolicySnapshot, Value};
+use model::PolicySnapshot;
 use serde::{Deserialize, Serialize};
 
-use crate::agent::{ActorCriticAgent, Agent, ConvAgent};
 use crate::files::{checksum, write_atomically};
 
 const KEEP: usize = 2;
@@ -73,104 +72,12 @@ pub trait Checkpointed {
 /// The device of a learner's backend.
 pub type DeviceOf<A> = Device<<A as Checkpointed>::Backend>;
 
-fn read_optimizer_state(dir: &Path) -> Result<(PathBuf, Vec<u8>)> {
+/// The optimizer's state saved in the checkpoint `dir`, with its path.
+pub(crate) fn read_optimizer_state(dir: &Path) -> Result<(PathBuf, Vec<u8>)> {
     let path = dir.join("optimizer.mpk");
     let bytes =
         std::fs::read(&path).with_context(|| format!("{} is unreadable", path.display()))?;
     Ok((path, bytes))
-}
-
-/// REINFORCE's: the policy and the optimizer's state.
-impl<B: AutodiffBackend> Checkpointed for Agent<B> {
-    type Backend = B;
-
-    fn write_files(&self, dir: &Path) -> Result<Vec<&'static str>> {
-        self.inference_policy().save(&dir.join("model"))?;
-        write_atomically(&dir.join("optimizer.mpk"), &self.optimizer_state()?)?;
-        Ok(FILES.to_vec())
-    }
-
-    fn read_files(&mut self, dir: &Path, device: &B::Device) -> Result<()> {
-        let policy =
-            Policy::<B>::load_with_config(&dir.join("model.mpk"), &self.policy().config(), device)?;
-        let (path, bytes) = read_optimizer_state(dir)?;
-        self.restore(policy, bytes, device)
-            .with_context(|| format!("{} is unreadable", path.display()))
-    }
-
-    fn save_policy(&self, path: &Path) -> Result<()> {
-        self.inference_policy().save(path)?;
-        Ok(())
-    }
-
-    fn evaluation_policy(&self) -> Option<&PolicySnapshot> {
-        Some(self.snapshot())
-    }
-}
-
-/// A2C's and PPO's: the policy, its value head and the optimizer's state of both.
-impl<B: AutodiffBackend> Checkpointed for ActorCriticAgent<B> {
-    type Backend = B;
-
-    fn write_files(&self, dir: &Path) -> Result<Vec<&'static str>> {
-        let model = self.model();
-        model.policy.save(&dir.join("model"))?;
-        model.value.save(&dir.join("value.mpk"))?;
-        self.save_optimizer(&dir.join("optimizer.mpk"))?;
-        Ok(vec![
-            "model.mpk",
-            "model.json",
-            "value.mpk",
-            "optimizer.mpk",
-        ])
-    }
-
-    fn read_files(&mut self, dir: &Path, device: &B::Device) -> Result<()> {
-        let like = self.model();
-        let policy =
-            Policy::load_with_config(&dir.join("model.mpk"), &like.policy.config(), device)?;
-        let value = Value::load_like(like.value, &dir.join("value.mpk"), device)?;
-        let path = dir.join("optimizer.mpk");
-        self.restore(ActorCritic { policy, value }, &path)
-            .with_context(|| format!("{} is unreadable", path.display()))
-    }
-
-    fn save_policy(&self, path: &Path) -> Result<()> {
-        self.inference_policy().save(path)?;
-        Ok(())
-    }
-
-    fn evaluation_policy(&self) -> Option<&PolicySnapshot> {
-        Some(&self.shared_snapshot().policy)
-    }
-}
-
-/// The convolutional network's: the network with its value head and Burn's optimizer state.
-impl<B: AutodiffBackend> Checkpointed for ConvAgent<B> {
-    type Backend = B;
-
-    fn write_files(&self, dir: &Path) -> Result<Vec<&'static str>> {
-        self.inference_network().save(&dir.join("model"))?;
-        write_atomically(&dir.join("optimizer.mpk"), &self.optimizer_state()?)?;
-        Ok(FILES.to_vec())
-    }
-
-    fn read_files(&mut self, dir: &Path, device: &B::Device) -> Result<()> {
-        let config = self.network().config();
-        let network = ConvPolicy::<B>::load_with_config(&dir.join("model.mpk"), &config, device)?;
-        let (path, bytes) = read_optimizer_state(dir)?;
-        self.restore(network, bytes, device)
-            .with_context(|| format!("{} is unreadable", path.display()))
-    }
-
-    fn save_policy(&self, path: &Path) -> Result<()> {
-        self.inference_network().save(path)?;
-        Ok(())
-    }
-
-    fn evaluation_policy(&self) -> Option<&PolicySnapshot> {
-        None
-    }
 }
 
 /// What `counters.json` holds: the counters and the CRC-32 of each file of the checkpoint.
@@ -180,7 +87,9 @@ struct Manifest {
     checksums: Vec<(String, u32)>,
 }
 
-const FILES: [&str; 3] = ["model.mpk", "model.json", "optimizer.mpk"];
+/// The files of a checkpoint of a network saved whole (the policy alone, or the convolutional
+/// network), beside its counters.
+pub(crate) const CHECKPOINT_FILES: [&str; 3] = ["model.mpk", "model.json", "optimizer.mpk"];
 
 fn checkpoint_dirs(root: &Path) -> Vec<(u64, PathBuf)> {
     let mut found: Vec<(u64, PathBuf)> = std::fs::read_dir(root)

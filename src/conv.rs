@@ -10,7 +10,7 @@ use burn::tensor::Tensor;
 use model::{Activations, ConvPolicy, ConvPolicyConfig};
 use pong_env::Observation;
 
-use crate::rollout::{EpisodePolicy, RolloutPolicy};
+use crate::episodes::{EpisodePolicy, RolloutPolicy};
 
 /// Images in an observation: the Atari papers' four.
 const FRAMES: usize = 4;

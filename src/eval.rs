@@ -9,17 +9,17 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use burn::tensor::backend::Backend;
 use model::{ConvPolicy, Policy, PolicyError, PolicySnapshot};
-use pong_env::{ActionSet, Info, Observation, ObservationKind, Pong, PongConfig, MAX_NOOP};
+use pong_env::{ActionSet, GameRules, Info, Observation, ObservationKind, Pong, PongConfig};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::backend::{self, Compute};
-use crate::config::{TrainingConfig, MAX_FRAMESKIP};
+use crate::config::TrainingConfig;
 use crate::conv::ConvSampler;
 use crate::run_dir::CONFIG_FILE;
 
-use crate::rollout::{episode_seeds, sample_trajectory, ActionChoice, EpisodePolicy, Keep};
+use crate::episodes::{episode_seeds, sample_trajectory, ActionChoice, EpisodePolicy, Keep};
 
 /// What plays an evaluation's games: the paper's network from its weights, or the
 /// convolutional network on the backend.
@@ -150,142 +150,26 @@ impl GamePolicy for SavedPolicy {
     }
 }
 
-/// How the emulator plays besides the policy: an agent is evaluated under the rules it was
-/// trained with.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct GameRules {
-    /// Emulator frames per step.
-    pub frameskip: u32,
-    /// Probability that the emulator repeats the previous action on a frame.
-    pub sticky_action_probability: f32,
-    /// Each game begins after 1 to this many NOOP frames (0: on the same frame). Evaluations
-    /// saved before it was recorded were of none.
-    #[serde(default)]
-    pub noop_max: u32,
-}
-
-impl Default for GameRules {
-    /// `ALE/Pong-v5`'s, the paper's.
-    fn default() -> Self {
-        let pong = PongConfig::default();
-        Self {
-            frameskip: pong.frameskip,
-            sticky_action_probability: pong.sticky_action_probability,
-            noop_max: pong.noop_max,
+/// The rules the model at `path` (a record or a run directory, as `eval --model` takes) was
+/// trained under, from the run's `config.json`: beside the record, or two folders up for a
+/// checkpoint's. `None` when there is no such file (a record copied elsewhere).
+pub fn rules_of_model(path: &Path) -> Result<Option<(GameRules, PathBuf)>> {
+    let folder = if path.is_dir() {
+        path
+    } else {
+        path.parent().unwrap_or(Path::new("."))
+    };
+    let candidates = [
+        folder.join(CONFIG_FILE),
+        folder.join("../..").join(CONFIG_FILE),
+    ];
+    for candidate in candidates {
+        if candidate.is_file() {
+            let config = TrainingConfig::read(&candidate)?;
+            return Ok(Some((config.rules(), candidate)));
         }
     }
-}
-
-impl GameRules {
-    /// The rules a run with `config` trains under.
-    pub fn of(config: &TrainingConfig) -> Self {
-        Self {
-            frameskip: config.frameskip,
-            sticky_action_probability: config.sticky_action_probability,
-            noop_max: config.noop_max,
-        }
-    }
-
-    /// The rules the model at `path` (a record or a run directory, as `eval --model` takes)
-    /// was trained under, from the run's `config.json`: beside the record, or two folders up
-    /// for a checkpoint's. `None` when there is no such file (a record copied elsewhere).
-    pub fn of_model(path: &Path) -> Result<Option<(Self, PathBuf)>> {
-        let folder = if path.is_dir() {
-            path
-        } else {
-            path.parent().unwrap_or(Path::new("."))
-        };
-        let candidates = [
-            folder.join(CONFIG_FILE),
-            folder.join("../..").join(CONFIG_FILE),
-        ];
-        for candidate in candidates {
-            if candidate.is_file() {
-                let config = TrainingConfig::read(&candidate)?;
-                return Ok(Some((Self::of(&config), candidate)));
-            }
-        }
-        Ok(None)
-    }
-}
-
-/// Rules asked for in place of a run's own (`--frameskip`, `--sticky-action-probability`,
-/// `--noop-max`): each `None` keeps the run's. The field reports Pong under rules of its own
-/// (CleanRL's and RL Zoo's `PongNoFrameskip-v4`: no sticky actions, up to 30 no-op frames at
-/// each start), so an agent is often scored under both.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct RulesOverride {
-    pub frameskip: Option<u32>,
-    pub sticky_action_probability: Option<f32>,
-    pub noop_max: Option<u32>,
-}
-
-impl RulesOverride {
-    /// Checks the values asked for, naming the flag at fault.
-    pub fn validate(&self) -> Result<()> {
-        if let Some(frameskip) = self.frameskip {
-            if !(1..=MAX_FRAMESKIP).contains(&frameskip) {
-                anyhow::bail!("--frameskip {frameskip}: must be within 1..={MAX_FRAMESKIP}");
-            }
-        }
-        if let Some(p) = self.sticky_action_probability {
-            if !(0.0..=1.0).contains(&p) {
-                anyhow::bail!("--sticky-action-probability {p}: must be within [0, 1]");
-            }
-        }
-        if let Some(noops) = self.noop_max {
-            if noops > MAX_NOOP {
-                anyhow::bail!("--noop-max {noops}: must be at most {MAX_NOOP}");
-            }
-        }
-        Ok(())
-    }
-
-    /// Whether nothing is asked for: every run keeps its own rules.
-    pub fn is_empty(&self) -> bool {
-        *self == Self::default()
-    }
-
-    /// `rules` with what is asked for in place.
-    pub fn apply(&self, rules: GameRules) -> GameRules {
-        GameRules {
-            frameskip: self.frameskip.unwrap_or(rules.frameskip),
-            sticky_action_probability: self
-                .sticky_action_probability
-                .unwrap_or(rules.sticky_action_probability),
-            noop_max: self.noop_max.unwrap_or(rules.noop_max),
-        }
-    }
-
-    /// What is asked for, as a file-name suffix such as `-sticky-0` (empty when nothing is).
-    pub fn suffix(&self) -> String {
-        let mut suffix = String::new();
-        if let Some(frameskip) = self.frameskip {
-            suffix.push_str(&format!("-frameskip-{frameskip}"));
-        }
-        if let Some(p) = self.sticky_action_probability {
-            suffix.push_str(&format!("-sticky-{p}"));
-        }
-        if let Some(noops) = self.noop_max {
-            suffix.push_str(&format!("-noop-{noops}"));
-        }
-        suffix
-    }
-
-    /// What is asked for, in words, such as `sticky actions 0`.
-    pub fn describe(&self) -> String {
-        let mut parts = Vec::new();
-        if let Some(frameskip) = self.frameskip {
-            parts.push(format!("frameskip {frameskip}"));
-        }
-        if let Some(p) = self.sticky_action_probability {
-            parts.push(format!("sticky actions {p}"));
-        }
-        if let Some(noops) = self.noop_max {
-            parts.push(format!("up to {noops} no-op frames at each start"));
-        }
-        parts.join(", ")
-    }
+    Ok(None)
 }
 
 /// What `eval` reports.
@@ -468,9 +352,7 @@ pub fn evaluate(
     threads: usize,
 ) -> Result<Evaluation> {
     let config = PongConfig {
-        frameskip: rules.frameskip,
-        sticky_action_probability: rules.sticky_action_probability,
-        noop_max: rules.noop_max,
+        rules,
         action_set: action_set_for(policy.num_actions())?,
         observation: observation_for(policy.input_size())?,
         ..PongConfig::default()

@@ -5,7 +5,7 @@
 //! - [`config`]: every hyperparameter, defined once; [`experiment`] reads experiment files.
 //! - [`reinforce`]: the algorithm, one iteration of Algorithm 1 (sampling, reward-to-go,
 //!   baseline, loss, update), read top to bottom; [`agent`] holds the policy and its
-//!   optimizer; [`rollout`] plays episodes with a policy, for training and evaluation alike;
+//!   optimizer; [`episodes`] plays episodes with a policy, for training and evaluation alike;
 //!   [`conv`] is the convolutional network's config, input and sampler.
 //! - [`ppo`]: A2C and PPO with a learned value, read top to bottom as CleanRL's `ppo_atari.py`
 //!   (rollouts on N emulators, [`gae`], epochs of minibatches), on the same sparse path.
@@ -13,7 +13,7 @@
 //!   run's bookkeeping, in a [`run_dir`]
 //!   ([`checkpoint`], [`metrics`], [`files`], [`snapshots`]); [`run`] trains several agents
 //!   at once.
-//! - [`eval`], [`report`], [`record`] and [`bench`]: what the commands of the binary do with
+//! - [`eval`], [`report`], [`video`] and [`bench`]: what the commands of the binary do with
 //!   runs and models. The binary (`src/main.rs`, `src/commands/`) parses flags and calls these.
 
 pub mod agent;
@@ -23,6 +23,7 @@ pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod conv;
+pub mod episodes;
 pub mod eval;
 pub mod experiment;
 pub mod files;
@@ -30,13 +31,12 @@ pub mod gae;
 pub mod metrics;
 pub mod ppo;
 pub mod progress;
-pub mod record;
 pub mod reinforce;
 pub mod report;
-pub mod rollout;
 pub mod run;
 pub mod run_dir;
 pub mod snapshots;
 pub mod sweep;
 pub mod tensorboard;
 pub mod train;
+pub mod video;

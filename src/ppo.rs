@@ -35,13 +35,13 @@ use rand_chacha::ChaCha8Rng;
 
 pub use emulators::{Emulators, Finished, Segment};
 
-use crate::agent::{ActorCriticAgent, NotFinite, Reads};
+use crate::agent::{ActorCriticAgent, NotFinite};
 use crate::algorithm::{self, Diverged, Episode, MakeEnv, Update, Updates};
 use crate::checkpoint::{Checkpointed, Counters};
 use crate::config::{Algorithm, GradientPath, TrainingConfig};
+use crate::episodes::{episode_seeds, RolloutPolicy};
 use crate::gae;
 use crate::metrics::UpdateRecord;
-use crate::rollout::{episode_seeds, RolloutPolicy};
 
 /// What A2C and PPO train: a policy with a value head and the optimizer that steps it.
 pub trait Learner: Checkpointed {
@@ -84,14 +84,10 @@ impl<B: AutodiffBackend> Learner for ActorCriticAgent<B> {
         match gradient {
             GradientPath::Written => {
                 let threads = self.threads();
-                self.step_with(
-                    learning_rate,
-                    Reads::ActiveInputs(samples),
-                    |snapshot, g| {
-                        let terms = minibatch_gradient(snapshot, samples, loss, g, threads);
-                        (terms.loss, terms)
-                    },
-                )
+                self.step_on(learning_rate, samples, |snapshot, g| {
+                    let terms = minibatch_gradient(snapshot, samples, loss, g, threads);
+                    (terms.loss, terms)
+                })
             }
             GradientPath::Autodiff => {
                 self.step_autodiff(learning_rate, |model| minibatch_loss(model, samples, loss))

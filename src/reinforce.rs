@@ -17,12 +17,12 @@ use burn::tensor::backend::AutodiffBackend;
 use model::{ActiveInputs, ConvPolicy, ConvPolicyConfig, Policy, PolicyGradient, PolicySnapshot};
 use pong_env::{Environment, Observation};
 
-use crate::agent::{Agent, ConvAgent, NotFinite};
+use crate::agent::{ConvAgent, NotFinite, PolicyAgent};
 use crate::algorithm::{Algorithm, Diverged, Episode, MakeEnv, Update, Updates};
 use crate::checkpoint::{Checkpointed, Counters};
 use crate::config::{Baseline, GradientPath, TrainingConfig};
 use crate::conv::{self, ConvSampler};
-use crate::rollout::{sample_batch, EpisodePolicy, Trajectory, Workers};
+use crate::episodes::{sample_batch, EpisodePolicy, Trajectory, Workers};
 
 /// REINFORCE with `config`'s settings, for the run loop.
 pub struct Reinforce<'a> {
@@ -119,7 +119,7 @@ pub trait ReinforceLearner: Checkpointed {
 }
 
 /// The paper's network: its gradient written out, or by Burn's autodiff.
-impl<B: AutodiffBackend> ReinforceLearner for Agent<B> {
+impl<B: AutodiffBackend> ReinforceLearner for PolicyAgent<B> {
     type Sampler = PolicySnapshot;
 
     fn sampler(&self) -> Arc<PolicySnapshot> {
@@ -337,7 +337,7 @@ pub fn add_loss_gradient(
 /// One optimizer step on the summed loss of several trajectories (sampled with the agent's
 /// current policy), each with its advantages; returns each trajectory's loss.
 pub fn update<B: AutodiffBackend>(
-    agent: &mut Agent<B>,
+    agent: &mut PolicyAgent<B>,
     batch: &[(&Trajectory, &[f32])],
 ) -> Result<Vec<f32>, NotFinite> {
     if batch.is_empty() {
@@ -447,7 +447,7 @@ fn add_chunked_gradient<B: AutodiffBackend, M: AutodiffModule<B>>(
 /// [`update`] with the gradient from Burn's autodiff through the policy module instead of the
 /// written-out one: the same step to float rounding, on whatever backend the agent is on.
 pub fn update_autodiff<B: AutodiffBackend>(
-    agent: &mut Agent<B>,
+    agent: &mut PolicyAgent<B>,
     batch: &[(&Trajectory, &[f32])],
 ) -> Result<Vec<f32>, NotFinite> {
     if batch.is_empty() {

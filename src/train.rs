@@ -13,17 +13,17 @@ use burn::tensor::backend::AutodiffBackend;
 use model::{ActorCriticConfig, PolicyConfig, PolicySnapshot};
 use pong_env::Environment;
 
-use crate::agent::{ActorCriticAgent, Agent, ConvAgent};
-use crate::algorithm::{Algorithm, Diverged, MakeEnv};
+use crate::agent::{ActorCriticAgent, ConvAgent, PolicyAgent};
+use crate::algorithm::{Algorithm, Diverged, MakeEnv, Update};
 use crate::checkpoint::{Checkpointed, Counters, DeviceOf};
 use crate::config::{self, Network, TrainingConfig};
 use crate::conv;
-use crate::eval::{evaluate, GameRules};
+use crate::episodes::ActionChoice;
+use crate::eval::evaluate;
 use crate::metrics::{CsvLog, EvaluationRecord, MetricsWriter, UpdateRecord};
 use crate::ppo::Ppo;
 use crate::progress::AgentProgress;
 use crate::reinforce::Reinforce;
-use crate::rollout::ActionChoice;
 use crate::run_dir::{RunDir, StartMode};
 use crate::snapshots::SnapshotTaker;
 use crate::tensorboard::RunEvents;
@@ -137,7 +137,7 @@ pub fn train<B: AutodiffBackend, E: Environment>(
         .with_num_actions(actions);
     match (config.algorithm, config.network) {
         (config::Algorithm::Reinforce, Network::Mlp) => {
-            let agent = Agent::with_optimizer(
+            let agent = PolicyAgent::with_optimizer(
                 policy.init::<B>(config.seed, device),
                 config.learning_rate,
                 config.optimizer,
@@ -193,19 +193,7 @@ impl<E: Environment> Run<'_, E> {
         let run = RunDir::new(out);
         let _lock = run.lock()?;
         let (mut agent, mut counters) = run.prepare(config, mode, fresh, device)?;
-        let mut metrics = run.open_metrics(counters.episodes)?;
-        let mut updates = match algorithm.logs_updates() {
-            true => Some(CsvLog::<UpdateRecord>::open(
-                &run.updates(),
-                counters.updates,
-            )?),
-            false => None,
-        };
-        let mut evaluations = match config.eval_every {
-            Some(_) => Some(run.open_evaluations(counters.episodes)?),
-            None => None,
-        };
-        let mut events = RunEvents::open(&run, &counters, config.threads())?;
+        let mut logs = RunLogs::open(&run, config, algorithm.logs_updates(), &counters)?;
         let elapsed_before = counters.elapsed_s;
         let mut snapshots = SnapshotTaker::new(config.snapshot_every_minutes, counters.elapsed_s);
         let evaluation_threads = std::thread::available_parallelism()
@@ -228,36 +216,15 @@ impl<E: Environment> Run<'_, E> {
                     .update(&mut agent, &counters)
                     .map_err(|e| stopped_on(e, checkpointed.0, &run))?;
 
-                if update.record.is_some() {
-                    counters.updates += 1;
-                }
-                if let Some(states) = update.emulators {
-                    counters.emulators = states;
-                }
                 // The update's episodes and its row share its end's training time.
-                counters.elapsed_s = elapsed_before + started.elapsed().as_secs_f64();
-                for episode in &update.episodes {
-                    counters.episodes += 1;
-                    counters.total_frames += episode.info.episode_frames;
-                    let record = episode.record(&counters);
-                    metrics.append(&record)?;
-                    events.episode(&record)?;
-                    progress.episode(&record);
-                }
-                if let (Some(mut record), Some(log)) = (update.record, updates.as_mut()) {
-                    record.update = counters.updates;
-                    record.episodes = counters.episodes;
-                    record.total_frames = counters.total_frames;
-                    record.wall_clock_s = counters.elapsed_s;
-                    log.append(&record)?;
-                    events.update(&record)?;
-                }
+                let elapsed_s = elapsed_before + started.elapsed().as_secs_f64();
+                logs.record(update, &mut counters, elapsed_s, progress)?;
 
                 snapshots.take_due(&run.snapshots(), &counters, |path| agent.save_policy(path))?;
                 let crossed = |every: u64| counters.episodes / every > episodes_before / every;
                 if let (Some(every), Some(log), Some(policy)) = (
                     config.eval_every,
-                    evaluations.as_mut(),
+                    logs.evaluations.as_mut(),
                     agent.evaluation_policy(),
                 ) {
                     if crossed(every) {
@@ -267,27 +234,17 @@ impl<E: Environment> Run<'_, E> {
                             &counters,
                             evaluation_threads,
                             log,
-                            &mut events,
+                            &mut logs.events,
                         )?;
                     }
                 }
                 if crossed(config.checkpoint_every) {
-                    save_checkpoint(
-                        &run,
-                        &mut logs(&mut metrics, &mut updates, &mut evaluations, &mut events),
-                        &agent,
-                        &counters,
-                    )?;
+                    save_checkpoint(&run, &mut logs, &agent, &counters)?;
                     checkpointed = (counters.episodes, counters.updates);
                 }
             }
             if (counters.episodes, counters.updates) != checkpointed {
-                save_checkpoint(
-                    &run,
-                    &mut logs(&mut metrics, &mut updates, &mut evaluations, &mut events),
-                    &agent,
-                    &counters,
-                )?;
+                save_checkpoint(&run, &mut logs, &agent, &counters)?;
             }
             Ok(TrainingSummary {
                 stopped: !length_reached(config, &counters),
@@ -318,25 +275,71 @@ fn stopped_on(e: anyhow::Error, checkpointed_episodes: u64, run: &RunDir) -> any
     }
 }
 
-/// The run's logs, made durable before each checkpoint.
-pub(crate) struct Logs<'a> {
-    metrics: &'a mut MetricsWriter,
-    updates: Option<&'a mut CsvLog<UpdateRecord>>,
-    evaluations: Option<&'a mut CsvLog<EvaluationRecord>>,
-    events: &'a mut RunEvents,
+/// The run's logs: `metrics.csv`, `updates.csv` (A2C, PPO), `evaluations.csv` (when asked
+/// for) and the TensorBoard events, each opened at the counters the run starts from.
+struct RunLogs {
+    metrics: MetricsWriter,
+    updates: Option<CsvLog<UpdateRecord>>,
+    evaluations: Option<CsvLog<EvaluationRecord>>,
+    events: RunEvents,
 }
 
-fn logs<'a>(
-    metrics: &'a mut MetricsWriter,
-    updates: &'a mut Option<CsvLog<UpdateRecord>>,
-    evaluations: &'a mut Option<CsvLog<EvaluationRecord>>,
-    events: &'a mut RunEvents,
-) -> Logs<'a> {
-    Logs {
-        metrics,
-        updates: updates.as_mut(),
-        evaluations: evaluations.as_mut(),
-        events,
+impl RunLogs {
+    fn open(
+        run: &RunDir,
+        config: &TrainingConfig,
+        logs_updates: bool,
+        counters: &Counters,
+    ) -> Result<Self> {
+        let updates = match logs_updates {
+            true => Some(CsvLog::open(&run.updates(), counters.updates)?),
+            false => None,
+        };
+        let evaluations = match config.eval_every {
+            Some(_) => Some(run.open_evaluations(counters.episodes)?),
+            None => None,
+        };
+        Ok(Self {
+            metrics: run.open_metrics(counters.episodes)?,
+            updates,
+            evaluations,
+            events: RunEvents::open(run, counters, config.threads())?,
+        })
+    }
+
+    /// Counts `update` into `counters`, its episodes and its row at training time
+    /// `elapsed_s`, and writes their rows.
+    fn record(
+        &mut self,
+        update: Update,
+        counters: &mut Counters,
+        elapsed_s: f64,
+        progress: &mut AgentProgress,
+    ) -> Result<()> {
+        if update.record.is_some() {
+            counters.updates += 1;
+        }
+        if let Some(states) = update.emulators {
+            counters.emulators = states;
+        }
+        counters.elapsed_s = elapsed_s;
+        for episode in &update.episodes {
+            counters.episodes += 1;
+            counters.total_frames += episode.info.episode_frames;
+            let record = episode.record(counters);
+            self.metrics.append(&record)?;
+            self.events.episode(&record)?;
+            progress.episode(&record);
+        }
+        if let (Some(mut record), Some(log)) = (update.record, self.updates.as_mut()) {
+            record.update = counters.updates;
+            record.episodes = counters.episodes;
+            record.total_frames = counters.total_frames;
+            record.wall_clock_s = counters.elapsed_s;
+            log.append(&record)?;
+            self.events.update(&record)?;
+        }
+        Ok(())
     }
 }
 
@@ -351,7 +354,7 @@ pub fn length_reached(config: &TrainingConfig, counters: &Counters) -> bool {
 /// Makes the logs durable, then writes the checkpoint, so that no checkpoint is ahead of them.
 fn save_checkpoint<A: Checkpointed>(
     run: &RunDir,
-    logs: &mut Logs,
+    logs: &mut RunLogs,
     agent: &A,
     counters: &Counters,
 ) -> Result<()> {
@@ -383,7 +386,7 @@ fn evaluate_during_training(
         let seed = config.seed ^ counters.episodes.rotate_left(32);
         let e = evaluate(
             policy,
-            GameRules::of(config),
+            config.rules(),
             config.eval_games,
             seed,
             choice,

@@ -14,12 +14,14 @@ pub mod atari;
 mod emulator;
 mod observation;
 mod pong;
+mod rules;
 
 pub use observation::{frame_difference, preprocess, Observation, INPUT_SIZE, PREPROCESSED_SIDE};
 pub use pong::{
-    raw_emulator_frames_per_second, ActionSet, ObservationKind, Pong, PongConfig, MAX_NOOP,
-    SCREEN_HEIGHT, SCREEN_WIDTH,
+    raw_emulator_frames_per_second, ActionSet, ObservationKind, Pong, PongConfig, SCREEN_HEIGHT,
+    SCREEN_WIDTH,
 };
+pub use rules::{GameRules, RuleProblem, RulesOverride, MAX_FRAMESKIP, MAX_NOOP};
 
 /// What the environment reports beside each observation.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]

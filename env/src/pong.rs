@@ -3,6 +3,7 @@
 use crate::atari::{max_of, resize_84, FrameStack, ATARI_INPUT_SIZE};
 use crate::emulator::{Emulator, EmulatorSettings, EmulatorState};
 use crate::observation::{preprocess_indexed, preprocess_into, Pixel};
+use crate::rules::GameRules;
 use crate::{EnvError, Environment, Info, Observation, Step, INPUT_SIZE};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -86,14 +87,8 @@ impl ObservationKind {
 /// Settings of a [`Pong`] environment; the defaults are those of `ALE/Pong-v5`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PongConfig {
-    /// Emulator frames per step; the step's reward is the sum of theirs.
-    pub frameskip: u32,
-    /// Probability that the emulator repeats the previous frame's action, decided every frame.
-    pub sticky_action_probability: f32,
-    /// No-op starts: each episode begins after 1 to `noop_max` NOOP frames, their number drawn
-    /// from the episode's generator, as the field's `NoopResetEnv` starts Atari games (30);
-    /// 0, as Pong-v5, starts every game on the same frame.
-    pub noop_max: u32,
+    /// Frameskip, sticky actions, no-op starts.
+    pub rules: GameRules,
     /// Seed of the emulator's random generator.
     pub seed: u64,
     /// Steps after which an episode ends as truncated; `None` plays whole games.
@@ -109,9 +104,7 @@ pub struct PongConfig {
 impl Default for PongConfig {
     fn default() -> Self {
         Self {
-            frameskip: 4,
-            sticky_action_probability: 0.25,
-            noop_max: 0,
+            rules: GameRules::default(),
             seed: 0,
             max_steps: None,
             max_frames_per_episode: 108_000,
@@ -124,21 +117,8 @@ impl Default for PongConfig {
 
 impl PongConfig {
     fn validate(&self) -> Result<(), EnvError> {
-        if self.frameskip == 0 {
-            return Err(EnvError::InvalidConfig(
-                "frameskip must be at least 1".into(),
-            ));
-        }
-        if self.noop_max > MAX_NOOP {
-            return Err(EnvError::InvalidConfig(format!(
-                "noop_max must be at most {MAX_NOOP}"
-            )));
-        }
-        if !(0.0..=1.0).contains(&self.sticky_action_probability) {
-            return Err(EnvError::InvalidConfig(format!(
-                "sticky action probability {} is outside [0, 1]",
-                self.sticky_action_probability
-            )));
+        if let Some(problem) = self.rules.problems().into_iter().next() {
+            return Err(EnvError::InvalidConfig(problem.to_string()));
         }
         if self.max_steps == Some(0) {
             return Err(EnvError::InvalidConfig(
@@ -263,7 +243,7 @@ impl Pong {
         self.previous_frame = None;
         self.images.clear();
         let mut observation = self.observe();
-        if self.config.noop_max > 0 {
+        if self.config.rules.noop_max > 0 {
             observation = self.start_after_noops();
         }
         Ok((observation, self.episode_started()))
@@ -273,7 +253,7 @@ impl Pong {
     /// without no-ops the generator is as it was); the episode's first observation is the one
     /// after them, with no difference, as at any start.
     fn start_after_noops(&mut self) -> Observation {
-        let noops = self.rng.random_range(1..=self.config.noop_max);
+        let noops = self.rng.random_range(1..=self.config.rules.noop_max);
         for _ in 0..noops {
             self.emulator.act(NOOP);
         }
@@ -381,10 +361,6 @@ impl Pong {
     }
 }
 
-/// The most no-op frames an episode may start with: the field's 30, long before the first
-/// serve can be scored, so that no point passes unseen before the episode begins.
-pub const MAX_NOOP: u32 = 30;
-
 /// Emulator frames per second of ALE alone on this thread: one `act` call per frame, as
 /// [`Pong`] drives it, the action alternating every 32 frames; no sticky-action draws, no
 /// screen read, no preprocessing. The ceiling every training loop is measured against.
@@ -437,7 +413,7 @@ impl Environment for Pong {
                 observation
             }
         };
-        let observation = if self.config.noop_max > 0 {
+        let observation = if self.config.rules.noop_max > 0 {
             self.start_after_noops()
         } else {
             observation
@@ -457,10 +433,10 @@ impl Environment for Pong {
         // The action is repeated for `frameskip` frames and their rewards summed; on each frame,
         // with the sticky probability, the previous frame's action is played instead (ALE's
         // rule). A frame's Pong reward is the change in the score difference.
-        let p = self.config.sticky_action_probability;
+        let p = self.config.rules.sticky_action_probability;
         let mut reward = 0;
         let atari = self.config.observation == ObservationKind::Atari;
-        for frame in 0..self.config.frameskip {
+        for frame in 0..self.config.rules.frameskip {
             if p == 0.0 || self.rng.random::<f32>() >= p {
                 self.previous_action = ale_action;
             }
@@ -468,7 +444,7 @@ impl Environment for Pong {
             if self.emulator.is_game_over() {
                 break;
             }
-            if atari && frame + 2 == self.config.frameskip {
+            if atari && frame + 2 == self.config.rules.frameskip {
                 // The frame before the step's last, for the maximum of the two.
                 let mut before = std::mem::take(&mut self.gray);
                 self.emulator.screen_grayscale(&mut before);

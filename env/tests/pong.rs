@@ -1,7 +1,8 @@
 //! Pong through the `Environment` trait, on the real emulator.
 
 use pong_env::{
-    ActionSet, EnvError, Environment, Info, Observation, ObservationKind, Pong, PongConfig, Step,
+    ActionSet, EnvError, Environment, GameRules, Info, Observation, ObservationKind, Pong,
+    PongConfig, Step,
 };
 
 /// Plays one episode with actions from `policy(step index)`; returns the steps.
@@ -93,7 +94,10 @@ fn the_same_seed_and_actions_give_the_same_trajectory() {
 #[test]
 fn without_sticky_actions_the_trajectory_depends_on_the_actions_alone() {
     let config = |seed| PongConfig {
-        sticky_action_probability: 0.0,
+        rules: GameRules {
+            sticky_action_probability: 0.0,
+            ..GameRules::default()
+        },
         max_steps: Some(1500),
         seed,
         ..PongConfig::default()
@@ -181,11 +185,17 @@ fn actions_outside_the_set_are_errors() {
 fn impossible_settings_are_refused() {
     for config in [
         PongConfig {
-            frameskip: 0,
+            rules: GameRules {
+                frameskip: 0,
+                ..GameRules::default()
+            },
             ..PongConfig::default()
         },
         PongConfig {
-            sticky_action_probability: 1.5,
+            rules: GameRules {
+                sticky_action_probability: 1.5,
+                ..GameRules::default()
+            },
             ..PongConfig::default()
         },
         PongConfig {
@@ -193,7 +203,10 @@ fn impossible_settings_are_refused() {
             ..PongConfig::default()
         },
         PongConfig {
-            noop_max: pong_env::MAX_NOOP + 1,
+            rules: GameRules {
+                noop_max: pong_env::MAX_NOOP + 1,
+                ..GameRules::default()
+            },
             ..PongConfig::default()
         },
     ] {
@@ -205,7 +218,10 @@ fn impossible_settings_are_refused() {
 /// real-frame preprocessing tests work by hand.
 fn seed_1_with_frames() -> (Pong, Observation) {
     let config = PongConfig {
-        sticky_action_probability: 0.0,
+        rules: GameRules {
+            sticky_action_probability: 0.0,
+            ..GameRules::default()
+        },
         keep_frame: true,
         ..PongConfig::default()
     };
@@ -302,7 +318,10 @@ fn atari_observations_are_the_max_of_two_frames_resized_and_stacked() {
             .collect()
     };
     let still = PongConfig {
-        sticky_action_probability: 0.0,
+        rules: GameRules {
+            sticky_action_probability: 0.0,
+            ..GameRules::default()
+        },
         ..PongConfig::default()
     };
     let mut atari = Pong::new(PongConfig {
@@ -312,7 +331,10 @@ fn atari_observations_are_the_max_of_two_frames_resized_and_stacked() {
     .unwrap();
     assert_eq!(atari.observation_size(), ATARI_INPUT_SIZE);
     let mut frames = Pong::new(PongConfig {
-        frameskip: 1,
+        rules: GameRules {
+            frameskip: 1,
+            ..still.rules
+        },
         keep_frame: true,
         ..still
     })
@@ -605,18 +627,27 @@ fn with_sticky_probability_1_the_emulator_plays_the_episodes_first_action_foreve
     // An episode starts as if a no-op had been played (as in ALE's reset); with p = 1 every
     // frame repeats it, whatever the agent asks for: the paddle never moves.
     let mut sticky = Pong::new(PongConfig {
-        sticky_action_probability: 1.0,
+        rules: GameRules {
+            sticky_action_probability: 1.0,
+            ..GameRules::default()
+        },
         ..PongConfig::default()
     })
     .unwrap();
     let mut noop = Pong::new(PongConfig {
-        sticky_action_probability: 0.0,
+        rules: GameRules {
+            sticky_action_probability: 0.0,
+            ..GameRules::default()
+        },
         action_set: ActionSet::Minimal,
         ..PongConfig::default()
     })
     .unwrap();
     let mut moving = Pong::new(PongConfig {
-        sticky_action_probability: 0.0,
+        rules: GameRules {
+            sticky_action_probability: 0.0,
+            ..GameRules::default()
+        },
         ..PongConfig::default()
     })
     .unwrap();
@@ -656,8 +687,11 @@ fn with_sticky_probability_a_quarter_a_quarter_of_changed_actions_are_not_played
     // with probability p; otherwise the one asked for is played.
     let p = 0.25;
     let mut pong = Pong::new(PongConfig {
-        frameskip: 1,
-        sticky_action_probability: p as f32,
+        rules: GameRules {
+            frameskip: 1,
+            sticky_action_probability: p as f32,
+            ..GameRules::default()
+        },
         seed: 5,
         ..PongConfig::default()
     })
@@ -688,7 +722,10 @@ fn sticky_actions_are_decided_frame_by_frame() {
     // the previous step's action only if all four were sticky, with probability p^4.
     let p: f64 = 0.25;
     let mut pong = Pong::new(PongConfig {
-        sticky_action_probability: p as f32,
+        rules: GameRules {
+            sticky_action_probability: p as f32,
+            ..GameRules::default()
+        },
         seed: 6,
         ..PongConfig::default()
     })
@@ -713,9 +750,11 @@ fn sticky_actions_are_decided_frame_by_frame() {
 #[test]
 fn a_no_op_start_is_1_to_noop_max_noop_frames_drawn_from_the_episodes_seed() {
     let config = |noop_max, frameskip| PongConfig {
-        sticky_action_probability: 0.0,
-        noop_max,
-        frameskip,
+        rules: GameRules {
+            sticky_action_probability: 0.0,
+            noop_max,
+            frameskip,
+        },
         action_set: ActionSet::PaperNoop,
         max_steps: Some(300),
         ..PongConfig::default()

@@ -38,14 +38,14 @@ use burn::tensor::IndexingUpdateOp;
 use rand::{Rng, SeedableRng};
 
 pub use actor_critic::{
-    Activations, ActorCritic, ActorCriticConfig, ActorCriticGradient, ActorCriticSnapshot, PpoLoss,
-    PpoSample, PpoTerms, Value, ValueGradient, ValueSnapshot,
+    Activations, ActorCritic, ActorCriticConfig, ActorCriticGradient, ActorCriticSnapshot, Value,
+    ValueGradient, ValueSnapshot,
 };
 pub use backward::{PolicyGradient, MAX_ACTIONS};
 pub use conv::{ConvPolicy, ConvPolicyConfig};
 pub use forward::{PolicySnapshot, Scratch};
 pub use optim::{InPlaceOptimizer, InPlaceRule};
-pub use ppo_loss::{ppo_loss, PpoTargets};
+pub use ppo_loss::{ppo_loss, PpoLoss, PpoSample, PpoTargets, PpoTerms};
 pub use record::{record_stem, PolicyError};
 
 /// Sizes of the policy; the defaults are the paper's.

@@ -2,12 +2,68 @@
 //! values, so that a network with no written-out gradient ([`crate::ConvPolicy`], or a user's
 //! own module) trains with A2C and PPO through Burn's autodiff on any backend. The terms are
 //! those of [`crate::ActorCriticSnapshot::accumulate_ppo_gradient`], as CleanRL's
-//! `ppo_atari.py` writes them; the tests hold the two to each other.
+//! `ppo_atari.py` writes them; the tests hold the two to each other. The loss's settings, a
+//! sample and its terms ([`PpoLoss`], [`PpoSample`], [`PpoTerms`]) serve both paths.
 
 use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
 
-use crate::{PpoLoss, PpoSample, PpoTerms};
+/// The settings of PPO's loss, L = L_surrogate - c_entropy H + c_value L_value, each a mean
+/// over the minibatch.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PpoLoss {
+    /// epsilon of the clipped surrogate; none: the plain surrogate -A ratio (A2C).
+    pub clip: Option<f32>,
+    /// The most V may move from its rollout value in the value loss; none: no clipping.
+    pub value_clip: Option<f32>,
+    pub value_coefficient: f32,
+    pub entropy_coefficient: f32,
+}
+
+/// One step of a rollout, as the loss sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct PpoSample<'a> {
+    /// s, as its active inputs.
+    pub active: &'a [u32],
+    /// a, an index into the action set.
+    pub action: usize,
+    /// log pi_old(a | s), from the rollout.
+    pub old_log_probability: f32,
+    /// V_old(s), from the rollout.
+    pub old_value: f32,
+    /// The advantage (normalised with its minibatch, or not).
+    pub advantage: f32,
+    /// The value target R = A + V_old (with the advantage before normalisation).
+    pub target: f32,
+}
+
+/// The loss terms of a sample times its weight, or their sums over a minibatch (its means).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PpoTerms {
+    /// The surrogate's loss (clipped or not).
+    pub policy_loss: f32,
+    /// The value loss, 0.5 (V - R)^2 (clipped or not).
+    pub value_loss: f32,
+    /// The policy's entropy H.
+    pub entropy: f32,
+    /// (ratio - 1) - log ratio, an estimate of KL(pi_old || pi).
+    pub approx_kl: f32,
+    /// 1 where |ratio - 1| > epsilon.
+    pub clipped: f32,
+    /// The total: policy_loss - c_entropy entropy + c_value value_loss.
+    pub loss: f32,
+}
+
+impl std::ops::AddAssign for PpoTerms {
+    fn add_assign(&mut self, other: Self) {
+        self.policy_loss += other.policy_loss;
+        self.value_loss += other.value_loss;
+        self.entropy += other.entropy;
+        self.approx_kl += other.approx_kl;
+        self.clipped += other.clipped;
+        self.loss += other.loss;
+    }
+}
 
 /// A minibatch's rollout data as `[n, 1]` tensors, the loss's fixed inputs.
 #[derive(Debug, Clone)]

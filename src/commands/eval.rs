@@ -4,8 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Result};
 use pixel_perfect::eval::{evaluate, SavedPolicy};
+use pong_env::RulesOverride;
 
-use super::{action_choice, cores, RulesFlags};
+use super::{action_choice, checked, cores, rules};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -28,16 +29,16 @@ pub struct Args {
     #[arg(long)]
     json: bool,
     #[command(flatten)]
-    rules: RulesFlags,
+    rules: RulesOverride,
 }
 
 pub fn run(args: Args) -> Result<()> {
     if args.games == 0 {
         bail!("--games must be at least 1");
     }
-    let overrides = args.rules.overrides()?;
+    let overrides = checked(args.rules)?;
     let policy = SavedPolicy::load(&args.model)?;
-    let (rules, rules_source) = RulesFlags::rules(overrides, &args.model)?;
+    let (rules, rules_source) = rules(overrides, &args.model)?;
     let threads = args.threads.unwrap_or_else(cores);
     let result = evaluate(
         &policy,
@@ -52,10 +53,7 @@ pub fn run(args: Args) -> Result<()> {
         return Ok(());
     }
     println!("model          {}", args.model.display());
-    println!(
-        "rules          frameskip {}, sticky actions {}, no-op starts up to {} ({rules_source})",
-        rules.frameskip, rules.sticky_action_probability, rules.noop_max
-    );
+    println!("rules          {} ({rules_source})", rules.describe());
     println!("games          {}", result.games);
     println!("wins           {}", result.wins);
     println!("losses         {}", result.losses);

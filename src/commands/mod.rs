@@ -14,10 +14,11 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use anyhow::{bail, Context, Result};
-use pixel_perfect::eval::{GameRules, RulesOverride};
-use pixel_perfect::rollout::ActionChoice;
+use pixel_perfect::episodes::ActionChoice;
+use pixel_perfect::eval::rules_of_model;
 use pixel_perfect::run_dir::StartMode;
 use pixel_perfect::train::StopAfter;
+use pong_env::{GameRules, RulesOverride};
 
 /// Where experiment names are looked up before the built-in ones.
 const EXPERIMENTS_DIR: &str = "experiments";
@@ -144,47 +145,27 @@ fn install_termination_handler(_: SecondCtrlC) -> Result<()> {
     Ok(())
 }
 
-/// The rules of the games `eval`, `record` and `report` play: the flags', else those the model at
-/// `model` was trained under, else Pong-v5's; with where they came from.
-#[derive(clap::Args)]
-pub struct RulesFlags {
-    /// Emulator frames per step [default: the run's, from its config.json, else 4].
-    #[arg(long, value_name = "N")]
-    frameskip: Option<u32>,
-    /// Probability that the emulator repeats the previous action on a frame [default: the
-    /// run's, else 0.25].
-    #[arg(long, value_name = "P")]
-    sticky_action_probability: Option<f32>,
-    /// Each game begins after 1 to N NOOP frames (the field's no-op starts: 30) [default: the
-    /// run's, else 0].
-    #[arg(long, value_name = "N")]
-    noop_max: Option<u32>,
+/// The rules asked for by the flags (`--frameskip`, `--sticky-action-probability`,
+/// `--noop-max`), checked.
+fn checked(overrides: RulesOverride) -> Result<RulesOverride> {
+    let problems: Vec<String> = overrides.problems().iter().map(|p| p.as_flag()).collect();
+    if !problems.is_empty() {
+        anyhow::bail!("{}", problems.join("; "));
+    }
+    Ok(overrides)
 }
 
-impl RulesFlags {
-    /// The rules asked for, checked.
-    pub fn overrides(&self) -> Result<RulesOverride> {
-        let overrides = RulesOverride {
-            frameskip: self.frameskip,
-            sticky_action_probability: self.sticky_action_probability,
-            noop_max: self.noop_max,
-        };
-        overrides.validate()?;
-        Ok(overrides)
+/// The rules of the games `eval` and `record` play with `model`: the flags', else those the
+/// model was trained under, else Pong-v5's; with where they came from.
+fn rules(overrides: RulesOverride, model: &Path) -> Result<(GameRules, String)> {
+    let (rules, mut source) = match rules_of_model(model)? {
+        Some((rules, config)) => (rules, format!("the run's, {}", config.display())),
+        None => (GameRules::default(), "Pong-v5's".to_string()),
+    };
+    if !overrides.is_empty() {
+        source = format!("flags, then {source}");
     }
-
-    /// The rules of the games with `model`: its run's (else Pong-v5's) with `overrides`, the
-    /// flags as [`Self::overrides`] checked them.
-    fn rules(overrides: RulesOverride, model: &Path) -> Result<(GameRules, String)> {
-        let (rules, mut source) = match GameRules::of_model(model)? {
-            Some((rules, config)) => (rules, format!("the run's, {}", config.display())),
-            None => (GameRules::default(), "Pong-v5's".to_string()),
-        };
-        if !overrides.is_empty() {
-            source = format!("flags, then {source}");
-        }
-        Ok((overrides.apply(rules), source))
-    }
+    Ok((overrides.apply(rules), source))
 }
 
 /// `--greedy` or not.

@@ -4,9 +4,10 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Result};
 use pixel_perfect::eval::SavedPolicy;
-use pixel_perfect::record::{record, RecordOptions};
+use pixel_perfect::video::{record, RecordOptions};
+use pong_env::RulesOverride;
 
-use super::{action_choice, RulesFlags};
+use super::{action_choice, checked, rules};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -34,7 +35,7 @@ pub struct Args {
     #[arg(long, default_value_t = 6000)]
     max_steps: u64,
     #[command(flatten)]
-    rules: RulesFlags,
+    rules: RulesOverride,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -47,9 +48,9 @@ pub fn run(args: Args) -> Result<()> {
     if args.out.extension().is_none_or(|e| e != "gif") {
         bail!("--out must name a .gif file (got {})", args.out.display());
     }
-    let overrides = args.rules.overrides()?;
+    let overrides = checked(args.rules)?;
     let policy = SavedPolicy::load(&args.model)?;
-    let (rules, _) = RulesFlags::rules(overrides, &args.model)?;
+    let (rules, _) = rules(overrides, &args.model)?;
     let options = RecordOptions {
         rules,
         games: args.games,

@@ -2,8 +2,9 @@
 
 use anyhow::{bail, Result};
 use pixel_perfect::report::{write_report, ReportOptions};
+use pong_env::RulesOverride;
 
-use super::{cores, RulesFlags};
+use super::{checked, cores};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -21,7 +22,7 @@ pub struct Args {
     /// The rules of the evaluation games, in place of each run's own (the report then goes
     /// to a folder of its own, such as `report-sticky-0`).
     #[command(flatten)]
-    rules: RulesFlags,
+    rules: RulesOverride,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -33,7 +34,7 @@ pub fn run(args: Args) -> Result<()> {
         seed: args.seed,
         threads: cores(),
         fresh_eval: args.fresh_eval,
-        rules: args.rules.overrides()?,
+        rules: checked(args.rules)?,
     };
     let out = write_report(&args.target, &options)?;
     println!("report written to {}", out.join("report.md").display());

@@ -18,8 +18,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::EmulatorState;
+use crate::episodes::{choose_action, episode_seeds, ActionChoice, RolloutPolicy};
 use crate::gae::Next;
-use crate::rollout::{choose_action, episode_seeds, ActionChoice, RolloutPolicy};
 
 /// What one emulator played in a rollout: per step t, s_t, a_t, log pi_old(a_t | s_t),
 /// V_old(s_t), r_t and how the step ended.

@@ -5,14 +5,14 @@ use model::{Policy, PolicyConfig};
 
 use super::*;
 use crate::config::OptimizerKind;
-use crate::rollout::{choose_action, ActionChoice};
+use crate::episodes::{choose_action, ActionChoice};
 
 type B = Autodiff<NdArray>;
 
 /// The loss of `trajectory` and its gradient through Burn's autodiff, chunk by chunk: the
 /// reference that [`loss_gradient`] is held to.
 fn autodiff_gradients(
-    agent: &Agent<B>,
+    agent: &PolicyAgent<B>,
     trajectory: &Trajectory,
     advantages: &[f32],
 ) -> (f32, GradientsParams) {
@@ -128,7 +128,7 @@ fn recorded(
 fn the_one_pass_gradient_equals_autodiff_over_chunks() {
     // Longer than a chunk, so that the autodiff reference accumulates several.
     let n = AUTODIFF_CHUNK + 37;
-    let agent = Agent::new(small_policy(), 1e-2);
+    let agent = PolicyAgent::new(small_policy(), 1e-2);
     let trajectory = recorded(
         agent.snapshot(),
         (0..n)
@@ -187,11 +187,11 @@ fn the_one_pass_gradient_equals_autodiff_over_chunks() {
 
 #[test]
 fn an_update_favours_actions_followed_by_positive_return() {
-    let mut agent = Agent::new(small_policy(), 1e-2);
+    let mut agent = PolicyAgent::new(small_policy(), 1e-2);
     // In state {0} action 0 was followed by +1; in state {1} action 1 by -1.
     let mut trajectory = recorded(agent.snapshot(), vec![vec![0], vec![1]], vec![0, 1]);
     trajectory.rewards = vec![1.0, -1.0];
-    let probabilities = |agent: &Agent<B>| {
+    let probabilities = |agent: &PolicyAgent<B>| {
         (
             agent.snapshot().probabilities(&[0]),
             agent.snapshot().probabilities(&[1]),
@@ -240,14 +240,14 @@ fn a_batch_update_is_the_update_of_the_summed_losses() {
     let first = recorded(&snapshot, vec![vec![0], vec![1, 2]], vec![0, 1]);
     let second = recorded(&snapshot, vec![vec![3], vec![0, 3], vec![2]], vec![1, 1, 0]);
     let (wa, wb) = (vec![1.0, -0.5], vec![0.25, 2.0, -1.0]);
-    let mut batched = Agent::new(small_policy(), 1e-2);
+    let mut batched = PolicyAgent::new(small_policy(), 1e-2);
     let losses = update(&mut batched, &[(&first, &wa), (&second, &wb)]).unwrap();
     // By hand: the sum of the two gradients, one step.
     let (la, mut ga) = loss_gradient(&snapshot, &first, &wa);
     let (lb, gb) = loss_gradient(&snapshot, &second, &wb);
     assert_eq!(losses, vec![la, lb]);
     ga.add(&gb);
-    let mut by_hand = Agent::new(small_policy(), 1e-2);
+    let mut by_hand = PolicyAgent::new(small_policy(), 1e-2);
     by_hand.apply(&ga);
     assert_eq!(batched.snapshot(), by_hand.snapshot());
 }
@@ -274,7 +274,7 @@ fn first_layer_step(
     let (_, gradient) = loss_gradient(&before, t, w);
     let n = before.input_size() * before.hidden_size();
     let gradient: Vec<f32> = gradient.values().take(n).collect();
-    let mut agent = Agent::with_optimizer(small_policy(), learning_rate, kind, None);
+    let mut agent = PolicyAgent::with_optimizer(small_policy(), learning_rate, kind, None);
     update(&mut agent, &[(t, w)]).unwrap();
     let step = first_layer(agent.snapshot())
         .iter()
@@ -344,7 +344,8 @@ fn clipping_scales_a_long_gradient_to_the_limit() {
     assert!(norm > 1.0);
     // With RMSProp the step depends on the gradient's scale, so clipping shows.
     let step = |clip| {
-        let mut agent = Agent::with_optimizer(small_policy(), 1e-3, OptimizerKind::Rmsprop, clip);
+        let mut agent =
+            PolicyAgent::with_optimizer(small_policy(), 1e-3, OptimizerKind::Rmsprop, clip);
         update(&mut agent, &[(&t, &w)]).unwrap();
         agent.snapshot().clone()
     };
@@ -356,7 +357,8 @@ fn clipping_scales_a_long_gradient_to_the_limit() {
     let mut clipped = g.clone();
     clipped.scale((1.0 / norm) as f32);
     assert!((clipped.norm() - 1.0).abs() < 1e-5);
-    let mut by_hand = Agent::with_optimizer(small_policy(), 1e-3, OptimizerKind::Rmsprop, None);
+    let mut by_hand =
+        PolicyAgent::with_optimizer(small_policy(), 1e-3, OptimizerKind::Rmsprop, None);
     by_hand.apply(&clipped);
     let clipped_step = step(Some(1.0));
     assert_eq!(&clipped_step, by_hand.snapshot());
@@ -384,8 +386,8 @@ fn autodiff_updates_give_the_written_paths_weights() {
         (OptimizerKind::Adam, None),
         (OptimizerKind::Rmsprop, Some(0.5)),
     ] {
-        let mut written = Agent::with_optimizer(small_policy(), 1e-2, kind, clip);
-        let mut autodiff = Agent::with_optimizer(small_policy(), 1e-2, kind, clip);
+        let mut written = PolicyAgent::with_optimizer(small_policy(), 1e-2, kind, clip);
+        let mut autodiff = PolicyAgent::with_optimizer(small_policy(), 1e-2, kind, clip);
         for update_index in 0..3 {
             let n = AUTODIFF_CHUNK + 37 + update_index;
             let observations: Vec<Vec<u32>> = (0..n)
@@ -393,7 +395,7 @@ fn autodiff_updates_give_the_written_paths_weights() {
                 .collect();
             let actions: Vec<usize> = (0..n).map(|t| (t / 3 + update_index) % 2).collect();
             let weights: Vec<f32> = (0..n).map(|t| ((t % 7) as f32 - 3.0) / 10.0).collect();
-            let mine = |agent: &Agent<B>| {
+            let mine = |agent: &PolicyAgent<B>| {
                 recorded(agent.snapshot(), observations.clone(), actions.clone())
             };
             let (a, b) = (mine(&written), mine(&written));
@@ -429,7 +431,7 @@ fn autodiff_updates_give_the_written_paths_weights() {
 
 #[test]
 fn an_autodiff_loss_that_is_not_finite_stops_the_step() {
-    let mut agent = Agent::new(small_policy(), 1e-2);
+    let mut agent = PolicyAgent::new(small_policy(), 1e-2);
     let before = first_layer(agent.snapshot());
     let t = recorded(agent.snapshot(), vec![vec![0, 1]; 3], vec![0, 1, 0]);
     let err = update_autodiff(&mut agent, &[(&t, &[f32::NAN, 1.0, 1.0])]).unwrap_err();

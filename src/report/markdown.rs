@@ -8,7 +8,7 @@ use std::path::Path;
 use anyhow::Result;
 
 use super::runs::AgentRun;
-use crate::eval::RulesOverride;
+use pong_env::RulesOverride;
 
 /// The report's file in the report folder.
 pub(super) const REPORT_FILE: &str = "report.md";

@@ -265,6 +265,14 @@ fn write_at_training_times(
     if grouped.is_empty() {
         return Ok(Vec::new());
     }
+    let marks = across_seeds_at_marks(grouped);
+    write_marks_table(md, &marks, &rows, options.games)?;
+    Ok(marks)
+}
+
+/// Each agent's mark with its seeds' figures and the statistics across them, by agent and
+/// minute.
+fn across_seeds_at_marks(grouped: Vec<(&str, f64, Vec<SeedAtMark>)>) -> Vec<AtMark> {
     let mut marks: Vec<AtMark> = grouped
         .into_iter()
         .map(|(agent, minute, seeds)| {
@@ -280,7 +288,11 @@ fn write_at_training_times(
         })
         .collect();
     marks.sort_by(|a, b| a.agent.cmp(&b.agent).then(a.minute.total_cmp(&b.minute)));
+    marks
+}
 
+/// The section's tables: across seeds at each mark, then per seed (`rows`, already written).
+fn write_marks_table(md: &mut String, marks: &[AtMark], rows: &str, games: u64) -> Result<()> {
     writeln!(md, "## Win rate and score at the same training times\n")?;
     writeln!(
         md,
@@ -288,11 +300,11 @@ fn write_at_training_times(
          copy at the first update past the mark), over {} whole games with actions sampled; \
          across seeds the mean and IQM with their 95% bootstrap intervals, as in the final \
          table.\n",
-        options.games
+        games
     )?;
     writeln!(md, "| agent | minutes | seeds | win rate: mean (95% CI) | IQM (95% CI) | score: mean (95% CI) | IQM (95% CI) |")?;
     writeln!(md, "|---|---|---|---|---|---|---|")?;
-    for m in &marks {
+    for m in marks {
         writeln!(
             md,
             "| {} | {} | {} | {} |",
@@ -305,9 +317,9 @@ fn write_at_training_times(
     writeln!(md, "\nPer seed:\n")?;
     writeln!(md, "| agent | minutes | seed | taken at (min) | episodes | emulator frames | win rate (95% CI) | score (95% CI) |")?;
     writeln!(md, "|---|---|---|---|---|---|---|---|")?;
-    md.push_str(&rows);
+    md.push_str(rows);
     writeln!(md)?;
-    Ok(marks)
+    Ok(())
 }
 
 #[cfg(test)]

@@ -26,8 +26,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
-use crate::eval::{RulesOverride, SavedPolicy};
+use crate::eval::SavedPolicy;
 use crate::files::write_atomically;
+use pong_env::RulesOverride;
 
 pub use statistics::{smooth, summarize, Summary};
 pub use weights::structure;
@@ -162,7 +163,7 @@ mod tests {
             model_modified_s: model_modified_s(dir),
             seed: 0,
             evaluation: crate::eval::Evaluation {
-                rules: crate::eval::GameRules::default(),
+                rules: pong_env::GameRules::default(),
                 games: 1,
                 wins: 0,
                 losses: 1,

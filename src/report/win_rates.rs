@@ -13,10 +13,11 @@ use serde::{Deserialize, Serialize};
 use super::markdown::hours;
 use super::runs::AgentRun;
 use super::ReportOptions;
-use crate::eval::{evaluate, Evaluation, GameRules};
+use crate::episodes::ActionChoice;
+use crate::eval::{evaluate, rules_of_model, Evaluation};
 use crate::files::write_atomically;
-use crate::rollout::ActionChoice;
 use crate::run_dir::MODEL_STEM;
+use pong_env::GameRules;
 
 /// The file beside a run that holds its saved evaluation under its own rules.
 const EVAL_FILE: &str = "eval.json";
@@ -28,14 +29,7 @@ fn eval_file(own: GameRules, rules: GameRules) -> String {
     if rules == own {
         return EVAL_FILE.to_string();
     }
-    let noops = match rules.noop_max {
-        0 => String::new(),
-        n => format!("-noop-{n}"),
-    };
-    format!(
-        "eval-frameskip-{}-sticky-{}{noops}.json",
-        rules.frameskip, rules.sticky_action_probability
-    )
+    format!("eval-{}.json", rules.file_part())
 }
 
 /// The paper's agents table: (agent, train time, win rate, emulator frames).
@@ -92,7 +86,7 @@ pub(super) fn evaluate_saved(
     policy: &SavedPolicy,
     options: &ReportOptions,
 ) -> Result<SavedEvaluation> {
-    let own = GameRules::of_model(dir)?.map_or_else(GameRules::default, |(r, _)| r);
+    let own = rules_of_model(dir)?.map_or_else(GameRules::default, |(r, _)| r);
     let rules = options.rules.apply(own);
     let path = dir.join(eval_file(own, rules));
     let modified = model_modified_s(dir);

@@ -98,21 +98,7 @@ pub fn run_local(
         let stopping = ctrl_c + terminate > 0;
         if stopping && !announced {
             announced = true;
-            let how = if ctrl_c > 0 { "Ctrl-C" } else { "SIGTERM" };
-            board.event(&format!(
-                "{how}: stopping; every running run stops after its current update and writes a \
-                 checkpoint{}{}",
-                if ctrl_c > 0 {
-                    " (Ctrl-C again to quit at once)"
-                } else {
-                    ""
-                },
-                if waiting.is_empty() {
-                    String::new()
-                } else {
-                    format!("; {} waiting run(s) not started", waiting.len())
-                }
-            ));
+            board.event(&stop_message(ctrl_c, waiting.len()));
             outcomes.extend(waiting.drain(..).map(|i| (i, Outcome::NotStarted)));
         }
         if ctrl_c == 2 && !running.is_empty() && running.iter().all(|r| r.sent.0 < 2) {
@@ -146,27 +132,7 @@ pub fn run_local(
                 }
             }
         }
-        let mut still = Vec::new();
-        for mut run in running.drain(..) {
-            run.tail.poll();
-            let status = run
-                .child
-                .try_wait()
-                .with_context(|| format!("waiting for {}", sweep.runs[run.index].name()))?;
-            match status {
-                None => {
-                    board.update(&run);
-                    still.push(run);
-                }
-                Some(status) => {
-                    run.tail.poll();
-                    let outcome = classify(sweep, &run, status, stopping);
-                    board.finish(sweep, &run, &outcome);
-                    outcomes.push((run.index, outcome));
-                }
-            }
-        }
-        running = still;
+        running = poll(sweep, running, stopping, &mut board, &mut outcomes)?;
         board.tick(sweep, &running, waiting.len(), &outcomes);
         if running.is_empty() && waiting.is_empty() {
             break;
@@ -179,6 +145,58 @@ pub fn run_local(
         outcomes,
         quit: signals.received().0 >= 2,
     })
+}
+
+/// What the sweep says when the first Ctrl-C (`ctrl_c` > 0) or SIGTERM arrives, with
+/// `waiting` runs not yet started.
+fn stop_message(ctrl_c: usize, waiting: usize) -> String {
+    let how = if ctrl_c > 0 { "Ctrl-C" } else { "SIGTERM" };
+    format!(
+        "{how}: stopping; every running run stops after its current update and writes a \
+         checkpoint{}{}",
+        if ctrl_c > 0 {
+            " (Ctrl-C again to quit at once)"
+        } else {
+            ""
+        },
+        if waiting == 0 {
+            String::new()
+        } else {
+            format!("; {waiting} waiting run(s) not started")
+        }
+    )
+}
+
+/// Reads each running run's new rows and whether it has ended; the ended ones are reported
+/// and their outcomes added to `outcomes`. Returns those still running.
+fn poll(
+    sweep: &Sweep,
+    running: Vec<Running>,
+    stopping: bool,
+    board: &mut Board,
+    outcomes: &mut Vec<(usize, Outcome)>,
+) -> Result<Vec<Running>> {
+    let mut still = Vec::new();
+    for mut run in running {
+        run.tail.poll();
+        let status = run
+            .child
+            .try_wait()
+            .with_context(|| format!("waiting for {}", sweep.runs[run.index].name()))?;
+        match status {
+            None => {
+                board.update(&run);
+                still.push(run);
+            }
+            Some(status) => {
+                run.tail.poll();
+                let outcome = classify(sweep, &run, status, stopping);
+                board.finish(sweep, &run, &outcome);
+                outcomes.push((run.index, outcome));
+            }
+        }
+    }
+    Ok(still)
 }
 
 /// Starts run `index`: its command, in its own process group (so that a terminal's Ctrl-C

@@ -106,6 +106,17 @@ pub fn slurm_script(sweep: &Sweep, tasks: &[usize], options: &SlurmOptions) -> R
     if let Some(n) = options.throttle {
         array.push_str(&format!("%{n}"));
     }
+    let mut s = sbatch_header(sweep, &array, options, &dir);
+    s.push_str(&task_body(sweep, &dir));
+    s.push_str(&format!(
+        "exec {} >>\"$run/{LOG_FILE}\" 2>&1\n",
+        task_command(&sweep.runs[0].command)
+    ));
+    Ok(s)
+}
+
+/// The script's comments and `#SBATCH` lines, with the shell's options.
+fn sbatch_header(sweep: &Sweep, array: &str, options: &SlurmOptions, dir: &str) -> String {
     let mut s = String::new();
     let seeds = sweep
         .seeds
@@ -149,6 +160,13 @@ pub fn slurm_script(sweep: &Sweep, tasks: &[usize], options: &SlurmOptions) -> R
          # checkpoint and exits; a requeued task (--requeue) resumes from that checkpoint.\n\
          set -eu\n",
     );
+    s
+}
+
+/// The task's run, from its index (`SLURM_ARRAY_TASK_ID`): its agent, seed and directory,
+/// where the task then goes and what it marks in the run's log.
+fn task_body(sweep: &Sweep, dir: &str) -> String {
+    let mut s = String::new();
     s.push_str(
         "case \"${SLURM_ARRAY_TASK_ID:?submit this script with sbatch: it is a job array}\" in\n",
     );
@@ -163,10 +181,7 @@ pub fn slurm_script(sweep: &Sweep, tasks: &[usize], options: &SlurmOptions) -> R
          esac\n",
         sweep.runs.len().saturating_sub(1)
     ));
-    s.push_str(&format!(
-        "run={}/\"$agent/seed-$seed\"\n",
-        shell_quote(&dir)
-    ));
+    s.push_str(&format!("run={}/\"$agent/seed-$seed\"\n", shell_quote(dir)));
     s.push_str("mkdir -p \"$run\"\n");
     s.push_str(&format!(
         "cd {}\n",
@@ -176,8 +191,11 @@ pub fn slurm_script(sweep: &Sweep, tasks: &[usize], options: &SlurmOptions) -> R
         "echo \"{ATTEMPT_MARK}Slurm job ${{SLURM_ARRAY_JOB_ID:-?}}_$SLURM_ARRAY_TASK_ID (restart \
          ${{SLURM_RESTART_COUNT:-0}}) on $(hostname) at $(date): $agent seed $seed ==\" >>\"$run/{LOG_FILE}\"\n"
     ));
-    // The command of run 0, with its agent, seed and directory made the task's.
-    let first = &sweep.runs[0].command;
+    s
+}
+
+/// The command of run 0 (`first`), quoted, with its agent, seed and directory made the task's.
+fn task_command(first: &[String]) -> String {
     let mut args: Vec<String> = Vec::new();
     let mut k = 0;
     while k < first.len() {
@@ -195,11 +213,7 @@ pub fn slurm_script(sweep: &Sweep, tasks: &[usize], options: &SlurmOptions) -> R
         }
         k += 2;
     }
-    s.push_str(&format!(
-        "exec {} >>\"$run/{LOG_FILE}\" 2>&1\n",
-        args.join(" ")
-    ));
-    Ok(s)
+    args.join(" ")
 }
 
 /// Submits the script at `script` with `sbatch`; returns the job id.

@@ -7,9 +7,10 @@ use std::process::{Command, Output};
 
 use burn::backend::NdArray;
 use model::PolicyConfig;
-use pixel_perfect::eval::{evaluate, GameRules};
+use pixel_perfect::episodes::ActionChoice;
+use pixel_perfect::eval::evaluate;
 use pixel_perfect::metrics::{read_rows, EvaluationRecord};
-use pixel_perfect::rollout::ActionChoice;
+use pong_env::GameRules;
 
 const BIN: &str = env!("CARGO_BIN_EXE_pixel-perfect");
 

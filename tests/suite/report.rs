@@ -9,8 +9,8 @@ use burn::backend::NdArray;
 use burn::config::Config;
 use model::PolicyConfig;
 use pixel_perfect::config::TrainingConfig;
-use pixel_perfect::eval::RulesOverride;
 use pixel_perfect::report::{write_report, ReportOptions};
+use pong_env::RulesOverride;
 
 const METRICS: &str = "episode,steps,episode_frames,total_frames,total_reward,mean_reward_per_step,loss,agent_points,computer_points,wall_clock_s
 1,100,400,400,-21.0,-0.21,-10.0,0,21,1.5

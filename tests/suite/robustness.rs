@@ -11,7 +11,7 @@ use crate::common::{
     Lights, B,
 };
 use burn::backend::NdArray;
-use pixel_perfect::agent::Agent;
+use pixel_perfect::agent::PolicyAgent;
 use pixel_perfect::checkpoint;
 use pixel_perfect::config::TrainingConfig;
 use pixel_perfect::metrics::read_metrics;
@@ -340,7 +340,7 @@ fn load_checkpoint(checkpoint: &Path) -> anyhow::Result<u64> {
         std::fs::copy(entry.path(), copy.join(entry.file_name()))?;
     }
     let device = Default::default();
-    let mut agent = Agent::<B>::new(model::PolicyConfig::new().init(0, &device), 1e-4);
+    let mut agent = PolicyAgent::<B>::new(model::PolicyConfig::new().init(0, &device), 1e-4);
     let counters = checkpoint::load_latest(root.path(), &mut agent, &device)?;
     Ok(counters.expect("one checkpoint").episodes)
 }

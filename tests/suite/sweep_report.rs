@@ -10,7 +10,7 @@ use burn::backend::NdArray;
 use burn::config::Config;
 use model::PolicyConfig;
 use pixel_perfect::config::TrainingConfig;
-use pixel_perfect::eval::GameRules;
+use pixel_perfect::eval::rules_of_model;
 
 /// A seed's run: episode i scores `rewards[i - 1]` (its loss ten times that), ends at
 /// i * `seconds` of training and i * `frames` emulator frames; a model and an evaluation of
@@ -62,7 +62,7 @@ fn save_model(dir: &Path, init_seed: u64, wins: u64, points: (f64, f64)) {
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap()
         .as_secs();
-    let (rules, _) = GameRules::of_model(dir).unwrap().unwrap();
+    let (rules, _) = rules_of_model(dir).unwrap().unwrap();
     let mut saved = serde_json::to_value(rules).unwrap();
     let rate = wins as f64 / 10.0;
     let score = points.0 - points.1;

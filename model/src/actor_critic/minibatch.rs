@@ -16,8 +16,11 @@
 //! 3. the first-layer rows' gradients, each row adding its samples in their order: the rows
 //!    split over the threads at the rows that share the work out evenly.
 
+use super::backward::{AtOutput, Hidden, OutputShare};
+use super::forward::relu_keeping_nan;
 use super::*;
 use crate::split::{on_threads, split_at_rows};
+use crate::{PpoLoss, PpoSample, PpoTerms};
 
 /// What the threads of a minibatch step write and read, reused from step to step.
 #[derive(Debug, Clone, Default)]

@@ -2,6 +2,7 @@ use burn::backend::{Autodiff, NdArray};
 use burn::tensor::activation::log_softmax;
 
 use super::*;
+use crate::{PpoLoss, PpoSample, PpoTerms};
 
 type B = NdArray;
 type AB = Autodiff<NdArray>;

@@ -3,8 +3,9 @@ use burn::optim::{AdamConfig, GradientsParams, Optimizer, RmsPropConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use super::update::normal_or_zero;
 use super::*;
-use crate::{ActorCriticConfig, PolicyConfig, PpoLoss, PpoSample};
+use crate::{ActorCritic, ActorCriticConfig, PolicyConfig, PolicyError, PpoLoss, PpoSample};
 
 type AB = Autodiff<NdArray>;
 

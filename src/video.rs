@@ -1,18 +1,18 @@
-//! `record`: a GIF of a trained agent playing, from the emulator's own frames, scaled up, with
-//! Pong's score at the top of the screen.
+//! The GIFs of the `record` command: a trained agent playing, from the emulator's own frames,
+//! scaled up, with Pong's score at the top of the screen.
 
 use std::fs::File;
 use std::path::Path;
 
 use anyhow::{Context, Result};
 
-use pong_env::{Environment, Pong, PongConfig, SCREEN_HEIGHT, SCREEN_WIDTH};
+use pong_env::{Environment, GameRules, Pong, PongConfig, SCREEN_HEIGHT, SCREEN_WIDTH};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::eval::{action_set_for, observation_for, GamePolicy, GameRules};
+use crate::episodes::{choose_action, ActionChoice};
+use crate::eval::{action_set_for, observation_for, GamePolicy};
 use crate::files::write_through;
-use crate::rollout::{choose_action, ActionChoice};
 
 /// What a recording holds.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -47,9 +47,7 @@ pub fn record(
     options: &RecordOptions,
 ) -> Result<Recording> {
     let config = PongConfig {
-        frameskip: options.rules.frameskip,
-        sticky_action_probability: options.rules.sticky_action_probability,
-        noop_max: options.rules.noop_max,
+        rules: options.rules,
         action_set: action_set_for(policy.num_actions())?,
         observation: observation_for(policy.input_size())?,
         keep_frame: true,
