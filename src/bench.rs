@@ -14,9 +14,9 @@ use serde::Serialize;
 
 use crate::agent::PolicyAgent;
 use crate::config::{Algorithm, Baseline, GradientPath, TrainingConfig};
-use crate::episodes::{sample_trajectory, ActionChoice, Keep};
 use crate::eval::evaluate;
 use crate::metrics::{read_rows, UpdateRecord};
+use crate::play::{sample_trajectory, ActionChoice, Keep};
 use crate::progress::ProgressBoard;
 use crate::reinforce::{advantages, reward_to_go, update, update_autodiff};
 use crate::run_dir::{StartMode, METRICS_FILE, UPDATES_FILE};
@@ -355,7 +355,7 @@ fn policy_figures<B: AutodiffBackend>(
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     let trajectory = sample_trajectory(
         &mut env,
-        agent.snapshot(),
+        agent.weights(),
         ActionChoice::Sample,
         &mut rng,
         Some(2),
@@ -368,7 +368,7 @@ fn policy_figures<B: AutodiffBackend>(
         while start.elapsed() < duration / 4 {
             for s in &trajectory.observations {
                 agent
-                    .snapshot()
+                    .weights()
                     .forward_into(s.active(), &mut hidden, &mut probs);
             }
             calls += trajectory.observations.len() as u64;
@@ -551,7 +551,7 @@ pub fn run<B: AutodiffBackend>(
             || {
                 let start = Instant::now();
                 let result = evaluate(
-                    agent.snapshot(),
+                    agent.weights(),
                     GameRules::default(),
                     eval_games,
                     0,

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use burn::tensor::backend::AutodiffBackend;
 use burn::tensor::Device;
-use model::PolicySnapshot;
+use model::PolicyWeights;
 use serde::{Deserialize, Serialize};
 
 use crate::files::{checksum, write_atomically};
@@ -22,6 +22,8 @@ const KEEP: usize = 2;
 const PREFIX: &str = "episode-";
 /// The prefix of a damaged checkpoint set aside: `damaged-episode-NNNNNNNN`.
 pub const DAMAGED: &str = "damaged-";
+/// The suffix of a checkpoint renamed aside while a new one of its episode is put in.
+const REPLACED: &str = ".replaced";
 
 /// The run's counters at a checkpoint.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -66,7 +68,7 @@ pub trait Checkpointed {
     fn save_policy(&self, path: &Path) -> Result<()>;
     /// The policy's written-out weights, for the evaluations during training; `None` where
     /// there are none (the config refuses those evaluations).
-    fn evaluation_policy(&self) -> Option<&PolicySnapshot>;
+    fn evaluation_policy(&self) -> Option<&PolicyWeights>;
 }
 
 /// The device of a learner's backend.
@@ -134,17 +136,71 @@ pub fn save<A: Checkpointed>(root: &Path, agent: &A, counters: &Counters) -> Res
         serde_json::to_string_pretty(&manifest)?.as_bytes(),
     )?;
     sync_dir(&partial);
-    if done.exists() {
-        std::fs::remove_dir_all(&done)?;
-    }
-    std::fs::rename(&partial, &done)
-        .with_context(|| format!("could not write {}", done.display()))?;
-    sync_dir(root);
+    put_in_place(root, &partial, &done)?;
     let all = checkpoint_dirs(root);
     for (_, old) in all.iter().take(all.len().saturating_sub(KEEP)) {
         let _ = std::fs::remove_dir_all(old);
     }
     Ok(done)
+}
+
+/// The name a checkpoint of the same episode as a new one is kept under while the new one is
+/// renamed in (a run resumed and checkpointed at the episode it had reached).
+fn replaced_name(name: &str) -> String {
+    format!(".{name}{REPLACED}")
+}
+
+/// Renames the complete checkpoint `partial` to `done`. One already there is renamed aside
+/// first and deleted only once the new one is in, so that a crash at any moment leaves one of
+/// the two under `done`'s name, or aside, where [`recover_replaced`] puts it back.
+fn put_in_place(root: &Path, partial: &Path, done: &Path) -> Result<()> {
+    let name = done
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or_default();
+    let aside = root.join(replaced_name(name));
+    if done.exists() {
+        if aside.exists() {
+            std::fs::remove_dir_all(&aside)?;
+        }
+        std::fs::rename(done, &aside)
+            .with_context(|| format!("could not rename {} aside", done.display()))?;
+    }
+    std::fs::rename(partial, done)
+        .with_context(|| format!("could not write {}", done.display()))?;
+    sync_dir(root);
+    // Best effort: one left behind is deleted when the run resumes.
+    let _ = std::fs::remove_dir_all(&aside);
+    Ok(())
+}
+
+/// After a crash inside [`put_in_place`]: a checkpoint renamed aside whose replacement never
+/// came in goes back under its name; one whose replacement is in is deleted.
+fn recover_replaced(root: &Path) -> Result<()> {
+    let found: Vec<String> = std::fs::read_dir(root)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|entry| entry.file_name().into_string().ok())
+        .collect();
+    for aside in &found {
+        let Some(name) = aside
+            .strip_prefix('.')
+            .and_then(|n| n.strip_suffix(REPLACED))
+            .filter(|n| n.starts_with(PREFIX))
+        else {
+            continue;
+        };
+        let (aside, done) = (root.join(aside), root.join(name));
+        if done.exists() {
+            std::fs::remove_dir_all(&aside)
+        } else {
+            std::fs::rename(&aside, &done)
+        }
+        .with_context(|| format!("could not recover {}", aside.display()))?;
+    }
+    sync_dir(root);
+    Ok(())
 }
 
 fn sync_dir(dir: &Path) {
@@ -163,6 +219,7 @@ pub fn load_latest<A: Checkpointed>(
     agent: &mut A,
     device: &DeviceOf<A>,
 ) -> Result<Option<Counters>> {
+    recover_replaced(root)?;
     let dirs = checkpoint_dirs(root);
     if dirs.is_empty() {
         return Ok(None);
@@ -266,5 +323,51 @@ mod tests {
             assert_eq!(std::fs::read(aside.join("model.mpk")).unwrap(), [i as u8]);
             assert!(checkpoint_dirs(root).is_empty());
         }
+    }
+
+    /// A folder standing for a checkpoint: one file saying which it is.
+    fn fake_checkpoint(dir: &Path, which: &str) {
+        std::fs::create_dir(dir).unwrap();
+        std::fs::write(dir.join("which"), which).unwrap();
+    }
+
+    fn which(dir: &Path) -> String {
+        std::fs::read_to_string(dir.join("which")).unwrap()
+    }
+
+    #[test]
+    fn a_checkpoint_of_the_same_episode_is_replaced_with_one_always_there() {
+        let root = tempfile::tempdir().unwrap();
+        let root = root.path();
+        let (partial, done) = (
+            root.join(".episode-00000012.partial"),
+            root.join("episode-00000012"),
+        );
+        fake_checkpoint(&done, "old");
+        fake_checkpoint(&partial, "new");
+        put_in_place(root, &partial, &done).unwrap();
+        assert_eq!(which(&done), "new");
+        let names: Vec<_> = std::fs::read_dir(root)
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name())
+            .collect();
+        assert_eq!(names, ["episode-00000012"]);
+
+        // A crash after the old one went aside, before the new one came in: the old one is
+        // found again, where deleting it first would have left no checkpoint of episode 12.
+        let aside = root.join(replaced_name("episode-00000012"));
+        std::fs::rename(&done, &aside).unwrap();
+        fake_checkpoint(&partial, "newer");
+        recover_replaced(root).unwrap();
+        assert_eq!(checkpoint_dirs(root), vec![(12, done.clone())]);
+        assert_eq!(which(&done), "new");
+
+        // A crash after the new one came in, before the old one was deleted: the new one stays.
+        put_in_place(root, &partial, &done).unwrap();
+        fake_checkpoint(&aside, "older");
+        recover_replaced(root).unwrap();
+        assert_eq!(which(&done), "newer");
+        assert!(!aside.exists());
     }
 }

@@ -10,7 +10,7 @@ use burn::tensor::Tensor;
 use model::{Activations, ConvPolicy, ConvPolicyConfig};
 use pong_env::Observation;
 
-use crate::episodes::{EpisodePolicy, RolloutPolicy};
+use crate::play::{ActorCriticPolicy, GamePolicy};
 
 /// Images in an observation: the Atari papers' four.
 const FRAMES: usize = 4;
@@ -71,7 +71,7 @@ impl<B: Backend> ConvSampler<B> {
     }
 }
 
-impl<B: Backend> RolloutPolicy for ConvSampler<B> {
+impl<B: Backend> ActorCriticPolicy for ConvSampler<B> {
     fn evaluate(&self, observations: &[&Observation], out: &mut [Activations], values: &mut [f32]) {
         let device = self.network.hidden.weight.device();
         let input = pixels(&self.config, observations.iter().copied(), &device);
@@ -88,13 +88,14 @@ impl<B: Backend> RolloutPolicy for ConvSampler<B> {
     }
 }
 
-/// One observation at a time: REINFORCE's episodes and evaluation's games.
-impl<B: Backend> EpisodePolicy for ConvSampler<B>
-where
-    ConvSampler<B>: Sync,
-{
+/// One observation at a time: REINFORCE's episodes, evaluation's games and recordings.
+impl<B: Backend> GamePolicy for ConvSampler<B> {
     fn num_actions(&self) -> usize {
         self.config.num_actions
+    }
+
+    fn input_size(&self) -> usize {
+        self.config.frames * self.config.side * self.config.side
     }
 
     /// None: the update runs the network forward again, with autodiff.

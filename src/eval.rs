@@ -2,14 +2,12 @@
 //! them (points for minus points against, the field's measure of Pong).
 
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Mutex;
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use burn::tensor::backend::Backend;
-use model::{ConvPolicy, Policy, PolicyError, PolicySnapshot};
-use pong_env::{ActionSet, GameRules, Info, Observation, ObservationKind, Pong, PongConfig};
+use model::{ConvPolicy, Policy, PolicyError, PolicyWeights};
+use pong_env::{ActionSet, GameRules, Observation, ObservationKind, Pong, PongConfig};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -19,86 +17,13 @@ use crate::config::TrainingConfig;
 use crate::conv::ConvSampler;
 use crate::run_dir::CONFIG_FILE;
 
-use crate::episodes::{episode_seeds, sample_trajectory, ActionChoice, EpisodePolicy, Keep};
-
-/// What plays an evaluation's games: the paper's network from its weights, or the
-/// convolutional network on the backend.
-pub trait GamePolicy: Sync {
-    fn num_actions(&self) -> usize;
-    /// Inputs of an observation it takes.
-    fn input_size(&self) -> usize;
-    /// pi(. | s) of one observation.
-    fn probabilities(&self, observation: &Observation) -> Vec<f32>;
-    /// Plays one whole game from a reset with `env_seed`; returns the info after its last step.
-    fn play(
-        &self,
-        env: &mut Pong,
-        choice: ActionChoice,
-        rng: &mut ChaCha8Rng,
-        env_seed: u64,
-    ) -> Result<Info>;
-}
-
-impl GamePolicy for PolicySnapshot {
-    fn num_actions(&self) -> usize {
-        PolicySnapshot::num_actions(self)
-    }
-
-    fn input_size(&self) -> usize {
-        PolicySnapshot::input_size(self)
-    }
-
-    fn probabilities(&self, observation: &Observation) -> Vec<f32> {
-        let mut probabilities = vec![0.0; PolicySnapshot::num_actions(self)];
-        let mut scratch = model::Scratch::default();
-        self.probabilities_into(observation.active(), &mut scratch, &mut probabilities);
-        probabilities
-    }
-
-    fn play(
-        &self,
-        env: &mut Pong,
-        choice: ActionChoice,
-        rng: &mut ChaCha8Rng,
-        env_seed: u64,
-    ) -> Result<Info> {
-        Ok(sample_trajectory(env, self, choice, rng, Some(env_seed), Keep::Outcome)?.info)
-    }
-}
-
-impl<B: Backend> GamePolicy for ConvSampler<B>
-where
-    ConvSampler<B>: Sync,
-{
-    fn num_actions(&self) -> usize {
-        self.config().num_actions
-    }
-
-    fn input_size(&self) -> usize {
-        let config = self.config();
-        config.frames * config.side * config.side
-    }
-
-    fn probabilities(&self, observation: &Observation) -> Vec<f32> {
-        let mut probabilities = vec![0.0; self.config().num_actions];
-        self.forward(observation, &mut [], &mut probabilities);
-        probabilities
-    }
-
-    fn play(
-        &self,
-        env: &mut Pong,
-        choice: ActionChoice,
-        rng: &mut ChaCha8Rng,
-        env_seed: u64,
-    ) -> Result<Info> {
-        Ok(sample_trajectory(env, self, choice, rng, Some(env_seed), Keep::Outcome)?.info)
-    }
-}
+use crate::play::{
+    episode_seeds, sample_trajectory, ActionChoice, EmulatorThreads, GamePolicy, Keep,
+};
 
 /// A policy saved by a run: the paper's network, or the convolutional one.
 pub enum SavedPolicy {
-    Mlp(PolicySnapshot),
+    Mlp(PolicyWeights),
     /// Boxed: a Burn module is kilobytes of parameter handles.
     Conv(Box<ConvSampler<Compute>>),
 }
@@ -113,12 +38,12 @@ impl SavedPolicy {
         Ok(if conv {
             Self::Conv(Box::new(ConvSampler::new(ConvPolicy::load(path, &device)?)))
         } else {
-            Self::Mlp(Policy::<Compute>::load(path, &device)?.snapshot())
+            Self::Mlp(Policy::<Compute>::load(path, &device)?.weights())
         })
     }
 
     /// Whichever network it holds, as what plays games.
-    fn game(&self) -> &dyn GamePolicy {
+    fn game(&self) -> &(dyn GamePolicy + Sync) {
         match self {
             Self::Mlp(policy) => policy,
             Self::Conv(sampler) => sampler.as_ref(),
@@ -135,18 +60,12 @@ impl GamePolicy for SavedPolicy {
         self.game().input_size()
     }
 
-    fn probabilities(&self, observation: &Observation) -> Vec<f32> {
-        self.game().probabilities(observation)
+    fn kept_hidden(&self) -> usize {
+        self.game().kept_hidden()
     }
 
-    fn play(
-        &self,
-        env: &mut Pong,
-        choice: ActionChoice,
-        rng: &mut ChaCha8Rng,
-        env_seed: u64,
-    ) -> Result<Info> {
-        self.game().play(env, choice, rng, env_seed)
+    fn forward(&self, observation: &Observation, hidden: &mut [f32], probabilities: &mut [f32]) {
+        self.game().forward(observation, hidden, probabilities);
     }
 }
 
@@ -340,11 +259,14 @@ pub fn observation_for(inputs: usize) -> Result<ObservationKind> {
     })
 }
 
+/// A game's points for and against, and its frames.
+type Outcome = (u32, u32, u64);
+
 /// Plays `games` whole games with `policy` under `rules` on `threads` emulators (one per
 /// thread). Game `i` is seeded from `seed` and `i` alone, so the result does not depend on the
 /// thread count.
 pub fn evaluate(
-    policy: &(impl GamePolicy + ?Sized),
+    policy: &(impl GamePolicy + Sync + ?Sized),
     rules: GameRules,
     games: u64,
     seed: u64,
@@ -357,36 +279,31 @@ pub fn evaluate(
         observation: observation_for(policy.input_size())?,
         ..PongConfig::default()
     };
+    // Each thread plays the next game not yet taken until none are left.
     let next = AtomicU64::new(0);
-    let outcomes = Mutex::new(Vec::with_capacity(games as usize));
-    std::thread::scope(|scope| -> Result<()> {
-        let workers: Vec<_> = (0..threads.clamp(1, games.max(1) as usize))
-            .map(|_| {
-                scope.spawn(|| -> Result<()> {
-                    let mut env = Pong::new(config.clone())?;
-                    loop {
-                        let game = next.fetch_add(1, Ordering::Relaxed);
-                        if game >= games {
-                            return Ok(());
-                        }
-                        let (sampling_seed, env_seed) = episode_seeds(seed, game);
-                        let mut rng = ChaCha8Rng::seed_from_u64(sampling_seed);
-                        let info = policy.play(&mut env, choice, &mut rng, env_seed)?;
-                        outcomes.lock().expect("no panics").push((
-                            info.agent_points,
-                            info.computer_points,
-                            info.episode_frames,
-                        ));
-                    }
-                })
-            })
-            .collect();
-        for worker in workers {
-            worker.join().expect("evaluation worker panicked")?;
+    let play_games = |env: &mut Pong, ()| -> Result<Vec<Outcome>> {
+        let mut outcomes = Vec::new();
+        loop {
+            let game = next.fetch_add(1, Ordering::Relaxed);
+            if game >= games {
+                return Ok(outcomes);
+            }
+            let (sampling_seed, env_seed) = episode_seeds(seed, game);
+            let mut rng = ChaCha8Rng::seed_from_u64(sampling_seed);
+            let info =
+                sample_trajectory(env, policy, choice, &mut rng, Some(env_seed), Keep::Outcome)?
+                    .info;
+            outcomes.push((info.agent_points, info.computer_points, info.episode_frames));
         }
-        Ok(())
-    })?;
-    let outcomes = outcomes.into_inner().expect("no panics");
+    };
+    let count = threads.clamp(1, games.max(1) as usize);
+    let outcomes: Vec<Outcome> = std::thread::scope(|scope| {
+        let make = |_| Ok(Pong::new(config.clone())?);
+        EmulatorThreads::start(scope, count, make, play_games).run(vec![(); count])
+    })?
+    .into_iter()
+    .flatten()
+    .collect();
     let wins = outcomes.iter().filter(|o| o.0 >= 21).count() as u64;
     let losses = outcomes.iter().filter(|o| o.1 >= 21).count() as u64;
     let n = games.max(1) as f64;

@@ -46,6 +46,7 @@ enum Command {
 }
 
 fn main() {
+    end_quietly_on_a_closed_pipe();
     let command = Cli::parse().command;
     // Commands that train or run a policy start the backend's device first, so that a machine
     // it cannot run on gets an error rather than a panic.
@@ -72,5 +73,16 @@ fn main() {
     if let Err(err) = result {
         eprintln!("error: {err:#}");
         std::process::exit(1);
+    }
+}
+
+/// A closed pipe (`pixel-perfect status DIR | head -1`) ends the program quietly, as it ends
+/// Unix tools, where Rust's default (the signal ignored) makes the next print panic.
+fn end_quietly_on_a_closed_pipe() {
+    #[cfg(unix)]
+    // SAFETY: done first, before any thread starts; the default action runs no handler.
+    unsafe {
+        use nix::sys::signal::{signal, SigHandler, Signal};
+        let _ = signal(Signal::SIGPIPE, SigHandler::SigDfl);
     }
 }

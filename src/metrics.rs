@@ -180,8 +180,9 @@ impl CsvRow for UpdateRecord {
     }
 }
 
-/// Reads the complete, valid rows of a metrics file. A torn or garbled row and everything
-/// after it are ignored, as a crash mid-write can leave one at the end.
+/// Reads the complete, valid rows of a metrics file. A torn or garbled last row is ignored,
+/// as a crash mid-write can leave one; a damaged row with rows after it is an error naming its
+/// line, as no crash leaves one.
 pub fn read_metrics(path: &Path) -> Result<Vec<EpisodeRecord>> {
     read_rows(path)
 }
@@ -191,10 +192,21 @@ pub fn read_rows<T: CsvRow>(path: &Path) -> Result<Vec<T>> {
     let mut reader = csv::Reader::from_path(path)
         .with_context(|| format!("could not read the metrics file {}", path.display()))?;
     let mut rows = Vec::new();
+    let mut damaged: Option<(u64, String)> = None;
     for row in reader.deserialize() {
+        if let Some((line, problem)) = &damaged {
+            anyhow::bail!(
+                "{}, line {line}: the row is damaged ({problem}) and rows follow it; restore the \
+                 file, or start the run over with --force",
+                path.display()
+            );
+        }
         match row {
             Ok(row) => rows.push(row),
-            Err(_) => break,
+            Err(e) => {
+                let line = e.position().map_or(0, |p| p.line());
+                damaged = Some((line, e.to_string()));
+            }
         }
     }
     Ok(rows)
@@ -364,6 +376,25 @@ mod tests {
         assert_eq!(rows[0].mean_score, -7.75);
         assert_eq!(rows[1].mean_score, -18.0);
         assert_eq!(rows[2], evaluation(20));
+    }
+
+    #[test]
+    fn a_torn_last_row_is_dropped_and_a_damaged_row_before_others_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("evaluations.csv");
+        let lines: Vec<&str> = OLDER_EVALUATIONS.lines().collect();
+        // The last row cut short, as a crash mid-write leaves it.
+        let torn = format!("{}\n{}\n{}\n20,80", lines[0], lines[1], lines[2]);
+        std::fs::write(&path, torn).unwrap();
+        assert_eq!(read_rows::<EvaluationRecord>(&path).unwrap().len(), 2);
+        // The same row damaged in the middle of the file.
+        let damaged = format!("{}\n{}\n10,40\n{}\n", lines[0], lines[1], lines[3]);
+        std::fs::write(&path, damaged).unwrap();
+        let error = read_rows::<EvaluationRecord>(&path)
+            .unwrap_err()
+            .to_string();
+        assert!(error.contains("evaluations.csv, line 3"), "{error}");
+        assert!(error.contains("rows follow it"), "{error}");
     }
 
     #[test]

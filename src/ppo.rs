@@ -9,7 +9,7 @@
 //! the same loop with one epoch, one minibatch and no clipping.
 //!
 //! As in REINFORCE, the policy's first layer touches only the active inputs and the gradient
-//! is written out ([`model::ActorCriticSnapshot::accumulate_ppo_gradient`]), or Burn's
+//! is written out ([`model::ActorCriticWeights::accumulate_ppo_gradient`]), or Burn's
 //! autodiff differentiates the same loss ([`model::ppo_loss`]). The convolutional network
 //! (`network = "conv"`) trains through the same loop on pixels, its gradient Burn's and its
 //! rollouts sampled from a copy of it on the backend ([`Learner`]). The run's
@@ -25,7 +25,7 @@ use anyhow::Result;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::Tensor;
 use model::{
-    ppo_loss, ActiveInputs, ActorCritic, ActorCriticGradient, ActorCriticSnapshot, PpoLoss,
+    ppo_loss, ActiveInputs, ActorCritic, ActorCriticGradient, ActorCriticWeights, PpoLoss,
     PpoSample, PpoTargets, PpoTerms,
 };
 use pong_env::{Environment, Observation};
@@ -36,17 +36,17 @@ use rand_chacha::ChaCha8Rng;
 pub use emulators::{Emulators, Finished, Segment};
 
 use crate::agent::{ActorCriticAgent, NotFinite};
-use crate::algorithm::{self, Diverged, Episode, MakeEnv, Update, Updates};
+use crate::algorithm::{self, Diverged, MakeEnv, Update, Updates};
 use crate::checkpoint::{Checkpointed, Counters};
 use crate::config::{Algorithm, GradientPath, TrainingConfig};
-use crate::episodes::{episode_seeds, RolloutPolicy};
 use crate::gae;
 use crate::metrics::UpdateRecord;
+use crate::play::{episode_seeds, ActorCriticPolicy};
 
 /// What A2C and PPO train: a policy with a value head and the optimizer that steps it.
 pub trait Learner: Checkpointed {
     /// What the emulators' threads play a rollout with.
-    type Rollout: RolloutPolicy;
+    type Rollout: ActorCriticPolicy;
     /// The current policy, for a rollout.
     fn rollout_policy(&self) -> Self::Rollout;
     /// One optimizer step with `learning_rate` on the mean `loss` over a minibatch, its
@@ -59,18 +59,22 @@ pub trait Learner: Checkpointed {
         loss: &PpoLoss,
         gradient: GradientPath,
     ) -> Result<(PpoTerms, f64), NotFinite>;
-    /// Ends an update's steps: every weight up to date, to be read.
-    fn end_update(&mut self) -> Result<(), NotFinite> {
-        Ok(())
+    /// An update's optimizer steps: `steps` calls [`Learner::step`] for each minibatch; the
+    /// weights are read (for the next rollout, an evaluation, a checkpoint) only after.
+    fn update<T>(
+        &mut self,
+        steps: impl FnOnce(&mut Self) -> Result<T, NotFinite>,
+    ) -> Result<T, NotFinite> {
+        steps(self)
     }
 }
 
 /// The network on sparse inputs: its gradient written out or by Burn's autodiff.
 impl<B: AutodiffBackend> Learner for ActorCriticAgent<B> {
-    type Rollout = std::sync::Arc<ActorCriticSnapshot>;
+    type Rollout = std::sync::Arc<ActorCriticWeights>;
 
     fn rollout_policy(&self) -> Self::Rollout {
-        self.shared_snapshot().clone()
+        self.shared_weights().clone()
     }
 
     fn step(
@@ -84,8 +88,8 @@ impl<B: AutodiffBackend> Learner for ActorCriticAgent<B> {
         match gradient {
             GradientPath::Written => {
                 let threads = self.threads();
-                self.step_on(learning_rate, samples, |snapshot, g| {
-                    let terms = minibatch_gradient(snapshot, samples, loss, g, threads);
+                self.step_on(learning_rate, samples, |weights, g| {
+                    let terms = minibatch_gradient(weights, samples, loss, g, threads);
                     (terms.loss, terms)
                 })
             }
@@ -95,8 +99,11 @@ impl<B: AutodiffBackend> Learner for ActorCriticAgent<B> {
         }
     }
 
-    fn end_update(&mut self) -> Result<(), NotFinite> {
-        ActorCriticAgent::end_update(self)
+    fn update<T>(
+        &mut self,
+        steps: impl FnOnce(&mut Self) -> Result<T, NotFinite>,
+    ) -> Result<T, NotFinite> {
+        ActorCriticAgent::update(self, steps)
     }
 }
 
@@ -192,41 +199,39 @@ impl<L: Learner> Updates<L> for Rollouts<'_, L> {
         let mut rng = ChaCha8Rng::seed_from_u64(shuffle_seed(config.seed, update));
         let mut last = PpoTerms::default();
         let (mut clipped, mut steps, mut epochs_done, mut grad_norm) = (0.0, 0, 0, 0.0);
-        for _ in 0..self.epochs {
-            order.shuffle(&mut rng);
-            for m in 0..self.minibatches {
-                let indices = minibatch(&order, m, self.minibatches);
-                let minibatch = batch.minibatch(indices, config.normalize_advantages);
-                let (terms, norm) = agent
-                    .step(learning_rate, &minibatch, loss, config.gradient)
-                    .map_err(diverged)?;
-                last = terms;
-                clipped += terms.clipped as f64;
-                steps += 1;
-                grad_norm = norm;
-            }
-            epochs_done += 1;
-            // End the epochs early once the policy has moved past the KL target.
-            if let Some(target) = config.target_kl.filter(|_| loss.clip.is_some()) {
-                if last.approx_kl as f64 > target {
-                    break;
+        let (epochs, minibatches) = (self.epochs, self.minibatches);
+        agent
+            .update(|agent| {
+                for _ in 0..epochs {
+                    order.shuffle(&mut rng);
+                    for m in 0..minibatches {
+                        let indices = minibatch(&order, m, minibatches);
+                        let minibatch = batch.minibatch(indices, config.normalize_advantages);
+                        let (terms, norm) =
+                            agent.step(learning_rate, &minibatch, loss, config.gradient)?;
+                        last = terms;
+                        clipped += terms.clipped as f64;
+                        steps += 1;
+                        grad_norm = norm;
+                    }
+                    epochs_done += 1;
+                    // End the epochs early once the policy has moved past the KL target.
+                    if let Some(target) = config.target_kl.filter(|_| loss.clip.is_some()) {
+                        if last.approx_kl as f64 > target {
+                            break;
+                        }
+                    }
                 }
-            }
-        }
-        agent.end_update().map_err(diverged)?;
+                Ok(())
+            })
+            .map_err(diverged)?;
 
         // The episodes that ended in the rollout (by step, then emulator), and the update.
-        let episodes = ended_in_order(&rollout)
-            .into_iter()
-            .map(|finished| Episode {
-                steps: finished.steps,
-                total_reward: finished.total_reward,
-                info: finished.info,
-                loss: last.loss,
-            })
-            .collect();
         Ok(Update {
-            episodes,
+            episodes: ended_in_order(&rollout)
+                .into_iter()
+                .map(|finished| finished.episode(last.loss))
+                .collect(),
             record: Some(UpdateRecord {
                 learning_rate,
                 policy_loss: last.policy_loss,
@@ -364,14 +369,14 @@ impl Batch<'_> {
 /// The gradient of the mean loss over a minibatch into `gradient`, written out at the current
 /// weights; returns the loss terms' means.
 fn minibatch_gradient(
-    snapshot: &ActorCriticSnapshot,
+    weights: &ActorCriticWeights,
     samples: &[PpoSample],
     loss: &PpoLoss,
     gradient: &mut ActorCriticGradient,
     threads: usize,
 ) -> PpoTerms {
     let weight = 1.0 / samples.len() as f32;
-    snapshot.accumulate_ppo_minibatch(gradient, samples, loss, weight, threads)
+    weights.accumulate_ppo_minibatch(gradient, samples, loss, weight, threads)
 }
 
 /// The mean loss over a minibatch through Burn's forward of `model` on its backend (the

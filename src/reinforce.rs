@@ -8,13 +8,13 @@
 
 use std::sync::Arc;
 
-use anyhow::Result;
+use anyhow::{anyhow, Result};
 use burn::module::AutodiffModule;
 use burn::optim::{GradientsAccumulator, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
 use burn::tensor::backend::AutodiffBackend;
-use model::{ActiveInputs, ConvPolicy, ConvPolicyConfig, Policy, PolicyGradient, PolicySnapshot};
+use model::{ActiveInputs, ConvPolicy, ConvPolicyConfig, Policy, PolicyGradient, PolicyWeights};
 use pong_env::{Environment, Observation};
 
 use crate::agent::{ConvAgent, NotFinite, PolicyAgent};
@@ -22,7 +22,7 @@ use crate::algorithm::{Algorithm, Diverged, Episode, MakeEnv, Update, Updates};
 use crate::checkpoint::{Checkpointed, Counters};
 use crate::config::{Baseline, GradientPath, TrainingConfig};
 use crate::conv::{self, ConvSampler};
-use crate::episodes::{sample_batch, EpisodePolicy, Trajectory, Workers};
+use crate::play::{play_episode, EmulatorThreads, GamePolicy, Trajectory};
 
 /// REINFORCE with `config`'s settings, for the run loop.
 pub struct Reinforce<'a> {
@@ -52,20 +52,31 @@ impl<L: ReinforceLearner, E: Environment> Algorithm<L, E> for Reinforce<'_> {
         E: 's,
     {
         let env = make_env()?;
-        let workers = Workers::start(scope, make_env, self.config.trajectories_per_update - 1);
+        let seed = self.config.seed;
+        let threads = EmulatorThreads::start(
+            scope,
+            self.config.trajectories_per_update - 1,
+            move |_| make_env().map_err(|e| anyhow!("could not start an emulator: {e}")),
+            move |env: &mut E, (episode, policy): EpisodeJob<L::Sampler>| {
+                Ok(play_episode(seed, episode, env, policy.as_ref())?)
+            },
+        );
         Ok(Box::new(Iterations {
             config: self.config,
             env,
-            workers,
+            threads,
         }))
     }
 }
+
+/// A sampling thread's job: play this episode of the run with this policy.
+type EpisodeJob<P> = (u64, Arc<P>);
 
 /// Started REINFORCE: its emulators.
 struct Iterations<'a, L: ReinforceLearner, E> {
     config: &'a TrainingConfig,
     env: E,
-    workers: Workers<L::Sampler>,
+    threads: EmulatorThreads<EpisodeJob<L::Sampler>, Trajectory>,
 }
 
 impl<L: ReinforceLearner, E: Environment> Updates<L> for Iterations<'_, L, E> {
@@ -75,7 +86,7 @@ impl<L: ReinforceLearner, E: Environment> Updates<L> for Iterations<'_, L, E> {
         let first = counters.episodes;
         let n = (config.episodes - first).min(config.trajectories_per_update as u64) as usize;
         let played =
-            iteration(config, &mut self.env, &self.workers, agent, first, n).map_err(|e| {
+            iteration(config, &mut self.env, &self.threads, agent, first, n).map_err(|e| {
                 match e.downcast::<NotFinite>() {
                     Ok(not_finite) => Diverged {
                         at: format!("episode {}", first + 1),
@@ -105,7 +116,7 @@ impl<L: ReinforceLearner, E: Environment> Updates<L> for Iterations<'_, L, E> {
 /// that steps it.
 pub trait ReinforceLearner: Checkpointed {
     /// What the sampling threads play episodes with.
-    type Sampler: EpisodePolicy;
+    type Sampler: GamePolicy + Send + Sync + 'static;
     /// The current policy, for sampling.
     fn sampler(&self) -> Arc<Self::Sampler>;
     /// One optimizer step on the summed loss of `batch` (trajectories sampled with the current
@@ -120,10 +131,10 @@ pub trait ReinforceLearner: Checkpointed {
 
 /// The paper's network: its gradient written out, or by Burn's autodiff.
 impl<B: AutodiffBackend> ReinforceLearner for PolicyAgent<B> {
-    type Sampler = PolicySnapshot;
+    type Sampler = PolicyWeights;
 
-    fn sampler(&self) -> Arc<PolicySnapshot> {
-        Arc::clone(self.shared_snapshot())
+    fn sampler(&self) -> Arc<PolicyWeights> {
+        Arc::clone(self.shared_weights())
     }
 
     fn update(
@@ -179,20 +190,26 @@ impl<B: AutodiffBackend> ReinforceLearner for ConvAgent<B> {
 }
 
 /// One update from episodes `first..first + n` of the run: the first played on `env`, the
-/// others on the `workers`' emulators. The paper samples one trajectory per update; with
+/// others on the sampling `threads`' emulators. The paper samples one trajectory per update; with
 /// `n > 1` the update sums their losses (the gradient of n episodes; Adam's step size does not
 /// grow with it). Returns each trajectory with its loss; a loss or parameter that is not a
 /// finite number is a [`NotFinite`] error.
-pub fn iteration<L: ReinforceLearner>(
+fn iteration<L: ReinforceLearner>(
     config: &TrainingConfig,
     env: &mut impl Environment,
-    workers: &Workers<L::Sampler>,
+    threads: &EmulatorThreads<EpisodeJob<L::Sampler>, Trajectory>,
     agent: &mut L,
     first: u64,
     n: usize,
 ) -> Result<Vec<(Trajectory, f32)>> {
     // Sample trajectories tau = (s_0, a_0, r_1, ..., s_T) with the current policy.
-    let trajectories = sample_batch(config.seed, env, workers, &agent.sampler(), first, n)?;
+    let policy = agent.sampler();
+    let others = (first + 1..first + n as u64).map(|episode| (episode, Arc::clone(&policy)));
+    let (here, others) = threads.run_beside(others, || {
+        play_episode(config.seed, first, env, policy.as_ref())
+    })?;
+    let trajectories: Vec<Trajectory> = std::iter::once(here?).chain(others).collect();
+    drop(policy);
     // Reward-to-go R_t (Algorithm 2), minus the baseline b.
     let mut advantages: Vec<Vec<f32>> = trajectories
         .iter()
@@ -292,7 +309,7 @@ pub fn advantages(returns: &[f32], baseline: Baseline) -> Vec<f32> {
 /// and its gradient, in one pass over the steps using the activations kept while sampling
 /// (the update is on-policy: the parameters have not changed since).
 pub fn loss_gradient(
-    policy: &PolicySnapshot,
+    policy: &PolicyWeights,
     trajectory: &Trajectory,
     advantages: &[f32],
 ) -> (f32, PolicyGradient) {
@@ -304,7 +321,7 @@ pub fn loss_gradient(
 /// [`loss_gradient`] added into `gradient` (the gradients of a sum of losses add up), without
 /// allocating; returns the loss.
 pub fn add_loss_gradient(
-    policy: &PolicySnapshot,
+    policy: &PolicyWeights,
     trajectory: &Trajectory,
     advantages: &[f32],
     gradient: &mut PolicyGradient,

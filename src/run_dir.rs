@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::{self, Checkpointed, Counters, DeviceOf};
 use crate::config::TrainingConfig;
@@ -20,6 +21,40 @@ pub const EVALUATIONS_FILE: &str = "evaluations.csv";
 pub const UPDATES_FILE: &str = "updates.csv";
 /// The latest trained policy (`model.mpk` + `model.json`), what `eval` loads from a run directory.
 pub const MODEL_STEM: &str = "model";
+/// Written last, when a run has reached its length: a run is done when it is there.
+pub const FINISHED_FILE: &str = "finished.json";
+
+/// How long a run trains: until `episodes` episodes or `max_frames` emulator frames, whichever
+/// comes first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RunLength {
+    pub episodes: u64,
+    pub max_frames: Option<u64>,
+}
+
+impl RunLength {
+    pub fn of(config: &TrainingConfig) -> Self {
+        Self {
+            episodes: config.episodes,
+            max_frames: config.max_frames,
+        }
+    }
+
+    /// Whether a run that has played `episodes` episodes and `frames` frames has reached it.
+    pub fn reached(&self, episodes: u64, frames: u64) -> bool {
+        episodes >= self.episodes || self.max_frames.is_some_and(|max| frames >= max)
+    }
+}
+
+/// Where a run that reached its length ended, as `finished.json` records it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Finished {
+    pub episodes: u64,
+    pub total_frames: u64,
+    pub updates: u64,
+    /// Training time, in seconds.
+    pub elapsed_s: f64,
+}
 
 /// What to do with a run directory that already holds a run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -82,9 +117,54 @@ impl RunDir {
         self.path.join(SNAPSHOTS_DIR)
     }
 
+    /// `finished.json`.
+    pub fn finished_file(&self) -> PathBuf {
+        self.path.join(FINISHED_FILE)
+    }
+
+    /// Where the run ended, if it reached its length and wrote everything it had to (its
+    /// marker is written last); `None` for a run that is not finished, or whose marker is
+    /// unreadable.
+    pub fn finished(&self) -> Option<Finished> {
+        let text = std::fs::read_to_string(self.finished_file()).ok()?;
+        serde_json::from_str(&text).ok()
+    }
+
+    /// Whether the run is done for `length`: it finished, at or past it.
+    pub fn is_done(&self, length: RunLength) -> bool {
+        self.finished()
+            .is_some_and(|f| length.reached(f.episodes, f.total_frames))
+    }
+
+    /// Records that the run reached its length at `counters`; everything else must be written
+    /// first.
+    pub fn mark_finished(&self, counters: &Counters) -> Result<()> {
+        let finished = Finished {
+            episodes: counters.episodes,
+            total_frames: counters.total_frames,
+            updates: counters.updates,
+            elapsed_s: counters.elapsed_s,
+        };
+        write_atomically(
+            &self.finished_file(),
+            serde_json::to_string_pretty(&finished)?.as_bytes(),
+        )
+    }
+
+    /// Withdraws the marker, as a run (re)starts: until it reaches its length again it is not
+    /// finished.
+    pub fn clear_finished(&self) -> Result<()> {
+        match std::fs::remove_file(self.finished_file()) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e)
+                .with_context(|| format!("could not remove {}", self.finished_file().display())),
+            _ => Ok(()),
+        }
+    }
+
     /// Files a run writes in its directory.
-    fn files(&self) -> [PathBuf; 8] {
+    fn files(&self) -> [PathBuf; 9] {
         [
+            self.finished_file(),
             self.snapshots(),
             self.config(),
             self.metrics(),
@@ -179,8 +259,8 @@ impl RunDir {
         Ok(())
     }
 
-    /// Deletes every file of a run.
-    fn clear(&self) -> Result<()> {
+    /// Deletes every file of a run (those it writes; nothing else in its directory).
+    pub fn clear(&self) -> Result<()> {
         for path in self.files() {
             if path.is_dir() {
                 std::fs::remove_dir_all(&path)

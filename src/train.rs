@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use anyhow::{anyhow, Result};
 use burn::tensor::backend::AutodiffBackend;
-use model::{ActorCriticConfig, PolicyConfig, PolicySnapshot};
+use model::{ActorCriticConfig, PolicyConfig, PolicyWeights};
 use pong_env::Environment;
 
 use crate::agent::{ActorCriticAgent, ConvAgent, PolicyAgent};
@@ -18,13 +18,13 @@ use crate::algorithm::{Algorithm, Diverged, MakeEnv, Update};
 use crate::checkpoint::{Checkpointed, Counters, DeviceOf};
 use crate::config::{self, Network, TrainingConfig};
 use crate::conv;
-use crate::episodes::ActionChoice;
 use crate::eval::evaluate;
 use crate::metrics::{CsvLog, EvaluationRecord, MetricsWriter, UpdateRecord};
+use crate::play::ActionChoice;
 use crate::ppo::Ppo;
 use crate::progress::AgentProgress;
 use crate::reinforce::Reinforce;
-use crate::run_dir::{RunDir, StartMode};
+use crate::run_dir::{RunDir, RunLength, StartMode};
 use crate::snapshots::SnapshotTaker;
 use crate::tensorboard::RunEvents;
 
@@ -193,6 +193,7 @@ impl<E: Environment> Run<'_, E> {
         let run = RunDir::new(out);
         let _lock = run.lock()?;
         let (mut agent, mut counters) = run.prepare(config, mode, fresh, device)?;
+        run.clear_finished()?;
         let mut logs = RunLogs::open(&run, config, algorithm.logs_updates(), &counters)?;
         let elapsed_before = counters.elapsed_s;
         let mut snapshots = SnapshotTaker::new(config.snapshot_every_minutes, counters.elapsed_s);
@@ -245,6 +246,10 @@ impl<E: Environment> Run<'_, E> {
             }
             if (counters.episodes, counters.updates) != checkpointed {
                 save_checkpoint(&run, &mut logs, &agent, &counters)?;
+            }
+            // Last of all, once its logs, checkpoint and model are written: done.
+            if length_reached(config, &counters) {
+                run.mark_finished(&counters)?;
             }
             Ok(TrainingSummary {
                 stopped: !length_reached(config, &counters),
@@ -345,10 +350,7 @@ impl RunLogs {
 
 /// Whether the run has played its length: `episodes`, or `max_frames` when given.
 pub fn length_reached(config: &TrainingConfig, counters: &Counters) -> bool {
-    counters.episodes >= config.episodes
-        || config
-            .max_frames
-            .is_some_and(|frames| counters.total_frames >= frames)
+    RunLength::of(config).reached(counters.episodes, counters.total_frames)
 }
 
 /// Makes the logs durable, then writes the checkpoint, so that no checkpoint is ahead of them.
@@ -372,7 +374,7 @@ fn save_checkpoint<A: Checkpointed>(
 /// A few games with the current policy, sampled and greedy, on `threads` threads, appended to
 /// `evaluations.csv`.
 fn evaluate_during_training(
-    policy: &PolicySnapshot,
+    policy: &PolicyWeights,
     config: &TrainingConfig,
     counters: &Counters,
     threads: usize,

@@ -10,9 +10,9 @@ use pong_env::{Environment, GameRules, Pong, PongConfig, SCREEN_HEIGHT, SCREEN_W
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::episodes::{choose_action, ActionChoice};
-use crate::eval::{action_set_for, observation_for, GamePolicy};
+use crate::eval::{action_set_for, observation_for};
 use crate::files::write_through;
+use crate::play::{choose_action, ActionChoice, GamePolicy};
 
 /// What a recording holds.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -59,6 +59,8 @@ pub fn record(
     let scale = options.scale.max(1) as usize;
     let (width, height) = (SCREEN_WIDTH * scale, SCREEN_HEIGHT * scale);
     let mut frames = 0;
+    let mut hidden = vec![0.0; policy.kept_hidden()];
+    let mut probabilities = vec![0.0; policy.num_actions()];
     // Written under a temporary name and renamed when whole, like every file we write.
     write_through(out, |tmp| {
         let file =
@@ -92,7 +94,7 @@ pub fn record(
                     previous = Some(scaled);
                     frames += 1;
                 }
-                let probabilities = policy.probabilities(&observation);
+                policy.forward(&observation, &mut hidden, &mut probabilities);
                 let step = env.step(choose_action(&probabilities, options.choice, &mut rng))?;
                 steps += 1;
                 if step.done() || steps >= options.max_steps {

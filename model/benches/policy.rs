@@ -29,12 +29,12 @@ fn dense(obs: &[Vec<u32>], device: &burn::tensor::Device<B>) -> Tensor<B, 2> {
 fn forward(c: &mut Criterion) {
     let device = Default::default();
     let policy = PolicyConfig::new().init::<B>(0, &device);
-    let snapshot = policy.snapshot();
+    let weights = policy.weights();
     let obs = observations(1);
     let mut group = c.benchmark_group("forward of one observation");
     let (mut hidden, mut probs) = (vec![0.0; 200], vec![0.0; 2]);
-    group.bench_function("snapshot (training loop)", |b| {
-        b.iter(|| snapshot.forward_into(black_box(&obs[0]), &mut hidden, &mut probs))
+    group.bench_function("copied weights (training loop)", |b| {
+        b.iter(|| weights.forward_into(black_box(&obs[0]), &mut hidden, &mut probs))
     });
     group.bench_function("burn sparse", |b| {
         b.iter(|| policy.action_probabilities(black_box(&obs[0])))
@@ -49,13 +49,13 @@ fn forward(c: &mut Criterion) {
 fn gradient(c: &mut Criterion) {
     let device = Default::default();
     let policy = PolicyConfig::new().init::<AB>(0, &device);
-    let snapshot = policy.snapshot();
+    let weights = policy.weights();
     let obs = observations(1000);
     let actions: Vec<usize> = (0..1000).map(|t| t % 2).collect();
-    let weights: Vec<f32> = (0..1000).map(|t| (t % 5) as f32 - 2.0).collect();
+    let step_weights: Vec<f32> = (0..1000).map(|t| (t % 5) as f32 - 2.0).collect();
     let (mut hidden, mut probs) = (vec![0.0; 200 * 1000], vec![0.0; 2 * 1000]);
     for t in 0..1000 {
-        snapshot.forward_into(
+        weights.forward_into(
             &obs[t],
             &mut hidden[t * 200..(t + 1) * 200],
             &mut probs[t * 2..(t + 1) * 2],
@@ -65,15 +65,15 @@ fn gradient(c: &mut Criterion) {
     group.sample_size(20);
     group.bench_function("written out (training loop)", |b| {
         b.iter(|| {
-            let mut g = PolicyGradient::zeros_like(&snapshot);
+            let mut g = PolicyGradient::zeros_like(&weights);
             for t in 0..1000 {
-                snapshot.accumulate_gradient(
+                weights.accumulate_gradient(
                     &mut g,
                     &obs[t],
                     &hidden[t * 200..(t + 1) * 200],
                     &probs[t * 2..(t + 1) * 2],
                     actions[t],
-                    weights[t],
+                    step_weights[t],
                 );
             }
             g
@@ -84,8 +84,10 @@ fn gradient(c: &mut Criterion) {
             let batch = ActiveInputs::new(obs.iter().map(Vec::as_slice), &device);
             let a: Vec<i64> = actions.iter().map(|&a| a as i64).collect();
             let a = Tensor::<AB, 2, Int>::from_data(TensorData::new(a, [1000, 1]), &device);
-            let w =
-                Tensor::<AB, 2>::from_data(TensorData::new(weights.clone(), [1000, 1]), &device);
+            let w = Tensor::<AB, 2>::from_data(
+                TensorData::new(step_weights.clone(), [1000, 1]),
+                &device,
+            );
             let loss = (policy.log_probabilities_sparse(&batch).gather(1, a) * w)
                 .sum()
                 .neg();

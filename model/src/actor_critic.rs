@@ -3,13 +3,13 @@
 //! or the policy's hidden units, and ends in Linear(hidden -> 1).
 //!
 //! As for the policy alone, training runs no Burn forward or backward per step: the weights are
-//! copied out ([`ActorCriticSnapshot`]), whose forward pass touches only the first-layer rows
+//! copied out ([`ActorCriticWeights`]), whose forward pass touches only the first-layer rows
 //! of the active inputs, and the gradient of PPO's loss (the clipped surrogate, the value loss
 //! with optional clipping, the entropy bonus, CleanRL's `ppo_atari.py`) is backpropagation
-//! written out ([`ActorCriticSnapshot::accumulate_ppo_gradient`]). Burn's autodiff through
+//! written out ([`ActorCriticWeights::accumulate_ppo_gradient`]). Burn's autodiff through
 //! [`ActorCritic::forward`] on dense inputs is the reference the tests hold it to.
 //!
-//! The Burn module is here; the snapshot and its forward pass are in `forward.rs`, one sample's
+//! The Burn module is here; the weights copied out and their forward pass are in `forward.rs`, one sample's
 //! written-out gradient in `backward.rs` (a minibatch's, split over threads, in
 //! `minibatch.rs`), and the gradient's buffer in `gradient.rs`.
 
@@ -30,7 +30,7 @@ use crate::forward::values;
 use crate::record::{read_record, record_bytes, write_atomically};
 use crate::{linear_sparse, uniform_linear, ActiveInputs, Policy, PolicyConfig, PolicyError};
 
-pub use forward::{Activations, ActorCriticSnapshot, ValueSnapshot};
+pub use forward::{Activations, ActorCriticWeights, ValueWeights};
 pub use gradient::{ActorCriticGradient, ValueGradient};
 
 /// Mixed into the run's seed for the value's initialisation, so that the policy part of an
@@ -128,10 +128,10 @@ impl<B: Backend> ActorCritic<B> {
     }
 
     /// Copies the parameters out, for per-step sampling and the written-out gradient.
-    pub fn snapshot(&self) -> ActorCriticSnapshot {
-        ActorCriticSnapshot {
-            policy: self.policy.snapshot(),
-            value: self.value.snapshot(),
+    pub fn weights(&self) -> ActorCriticWeights {
+        ActorCriticWeights {
+            policy: self.policy.weights(),
+            value: self.value.weights(),
         }
     }
 }
@@ -145,7 +145,7 @@ fn bias_values<B: Backend>(bias: &Option<burn::module::Param<Tensor<B, 1>>>, n: 
 
 impl<B: Backend> Value<B> {
     /// Copies the parameters out.
-    pub fn snapshot(&self) -> ValueSnapshot {
+    pub fn weights(&self) -> ValueWeights {
         let (hidden_size, hidden_weight, hidden_bias) = match &self.hidden {
             Some(layer) => {
                 let [_, h] = layer.weight.dims();
@@ -153,7 +153,7 @@ impl<B: Backend> Value<B> {
             }
             None => (0, Vec::new(), Vec::new()),
         };
-        ValueSnapshot {
+        ValueWeights {
             hidden_size,
             hidden_weight,
             hidden_bias,

@@ -9,9 +9,9 @@ use burn::prelude::*;
 use burn::tensor::backend::AutodiffBackend;
 
 use crate::reductions::sum_of_squares;
-use crate::{Policy, PolicySnapshot};
+use crate::{Policy, PolicyWeights};
 
-impl PolicySnapshot {
+impl PolicyWeights {
     /// Adds to `gradient` the gradient of `weight * -log pi(action | s)` for one step, from the
     /// step's `hidden` activations and `probabilities` as [`Self::forward_into`] gave them.
     /// Returns the step's loss term. This is backpropagation through the two layers written
@@ -66,10 +66,10 @@ impl PolicySnapshot {
     }
 }
 
-/// The most actions [`PolicySnapshot::accumulate_gradient`] supports (Pong's full set is 6).
+/// The most actions [`PolicyWeights::accumulate_gradient`] supports (Pong's full set is 6).
 pub const MAX_ACTIONS: usize = 18;
 
-/// A gradient of the policy's parameters, laid out as in [`PolicySnapshot`] (empty by default).
+/// A gradient of the policy's parameters, laid out as in [`PolicyWeights`] (empty by default).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct PolicyGradient {
     pub(crate) hidden_weight: Vec<f32>,
@@ -80,13 +80,13 @@ pub struct PolicyGradient {
 }
 
 impl PolicyGradient {
-    /// A zero gradient for a policy of `snapshot`'s sizes.
-    pub fn zeros_like(snapshot: &PolicySnapshot) -> Self {
+    /// A zero gradient for a policy of the sizes of `weights`.
+    pub fn zeros_like(weights: &PolicyWeights) -> Self {
         Self {
-            hidden_weight: vec![0.0; snapshot.hidden_weight.len()],
-            hidden_bias: vec![0.0; snapshot.hidden_bias.len()],
-            output_weight: vec![0.0; snapshot.output_weight.len()],
-            output_bias: vec![0.0; snapshot.output_bias.len()],
+            hidden_weight: vec![0.0; weights.hidden_weight.len()],
+            hidden_bias: vec![0.0; weights.hidden_bias.len()],
+            output_weight: vec![0.0; weights.output_weight.len()],
+            output_bias: vec![0.0; weights.output_bias.len()],
             scratch: Vec::new(),
         }
     }

@@ -2,7 +2,7 @@
 //!
 //! Sampling an action needs no autodiff graph and touches only the ~40 weight rows of the
 //! active inputs; doing it in plain Rust avoids creating tensors on every emulator step
-//! (and, on an accelerator backend, a device round trip per step). [`Policy::snapshot`]
+//! (and, on an accelerator backend, a device round trip per step). [`Policy::weights`]
 //! copies the weights once per update; the tests check it against the Burn forward.
 
 use burn::prelude::*;
@@ -12,7 +12,7 @@ use crate::Policy;
 
 /// A read-only copy of a [`Policy`]'s parameters on the CPU. `Send + Sync`.
 #[derive(Debug, Clone, PartialEq)]
-pub struct PolicySnapshot {
+pub struct PolicyWeights {
     pub(crate) hidden_size: usize,
     pub(crate) num_actions: usize,
     /// `[input_size, hidden_size]`, a row per input.
@@ -38,13 +38,13 @@ pub(crate) fn values<B: Backend, const D: usize>(tensor: Tensor<B, D>) -> Vec<f3
 
 impl<B: Backend> Policy<B> {
     /// Copies the parameters out for per-step action selection.
-    pub fn snapshot(&self) -> PolicySnapshot {
+    pub fn weights(&self) -> PolicyWeights {
         let config = self.config();
         let bias = |b: &Option<burn::module::Param<Tensor<B, 1>>>, n| match b {
             Some(b) => values(b.val()),
             None => vec![0.0; n],
         };
-        PolicySnapshot {
+        PolicyWeights {
             hidden_size: config.hidden_size,
             num_actions: config.num_actions,
             hidden_weight: values(self.hidden.weight.val()),
@@ -55,13 +55,13 @@ impl<B: Backend> Policy<B> {
     }
 }
 
-/// Reusable buffers for [`PolicySnapshot::probabilities_into`].
+/// Reusable buffers for [`PolicyWeights::probabilities_into`].
 #[derive(Debug, Default, Clone)]
 pub struct Scratch {
     hidden: Vec<f32>,
 }
 
-impl PolicySnapshot {
+impl PolicyWeights {
     pub fn num_actions(&self) -> usize {
         self.num_actions
     }
@@ -160,24 +160,24 @@ mod tests {
 
     use crate::PolicyConfig;
 
-    fn snapshot() -> super::PolicySnapshot {
+    fn weights() -> super::PolicyWeights {
         PolicyConfig::new()
             .with_input_size(6)
             .with_hidden_size(4)
             .init::<NdArray>(3, &Default::default())
-            .snapshot()
+            .weights()
     }
 
     #[test]
     fn nan_weights_give_nan_probabilities() {
         let active = [1, 4];
-        let good = snapshot();
+        let good = weights();
         assert!(good.probabilities(&active).iter().all(|p| p.is_finite()));
         let (h, a) = (good.hidden_size, good.num_actions);
         // Each kind of parameter the forward reads, poisoned one value at a time: weights of
         // an active input (whichever way its unit goes, as the ReLU would hide it at <= 0),
         // hidden biases, output weights of a unit that is on, output biases.
-        let mut cases: Vec<(&str, super::PolicySnapshot)> = Vec::new();
+        let mut cases: Vec<(&str, super::PolicyWeights)> = Vec::new();
         for j in 0..h {
             let mut s = good.clone();
             s.hidden_weight[active[1] as usize * h + j] = f32::NAN;

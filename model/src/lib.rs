@@ -7,9 +7,9 @@
 //! nothing of the emulator.
 //!
 //! Training does not run Burn's forward and backward per step. Actions are sampled from a
-//! plain copy of the weights, [`PolicySnapshot`] (`forward.rs`), which keeps each step's
+//! plain copy of the weights, [`PolicyWeights`] (`forward.rs`), which keeps each step's
 //! activations; the gradient of the loss comes from backpropagation written out for the two
-//! layers ([`PolicySnapshot::accumulate_gradient`], `backward.rs`), and Burn's optimizer
+//! layers ([`PolicyWeights::accumulate_gradient`], `backward.rs`), and Burn's optimizer
 //! applies it to this module. Burn's autodiff through [`Policy`] is the reference the tests
 //! hold both to, to float rounding.
 //!
@@ -38,12 +38,12 @@ use burn::tensor::IndexingUpdateOp;
 use rand::{Rng, SeedableRng};
 
 pub use actor_critic::{
-    Activations, ActorCritic, ActorCriticConfig, ActorCriticGradient, ActorCriticSnapshot, Value,
-    ValueGradient, ValueSnapshot,
+    Activations, ActorCritic, ActorCriticConfig, ActorCriticGradient, ActorCriticWeights, Value,
+    ValueGradient, ValueWeights,
 };
 pub use backward::{PolicyGradient, MAX_ACTIONS};
 pub use conv::{ConvPolicy, ConvPolicyConfig};
-pub use forward::{PolicySnapshot, Scratch};
+pub use forward::{PolicyWeights, Scratch};
 pub use optim::{InPlaceOptimizer, InPlaceRule};
 pub use ppo_loss::{ppo_loss, PpoLoss, PpoSample, PpoTargets, PpoTerms};
 pub use record::{record_stem, PolicyError};

@@ -1,4 +1,4 @@
-//! Adam and RMSProp applied in place to an [`ActorCriticSnapshot`]'s weights, for A2C and
+//! Adam and RMSProp applied in place to an [`ActorCriticWeights`]'s weights, for A2C and
 //! PPO, which step the optimizer many times per rollout (CleanRL: 4 epochs of 4 minibatches).
 //!
 //! Burn's optimizers step a module one tensor operation at a time, each a pass over the 1.28 M
@@ -22,7 +22,7 @@
 mod state;
 mod update;
 
-use crate::actor_critic::{ActorCriticGradient, ActorCriticSnapshot};
+use crate::actor_critic::{ActorCriticGradient, ActorCriticWeights};
 use crate::split::{all_on_threads, split_at_rows, split_off_front};
 use update::{apply, replay, Update};
 
@@ -40,14 +40,14 @@ pub enum InPlaceRule {
     },
 }
 
-/// An optimizer over a snapshot's weights, with its state.
+/// An optimizer over a copy of the weights, with its state.
 #[derive(Debug, Clone, PartialEq)]
 pub struct InPlaceOptimizer {
     rule: InPlaceRule,
     /// Adam's first moment, shaped as the weights (zeros, unused, for RMSProp).
-    first: ActorCriticSnapshot,
+    first: ActorCriticWeights,
     /// Adam's second moment, or RMSProp's running mean of squares.
-    second: ActorCriticSnapshot,
+    second: ActorCriticWeights,
     /// Steps taken: Adam's bias correction depends on it.
     steps: u64,
     /// The first layers' rows that have not taken every step yet.
@@ -82,7 +82,7 @@ impl Behind {
     }
 }
 
-/// The parts of [`ActorCriticSnapshot::parts_mut`] that are first-layer weights.
+/// The parts of [`ActorCriticWeights::parts_mut`] that are first-layer weights.
 const FIRST_LAYERS: [usize; 2] = [0, 4];
 
 /// Parts longer than this are split across the threads.
@@ -90,7 +90,7 @@ const SPLIT_ABOVE: usize = 1 << 16;
 
 impl InPlaceOptimizer {
     /// A fresh optimizer (zero moments) for weights shaped as `like`.
-    pub fn new(rule: InPlaceRule, like: &ActorCriticSnapshot) -> Self {
+    pub fn new(rule: InPlaceRule, like: &ActorCriticWeights) -> Self {
         let mut zeros = like.clone();
         for part in zeros.parts_mut() {
             part.fill(0.0);
@@ -121,7 +121,7 @@ impl InPlaceOptimizer {
     pub fn step(
         &mut self,
         learning_rate: f64,
-        weights: &mut ActorCriticSnapshot,
+        weights: &mut ActorCriticWeights,
         gradient: &ActorCriticGradient,
         scale: f32,
         threads: usize,
@@ -137,7 +137,7 @@ impl InPlaceOptimizer {
     pub fn step_deferred(
         &mut self,
         learning_rate: f64,
-        weights: &mut ActorCriticSnapshot,
+        weights: &mut ActorCriticWeights,
         gradient: &ActorCriticGradient,
         scale: f32,
         threads: usize,
@@ -181,7 +181,7 @@ impl InPlaceOptimizer {
     /// forward passes that read them. Returns whether their weights are finite.
     pub fn catch_up_inputs<'a>(
         &mut self,
-        weights: &mut ActorCriticSnapshot,
+        weights: &mut ActorCriticWeights,
         active: impl IntoIterator<Item = &'a [u32]>,
         threads: usize,
     ) -> bool {
@@ -200,7 +200,7 @@ impl InPlaceOptimizer {
     }
 
     /// Brings every first-layer row up to date. Returns whether their weights are finite.
-    pub fn catch_up(&mut self, weights: &mut ActorCriticSnapshot, threads: usize) -> bool {
+    pub fn catch_up(&mut self, weights: &mut ActorCriticWeights, threads: usize) -> bool {
         if self.is_up_to_date() {
             return true;
         }
@@ -215,7 +215,7 @@ impl InPlaceOptimizer {
     /// along it.
     fn bring_rows(
         &mut self,
-        weights: &mut ActorCriticSnapshot,
+        weights: &mut ActorCriticWeights,
         rows: &[u32],
         gradient: Option<&ActorCriticGradient>,
         threads: usize,

@@ -1,7 +1,7 @@
 //! PPO's loss as Burn tensors, for the autodiff path: from any network's action logits and
 //! values, so that a network with no written-out gradient ([`crate::ConvPolicy`], or a user's
 //! own module) trains with A2C and PPO through Burn's autodiff on any backend. The terms are
-//! those of [`crate::ActorCriticSnapshot::accumulate_ppo_gradient`], as CleanRL's
+//! those of [`crate::ActorCriticWeights::accumulate_ppo_gradient`], as CleanRL's
 //! `ppo_atari.py` writes them; the tests hold the two to each other. The loss's settings, a
 //! sample and its terms ([`PpoLoss`], [`PpoSample`], [`PpoTerms`]) serve both paths.
 

@@ -18,7 +18,7 @@ pub const CONFIG_EXTENSION: &str = "json";
 pub enum PolicyError {
     #[error("no policy record at {path}: expected a .mpk file saved by this program, or a folder holding model.mpk")]
     Missing { path: PathBuf },
-    #[error("{path} is not a readable policy record ({reason}); it may be truncated or corrupt")]
+    #[error("{path} is damaged or not a record saved by this program: {reason}")]
     Corrupt { path: PathBuf, reason: String },
     #[error("the policy config {path} could not be read: {reason}")]
     BadConfig { path: PathBuf, reason: String },
@@ -61,8 +61,15 @@ pub(crate) fn read_record<R: burn::record::Record<B>, B: Backend>(
     let bytes = std::fs::read(path).map_err(|e| corrupt(e.to_string()))?;
     recorder()
         .load(bytes, device)
-        .map_err(|e| corrupt(e.to_string()))
+        .map_err(|_| corrupt(UNDECODABLE.into()))
 }
+
+/// Why a record that was read is refused. Burn's own message guesses at a change of its
+/// format since an old release, which misleads for a file that is cut short or is not a
+/// record at all.
+const UNDECODABLE: &str = "it does not decode as a Burn record (cut short, overwritten, or \
+                           another kind of file); train again, or copy it again from where it \
+                           was saved";
 
 /// Writes `bytes` to `path` through a temporary name in the same folder, synced and renamed.
 pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), PolicyError> {
@@ -180,7 +187,7 @@ impl<B: Backend> Policy<B> {
         let bytes = std::fs::read(record_path).map_err(|e| corrupt(e.to_string()))?;
         let record = recorder()
             .load(bytes, device)
-            .map_err(|e| corrupt(e.to_string()))?;
+            .map_err(|_| corrupt(UNDECODABLE.into()))?;
         // Loading a record replaces every tensor, so the initial values do not matter.
         let policy = config.init::<B>(0, device).load_record(record);
         let hidden_bias = policy.hidden.bias.as_ref().map(|b| b.dims()[0]);

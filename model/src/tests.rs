@@ -165,7 +165,9 @@ fn missing_corrupt_and_mismatched_records_are_clear_errors() {
     std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
     let err = Policy::<B>::load(&path, &device).unwrap_err();
     assert!(matches!(err, PolicyError::Corrupt { .. }), "{err}");
-    assert!(err.to_string().contains("agent.mpk"));
+    let message = err.to_string();
+    assert!(message.contains("agent.mpk is damaged"), "{message}");
+    assert!(!message.contains("0.14"), "{message}");
 
     // A record made for 8 hidden units under a config that says 16.
     policy.save(&dir.path().join("agent")).unwrap();
@@ -184,20 +186,20 @@ fn missing_corrupt_and_mismatched_records_are_clear_errors() {
 }
 
 #[test]
-fn snapshot_gives_the_burn_probabilities() {
+fn weights_give_the_burn_probabilities() {
     let device = Default::default();
     let policy = PolicyConfig::new().init::<B>(9, &device);
-    let snapshot = policy.snapshot();
+    let weights = policy.weights();
     let mut scratch = Scratch::default();
     let obs: Vec<Vec<u32>> = vec![(0..6400).step_by(151).collect(), vec![0, 6399], vec![]];
     for active in &obs {
         let mut out = [0.0; 2];
-        snapshot.probabilities_into(active, &mut scratch, &mut out);
+        weights.probabilities_into(active, &mut scratch, &mut out);
         assert_close(&out, &policy.action_probabilities(active), 1e-5);
         // And Burn's dense forward, a path that shares nothing with the sparse ones.
         let dense =
             to_vec(policy.probabilities(dense::<B>(std::slice::from_ref(active), 6400, &device)));
-        assert_close(&snapshot.probabilities(active), &dense, 1e-5);
+        assert_close(&weights.probabilities(active), &dense, 1e-5);
     }
 }
 
@@ -209,24 +211,24 @@ fn the_written_out_gradient_equals_autodiff_through_the_dense_network() {
         .with_hidden_size(16)
         .with_num_actions(3);
     let policy = config.init::<AB>(10, &device);
-    let snapshot = policy.snapshot();
+    let weights = policy.weights();
     let obs: Vec<Vec<u32>> = vec![vec![0, 3, 17, 49], vec![], vec![5, 6, 7, 30], vec![1, 2, 3]];
     let actions = [0usize, 2, 1, 2];
-    let weights = [1.5f32, -2.0, 0.25, 3.0];
+    let step_weights = [1.5f32, -2.0, 0.25, 3.0];
 
-    let mut gradient = PolicyGradient::zeros_like(&snapshot);
+    let mut gradient = PolicyGradient::zeros_like(&weights);
     let mut hidden = vec![0.0; 16];
     let mut probs = vec![0.0; 3];
     let mut loss = 0.0;
     for t in 0..obs.len() {
-        snapshot.forward_into(&obs[t], &mut hidden, &mut probs);
-        loss += snapshot.accumulate_gradient(
+        weights.forward_into(&obs[t], &mut hidden, &mut probs);
+        loss += weights.accumulate_gradient(
             &mut gradient,
             &obs[t],
             &hidden,
             &probs,
             actions[t],
-            weights[t],
+            step_weights[t],
         );
     }
 
@@ -234,7 +236,7 @@ fn the_written_out_gradient_equals_autodiff_through_the_dense_network() {
     let log_probs = policy.log_probabilities(dense::<AB>(&obs, 50, &device));
     let mut mask = vec![0f32; obs.len() * 3];
     for t in 0..obs.len() {
-        mask[t * 3 + actions[t]] = -weights[t];
+        mask[t * 3 + actions[t]] = -step_weights[t];
     }
     let mask = Tensor::<AB, 2>::from_data(TensorData::new(mask, [obs.len(), 3]), &device);
     let burn_loss = (log_probs * mask).sum();

@@ -7,8 +7,8 @@ use anyhow::{Context, Result};
 use burn::prelude::*;
 use burn::tensor::backend::AutodiffBackend;
 use model::{
-    ActorCritic, ActorCriticGradient, ActorCriticSnapshot, InPlaceOptimizer, InPlaceRule, Policy,
-    PolicySnapshot, PpoSample, Value,
+    ActorCritic, ActorCriticGradient, ActorCriticWeights, InPlaceOptimizer, InPlaceRule, Policy,
+    PolicyWeights, PpoSample, Value,
 };
 
 use super::{NotFinite, StepGuard};
@@ -24,10 +24,10 @@ use crate::config::{OptimizerKind, ADAM_BETAS, ADAM_EPSILON, RMSPROP_DECAY, RMSP
 ///
 /// Within an update the first-layer rows a step's gradient leaves at zero take that step
 /// later ([`InPlaceOptimizer::step_deferred`]): when a minibatch's forward passes read them,
-/// or at [`ActorCriticAgent::end_update`], which must come before the weights are read.
+/// or at the end of [`ActorCriticAgent::update`], which must come before the weights are read.
 pub struct ActorCriticAgent<B: AutodiffBackend> {
     /// The weights, shared with the emulators' threads during a rollout.
-    snapshot: Arc<ActorCriticSnapshot>,
+    weights: Arc<ActorCriticWeights>,
     optimizer: InPlaceOptimizer,
     /// The step's gradient, reused.
     gradient: ActorCriticGradient,
@@ -53,11 +53,11 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
         max_grad_norm: Option<f64>,
         device: &B::Device,
     ) -> Self {
-        let snapshot = model.snapshot();
+        let weights = model.weights();
         Self {
-            gradient: ActorCriticGradient::zeros_like(&snapshot),
-            optimizer: InPlaceOptimizer::new(in_place_rule(kind), &snapshot),
-            snapshot: Arc::new(snapshot),
+            gradient: ActorCriticGradient::zeros_like(&weights),
+            optimizer: InPlaceOptimizer::new(in_place_rule(kind), &weights),
+            weights: Arc::new(weights),
             guard: StepGuard { max_grad_norm },
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
             device: device.clone(),
@@ -66,7 +66,7 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
 
     /// The current network as a Burn module.
     pub fn model(&self) -> ActorCritic<B::InnerBackend> {
-        self.shared_snapshot().to_module(&self.device)
+        self.shared_weights().to_module(&self.device)
     }
 
     /// Threads an optimizer step, and the gradient before it, are split over.
@@ -75,17 +75,28 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
     }
 
     /// The current weights, to share with the emulators' threads.
-    pub fn shared_snapshot(&self) -> &Arc<ActorCriticSnapshot> {
+    pub fn shared_weights(&self) -> &Arc<ActorCriticWeights> {
         assert!(
             self.optimizer.is_up_to_date(),
-            "the weights are read only after end_update"
+            "the weights are read only after an update's steps are over"
         );
-        &self.snapshot
+        &self.weights
+    }
+
+    /// An update's optimizer steps, `steps`, then every weight brought up to date (the rows
+    /// whose steps were deferred), so that the weights can be read.
+    pub fn update<T>(
+        &mut self,
+        steps: impl FnOnce(&mut Self) -> Result<T, NotFinite>,
+    ) -> Result<T, NotFinite> {
+        let done = steps(self)?;
+        self.end_update()?;
+        Ok(done)
     }
 
     /// Brings every weight up to date after an update's steps, before the weights are read.
-    pub fn end_update(&mut self) -> Result<(), NotFinite> {
-        let weights = Arc::make_mut(&mut self.snapshot);
+    fn end_update(&mut self) -> Result<(), NotFinite> {
+        let weights = Arc::make_mut(&mut self.weights);
         StepGuard::check(self.optimizer.catch_up(weights, self.threads))
     }
 
@@ -95,7 +106,7 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
         self.optimizer = self
             .optimizer
             .load::<B::InnerBackend>(optimizer, &self.device)?;
-        self.snapshot = Arc::new(model.snapshot());
+        self.weights = Arc::new(model.weights());
         Ok(())
     }
 
@@ -107,7 +118,7 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
         &mut self,
         learning_rate: f64,
         samples: &[PpoSample],
-        gradient_of: impl FnOnce(&ActorCriticSnapshot, &mut ActorCriticGradient) -> (f32, T),
+        gradient_of: impl FnOnce(&ActorCriticWeights, &mut ActorCriticGradient) -> (f32, T),
     ) -> Result<(T, f64), NotFinite> {
         self.step(learning_rate, Reads::ActiveInputs(samples), gradient_of)
     }
@@ -122,8 +133,8 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
         loss_of: impl FnOnce(&ActorCritic<B>) -> (Tensor<B, 1>, T),
     ) -> Result<(T, f64), NotFinite> {
         let device = self.device.clone();
-        self.step(learning_rate, Reads::Everything, |snapshot, gradient| {
-            let model = snapshot.to_module::<B>(&device);
+        self.step(learning_rate, Reads::Everything, |weights, gradient| {
+            let model = weights.to_module::<B>(&device);
             let (loss, out) = loss_of(&model);
             let value = loss.clone().into_scalar().elem::<f32>();
             gradient.add_autodiff(&model, &loss.backward());
@@ -136,10 +147,10 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
         &mut self,
         learning_rate: f64,
         reads: Reads,
-        gradient_of: impl FnOnce(&ActorCriticSnapshot, &mut ActorCriticGradient) -> (f32, T),
+        gradient_of: impl FnOnce(&ActorCriticWeights, &mut ActorCriticGradient) -> (f32, T),
     ) -> Result<(T, f64), NotFinite> {
         // The emulators have let go of the weights between rollouts, so this does not copy.
-        let weights = Arc::make_mut(&mut self.snapshot);
+        let weights = Arc::make_mut(&mut self.weights);
         StepGuard::check(match reads {
             Reads::ActiveInputs(samples) => {
                 let active = samples.iter().map(|s| s.active);
@@ -150,10 +161,10 @@ impl<B: AutodiffBackend> ActorCriticAgent<B> {
         })?;
         let mut gradient = std::mem::take(&mut self.gradient);
         gradient.clear();
-        let (loss, out) = gradient_of(&self.snapshot, &mut gradient);
+        let (loss, out) = gradient_of(&self.weights, &mut gradient);
         let norm = gradient.norm();
         let result = self.guard.clip(&[loss], norm).and_then(|factor| {
-            let weights = Arc::make_mut(&mut self.snapshot);
+            let weights = Arc::make_mut(&mut self.weights);
             let scale = factor.unwrap_or(1.0);
             StepGuard::check(self.optimizer.step_deferred(
                 learning_rate,
@@ -206,8 +217,8 @@ impl<B: AutodiffBackend> Checkpointed for ActorCriticAgent<B> {
         Ok(())
     }
 
-    fn evaluation_policy(&self) -> Option<&PolicySnapshot> {
-        Some(&self.shared_snapshot().policy)
+    fn evaluation_policy(&self) -> Option<&PolicyWeights> {
+        Some(&self.shared_weights().policy)
     }
 }
 

@@ -8,7 +8,7 @@ use burn::module::AutodiffModule;
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 use burn::tensor::backend::AutodiffBackend;
-use model::{ConvPolicy, PolicySnapshot};
+use model::{ConvPolicy, PolicyWeights};
 
 use super::{all_finite, AgentOptimizer, NotFinite, StepGuard};
 use crate::checkpoint::{read_optimizer_state, Checkpointed, CHECKPOINT_FILES};
@@ -127,7 +127,7 @@ impl<B: AutodiffBackend> Checkpointed for ConvAgent<B> {
         Ok(())
     }
 
-    fn evaluation_policy(&self) -> Option<&PolicySnapshot> {
+    fn evaluation_policy(&self) -> Option<&PolicyWeights> {
         None
     }
 }

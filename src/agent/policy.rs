@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use burn::module::AutodiffModule;
 use burn::optim::GradientsParams;
 use burn::tensor::backend::AutodiffBackend;
-use model::{Policy, PolicyGradient, PolicySnapshot};
+use model::{Policy, PolicyGradient, PolicyWeights};
 
 use super::{AgentOptimizer, NotFinite, StepGuard};
 use crate::checkpoint::{read_optimizer_state, Checkpointed, CHECKPOINT_FILES};
@@ -24,7 +24,7 @@ pub struct PolicyAgent<B: AutodiffBackend> {
     kind: OptimizerKind,
     /// Always the weights of `policy`: refreshed after every change; shared with the sampling
     /// threads.
-    snapshot: Arc<PolicySnapshot>,
+    weights: Arc<PolicyWeights>,
     /// The update's gradient, reused so that no update allocates or faults in 5 MB.
     gradient: PolicyGradient,
     learning_rate: f64,
@@ -43,10 +43,10 @@ impl<B: AutodiffBackend> PolicyAgent<B> {
         kind: OptimizerKind,
         max_grad_norm: Option<f64>,
     ) -> Self {
-        let snapshot = policy.snapshot();
+        let weights = policy.weights();
         Self {
-            gradient: PolicyGradient::zeros_like(&snapshot),
-            snapshot: Arc::new(snapshot),
+            gradient: PolicyGradient::zeros_like(&weights),
+            weights: Arc::new(weights),
             policy: Some(policy),
             optimizer: AgentOptimizer::new(kind),
             kind,
@@ -62,13 +62,13 @@ impl<B: AutodiffBackend> PolicyAgent<B> {
     }
 
     /// The current weights, for sampling actions.
-    pub fn snapshot(&self) -> &PolicySnapshot {
-        &self.snapshot
+    pub fn weights(&self) -> &PolicyWeights {
+        &self.weights
     }
 
     /// The current weights, to share with other threads.
-    pub fn shared_snapshot(&self) -> &Arc<PolicySnapshot> {
-        &self.snapshot
+    pub fn shared_weights(&self) -> &Arc<PolicyWeights> {
+        &self.weights
     }
 
     /// Replaces the policy and the optimizer's state with saved ones.
@@ -79,7 +79,7 @@ impl<B: AutodiffBackend> PolicyAgent<B> {
         device: &B::Device,
     ) -> Result<()> {
         self.optimizer.restore(self.kind, optimizer_state, device)?;
-        self.snapshot = Arc::new(policy.snapshot());
+        self.weights = Arc::new(policy.weights());
         self.policy = Some(policy);
         Ok(())
     }
@@ -90,11 +90,11 @@ impl<B: AutodiffBackend> PolicyAgent<B> {
     /// the agent must be dropped.
     pub fn step_with(
         &mut self,
-        gradient_of: impl FnOnce(&PolicySnapshot, &mut PolicyGradient) -> Vec<f32>,
+        gradient_of: impl FnOnce(&PolicyWeights, &mut PolicyGradient) -> Vec<f32>,
     ) -> Result<Vec<f32>, NotFinite> {
         let mut gradient = std::mem::take(&mut self.gradient);
         gradient.clear();
-        let losses = gradient_of(&self.snapshot, &mut gradient);
+        let losses = gradient_of(&self.weights, &mut gradient);
         let result = self
             .guard
             .clip(&losses, gradient.norm())
@@ -103,7 +103,7 @@ impl<B: AutodiffBackend> PolicyAgent<B> {
                     gradient.scale(factor);
                 }
                 self.apply(&gradient);
-                StepGuard::check(self.snapshot.is_finite())
+                StepGuard::check(self.weights.is_finite())
             });
         self.gradient = gradient;
         result.map(|()| losses)
@@ -125,11 +125,11 @@ impl<B: AutodiffBackend> PolicyAgent<B> {
             self.optimizer
                 .guarded_step(self.guard, self.learning_rate, policy, &losses, gradients);
         if stepped.is_ok() {
-            self.snapshot = Arc::new(policy.snapshot());
+            self.weights = Arc::new(policy.weights());
         }
         self.policy = Some(policy);
         stepped?;
-        StepGuard::check(self.snapshot.is_finite()).map(|()| losses)
+        StepGuard::check(self.weights.is_finite()).map(|()| losses)
     }
 
     /// One optimizer step along `gradient`, unguarded.
@@ -140,7 +140,7 @@ impl<B: AutodiffBackend> PolicyAgent<B> {
             .expect("the policy is back after each step");
         let params = gradient.to_params(&policy);
         let policy = self.optimizer.step(self.learning_rate, policy, params);
-        self.snapshot = Arc::new(policy.snapshot());
+        self.weights = Arc::new(policy.weights());
         self.policy = Some(policy);
     }
 
@@ -173,7 +173,7 @@ impl<B: AutodiffBackend> Checkpointed for PolicyAgent<B> {
         Ok(())
     }
 
-    fn evaluation_policy(&self) -> Option<&PolicySnapshot> {
-        Some(self.snapshot())
+    fn evaluation_policy(&self) -> Option<&PolicyWeights> {
+        Some(self.weights())
     }
 }

@@ -14,8 +14,8 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use anyhow::{bail, Context, Result};
-use pixel_perfect::episodes::ActionChoice;
 use pixel_perfect::eval::rules_of_model;
+use pixel_perfect::play::ActionChoice;
 use pixel_perfect::run_dir::StartMode;
 use pixel_perfect::train::StopAfter;
 use pong_env::{GameRules, RulesOverride};

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Result};
 use pixel_perfect::config::TrainingConfig;
-use pixel_perfect::run_dir::{CONFIG_FILE, METRICS_FILE};
+use pixel_perfect::run_dir::{RunLength, CONFIG_FILE, METRICS_FILE};
 use pixel_perfect::sweep::{run_progress, slurm_states, RunProgress, RunState, Sweep};
 
 #[derive(clap::Args)]
@@ -60,7 +60,7 @@ pub fn run(args: Args) -> Result<()> {
                 lines.push(Line {
                     run: run.agent.clone(),
                     seed: run.seed.to_string(),
-                    progress: run_progress(&sweep.run_dir(i), Some(run.episodes)),
+                    progress: run_progress(&sweep.run_dir(i), Some(run.length())),
                     slurm: states
                         .as_ref()
                         .map(|s| s.get(&i).cloned().unwrap_or_else(|| "-".into())),
@@ -141,12 +141,19 @@ fn print_table(lines: &[Line]) {
     for line in lines {
         let (episodes, frames, reward, state, detail) = match &line.progress {
             Ok(p) => (
-                format!(
-                    "{}/{}",
-                    p.episodes,
-                    p.total.map_or("?".to_string(), |t| t.to_string())
-                ),
-                thousands(p.frames),
+                // The run's length is in frames where it has a frame limit.
+                match p.length {
+                    Some(RunLength {
+                        max_frames: None,
+                        episodes,
+                    }) => format!("{}/{episodes}", p.episodes),
+                    Some(_) => p.episodes.to_string(),
+                    None => format!("{}/?", p.episodes),
+                },
+                match p.length.and_then(|l| l.max_frames) {
+                    Some(max) => format!("{}/{}", thousands(p.frames), thousands(max)),
+                    None => thousands(p.frames),
+                },
                 p.recent_reward
                     .map_or("-".to_string(), |r| format!("{r:+.2}")),
                 p.state.to_string(),

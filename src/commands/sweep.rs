@@ -8,8 +8,8 @@ use anyhow::{bail, Context, Result};
 use pixel_perfect::experiment;
 use pixel_perfect::run_dir::StartMode;
 use pixel_perfect::sweep::{
-    check_partition, parse_seeds, run_local, slurm_script, submit, Outcome, SlurmJob, SlurmOptions,
-    SlurmTime, Sweep, SweepError, SweepSpec, SCRIPT_FILE, SLURM_OUTPUT_DIR,
+    check_partition, parse_seeds, run_local, sbatch_found, slurm_script, submit, Outcome, SlurmJob,
+    SlurmOptions, SlurmTime, Sweep, SweepError, SweepSpec, SCRIPT_FILE, SLURM_OUTPUT_DIR,
 };
 
 use super::{check_minutes, cores, experiments_dir, sweep_signals};
@@ -113,7 +113,10 @@ pub fn run(args: Args) -> Result<()> {
     if args.slurm {
         slurm(&args, sweep, mode, &options)
     } else {
-        let todo = sweep.prepare(mode, false)?;
+        let todo = sweep.prepare(mode)?;
+        if mode == StartMode::Force {
+            sweep.clear_runs()?;
+        }
         sweep.write()?;
         local(&args, &sweep, &todo)
     }
@@ -172,7 +175,7 @@ fn local(args: &Args, sweep: &Sweep, todo: &[usize]) -> Result<()> {
 
 /// Writes the batch script and submits it (or prints it, with --dry-run).
 fn slurm(args: &Args, mut sweep: Sweep, mode: StartMode, options: &SlurmOptions) -> Result<()> {
-    let todo = sweep.prepare(mode, args.dry_run)?;
+    let todo = sweep.prepare(mode)?;
     if todo.is_empty() {
         eprintln!(
             "sweep {}: all {} runs are done; nothing to submit",
@@ -192,6 +195,14 @@ fn slurm(args: &Args, mut sweep: Sweep, mode: StartMode, options: &SlurmOptions)
             todo.len()
         );
         return Ok(());
+    }
+    // Everything is checked (the paths, the script, sbatch here): only now is --force's
+    // deletion done.
+    if !sbatch_found() {
+        return Err(SweepError::NoSbatch.into());
+    }
+    if mode == StartMode::Force {
+        sweep.clear_runs()?;
     }
     let output = sweep.dir.join(SLURM_OUTPUT_DIR);
     std::fs::create_dir_all(&output)
@@ -229,9 +240,21 @@ fn resume_command(args: &Args, sweep: &Sweep) -> String {
     if let Some(n) = args.episodes {
         parts.push(format!("--episodes {n}"));
     }
+    if let Some(m) = args.max_minutes {
+        parts.push(format!("--max-minutes {m}"));
+    }
     parts.push(format!("--out {}", sweep.dir.display()));
+    if let Some(j) = args.jobs {
+        parts.push(format!("--jobs {j}"));
+    }
     if args.slurm {
         parts.push("--slurm".into());
+    }
+    if let Some(p) = &args.partition {
+        parts.push(format!("--partition {p}"));
+    }
+    if let Some(t) = &args.time {
+        parts.push(format!("--time {t}"));
     }
     parts.push("--resume".into());
     parts.join(" ")

@@ -182,8 +182,10 @@ impl TrainingConfig {
         } else {
             rollout_field
         };
+        // With no steps at all (num_envs or rollout_steps 0, refused above) the minibatches
+        // have nothing to be checked against.
         check(
-            self.minibatches >= 1 && self.minibatches <= steps,
+            steps == 0 || (self.minibatches >= 1 && self.minibatches <= steps),
             format!(
                 "{minibatches_field}: minibatches = {} must be within 1..=num_envs x \
                  rollout_steps ({steps})",

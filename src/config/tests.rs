@@ -68,3 +68,22 @@ fn the_convolutional_network_needs_pixels_and_autodiff_and_pixels_need_it() {
         "network = conv",
     );
 }
+
+#[test]
+fn no_emulators_or_no_rollout_steps_is_one_problem_alone() {
+    let ppo = TrainingConfig::new().with_algorithm(Algorithm::Ppo);
+    for (config, expected) in [
+        (
+            ppo.clone().with_num_envs(0),
+            "num_envs = 0: must be within 1..=",
+        ),
+        (
+            ppo.clone().with_rollout_steps(0),
+            "rollout_steps = 0: must be at least 1",
+        ),
+    ] {
+        let problems = config.problems();
+        assert_eq!(problems.len(), 1, "{problems:?}");
+        assert!(problems[0].starts_with(expected), "{problems:?}");
+    }
+}

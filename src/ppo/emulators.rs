@@ -1,7 +1,7 @@
 //! The N emulators of A2C and PPO, spread over threads, each playing its own stream of
 //! episodes, T steps per rollout, with the policy of the update. A thread's emulators play in
 //! step: the policy evaluates all their observations at once (a batch for a network on the
-//! backend, [`RolloutPolicy`]), then each takes its action.
+//! backend, [`ActorCriticPolicy`]), then each takes its action.
 //!
 //! Emulator k's j-th episode (from 0) is episode `j N + k` of the run's seeds
 //! ([`episode_seeds`]): its sticky actions and its action sampling depend on the run's seed, k
@@ -9,17 +9,16 @@
 //! and an episode in progress at a checkpoint is replayed exactly from its seed and its
 //! actions so far ([`EmulatorState`]).
 
-use std::sync::mpsc::{channel, Receiver, Sender};
-
 use anyhow::{anyhow, bail, Result};
 use model::Activations;
 use pong_env::{EnvError, Environment, Info, Observation};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::algorithm::Episode;
 use crate::checkpoint::EmulatorState;
-use crate::episodes::{choose_action, episode_seeds, ActionChoice, RolloutPolicy};
 use crate::gae::Next;
+use crate::play::{choose_action, episode_seeds, ActionChoice, ActorCriticPolicy, EmulatorThreads};
 
 /// What one emulator played in a rollout: per step t, s_t, a_t, log pi_old(a_t | s_t),
 /// V_old(s_t), r_t and how the step ended.
@@ -49,6 +48,18 @@ pub struct Finished {
     pub total_reward: f32,
     /// The environment's info after its last step.
     pub info: Info,
+}
+
+impl Finished {
+    /// Its row in the run's metrics, with the update's `loss`.
+    pub fn episode(&self, loss: f32) -> Episode {
+        Episode {
+            steps: self.steps,
+            total_reward: self.total_reward,
+            info: self.info,
+            loss,
+        }
+    }
 }
 
 /// One emulator with its episode in progress.
@@ -199,7 +210,7 @@ impl<E: Environment> Emulator<E> {
 
 /// Plays `steps` steps on each of a thread's `emulators` in step with `policy`, going on into
 /// new episodes as episodes end.
-fn play<E: Environment, P: RolloutPolicy>(
+fn play<E: Environment, P: ActorCriticPolicy>(
     emulators: &mut [(usize, Emulator<E>)],
     policy: &P,
     steps: usize,
@@ -244,9 +255,6 @@ fn play<E: Environment, P: RolloutPolicy>(
         .collect())
 }
 
-/// What a thread sends back for a rollout: each of its emulators' segments, by index.
-type Played = Result<Vec<(usize, Segment)>>;
-
 /// A rollout request: T steps with this policy.
 struct Job<P> {
     policy: P,
@@ -256,16 +264,15 @@ struct Job<P> {
 /// Threads that each own some of the N emulators (emulator k on thread k mod threads) and play
 /// a rollout on each when asked.
 pub struct Emulators<P> {
-    jobs: Vec<Sender<Job<P>>>,
-    results: Vec<Receiver<Played>>,
+    threads: EmulatorThreads<Job<P>, Vec<(usize, Segment)>>,
 }
 
-impl<P: RolloutPolicy> Emulators<P> {
+impl<P: ActorCriticPolicy> Emulators<P> {
     /// Starts `threads` threads in `scope` holding `count` emulators made by `make_env`, each
     /// at the start of its first episode or where `states` (from a checkpoint; empty for a new
     /// run) leaves it, and waits until every emulator is ready. An emulator that could not be
     /// made is reported by the first rollout.
-    pub fn start<'scope, E: Environment>(
+    pub fn start<'scope, E: Environment + 'scope>(
         scope: &'scope std::thread::Scope<'scope, '_>,
         make_env: &'scope (dyn Fn() -> Result<E, EnvError> + Sync),
         seed: u64,
@@ -274,80 +281,36 @@ impl<P: RolloutPolicy> Emulators<P> {
         states: &[EmulatorState],
     ) -> Self {
         let threads = threads.clamp(1, count.max(1));
-        let (mut jobs, mut results) = (Vec::new(), Vec::new());
-        let (ready_tx, ready_rx) = channel::<()>();
-        for w in 0..threads {
-            let mine: Vec<(usize, Option<EmulatorState>)> = (w..count)
+        let states = states.to_vec();
+        // Thread w's emulators, w, w + threads, ..., each at the start of its first episode
+        // or where the checkpoint left it (its episode in progress replayed).
+        let make = move |w: usize| -> Result<Vec<(usize, Emulator<E>)>> {
+            (w..count)
                 .step_by(threads)
-                .map(|k| (k, states.get(k).cloned()))
-                .collect();
-            let (job_tx, job_rx) = channel::<Job<P>>();
-            let (result_tx, result_rx) = channel::<Played>();
-            let ready_tx = ready_tx.clone();
-            scope.spawn(move || {
-                // The emulators are made on the thread that uses them (ALE is not Send).
-                let made: Result<Vec<(usize, Emulator<E>)>> = mine
-                    .into_iter()
-                    .map(|(k, state)| {
-                        let env =
-                            make_env().map_err(|e| anyhow!("could not start an emulator: {e}"))?;
-                        let emulator =
-                            Emulator::new(env, seed, k as u64, count as u64, state.as_ref())?;
-                        Ok((k, emulator))
-                    })
-                    .collect();
-                let _ = ready_tx.send(());
-                drop(ready_tx);
-                let mut emulators = match made {
-                    Ok(emulators) => emulators,
-                    Err(e) => {
-                        let message = format!("{e:#}");
-                        for _ in job_rx {
-                            if result_tx.send(Err(anyhow!("{message}"))).is_err() {
-                                return;
-                            }
-                        }
-                        return;
-                    }
-                };
-                for Job { policy, steps } in job_rx {
-                    let result = play(&mut emulators, &policy, steps);
-                    // Let go of the weights before answering, so that the optimizer can step
-                    // them in place instead of copying them.
-                    drop(policy);
-                    if result_tx.send(result).is_err() {
-                        return;
-                    }
-                }
-            });
-            jobs.push(job_tx);
-            results.push(result_rx);
+                .map(|k| {
+                    let env =
+                        make_env().map_err(|e| anyhow!("could not start an emulator: {e}"))?;
+                    let emulator = Emulator::new(env, seed, k as u64, count as u64, states.get(k))?;
+                    Ok((k, emulator))
+                })
+                .collect()
+        };
+        let work = |emulators: &mut Vec<(usize, Emulator<E>)>, Job { policy, steps }: Job<P>| {
+            play(emulators, &policy, steps)
+        };
+        Self {
+            threads: EmulatorThreads::start(scope, threads, make, work),
         }
-        drop(ready_tx);
-        for _ in 0..threads {
-            if ready_rx.recv().is_err() {
-                break; // a thread died before its emulators were made
-            }
-        }
-        Self { jobs, results }
     }
 
     /// A rollout of `steps` steps with `policy` on every emulator, in emulator order.
     pub fn rollout(&self, policy: &P, steps: usize) -> Result<Vec<Segment>> {
-        for job in &self.jobs {
-            job.send(Job {
-                policy: policy.clone(),
-                steps,
-            })
-            .map_err(|_| anyhow!("an emulator thread stopped"))?;
-        }
-        let mut all = Vec::new();
-        for result in &self.results {
-            let segments = result
-                .recv()
-                .map_err(|_| anyhow!("an emulator thread stopped"))?;
-            all.extend(segments?);
-        }
+        let jobs = (0..self.threads.len()).map(|_| Job {
+            policy: policy.clone(),
+            steps,
+        });
+        let mut all: Vec<(usize, Segment)> =
+            self.threads.run(jobs)?.into_iter().flatten().collect();
         all.sort_by_key(|(k, _)| *k);
         Ok(all.into_iter().map(|(_, s)| s).collect())
     }

@@ -11,16 +11,16 @@ fn assert_close(a: &[f32], b: &[f32], tol: f32) {
     }
 }
 
-fn snapshot(value_hidden: Option<usize>) -> ActorCriticSnapshot {
+fn weights(value_hidden: Option<usize>) -> ActorCriticWeights {
     ActorCriticConfig::new(PolicyConfig::new().with_input_size(10).with_hidden_size(6))
         .with_value_hidden_size(value_hidden)
         .init::<NdArray>(3, &Default::default())
-        .snapshot()
+        .weights()
 }
 
 /// A rollout of two emulators, 4 steps each, played (as the emulators would) with `policy`:
 /// the first has a game end at step 1, the second a cut at step 2.
-fn rollout(policy: &ActorCriticSnapshot) -> Vec<Segment> {
+fn rollout(policy: &ActorCriticWeights) -> Vec<Segment> {
     let observations = [
         vec![vec![0, 3], vec![1], vec![], vec![2, 5, 9]],
         vec![vec![4], vec![4, 6], vec![7, 8], vec![0]],
@@ -84,7 +84,7 @@ const A2C: PpoLoss = PpoLoss {
 
 #[test]
 fn the_batch_holds_each_emulators_gae_in_emulator_order() {
-    let policy = snapshot(None);
+    let policy = weights(None);
     let rollout = rollout(&policy);
     let batch = Batch::new(&rollout, 0.9, 0.8);
     assert_eq!(batch.len(), 8);
@@ -105,7 +105,7 @@ fn ppos_first_minibatch_of_its_first_epoch_gives_the_a2c_gradient() {
     // The rollout's log-probabilities and values are those of the current weights: the ratio
     // is 1 and nothing is clipped, so PPO's first step is A2C's, normalisation included.
     for value_hidden in [None, Some(5)] {
-        let policy = snapshot(value_hidden);
+        let policy = weights(value_hidden);
         let rollout = rollout(&policy);
         let batch = Batch::new(&rollout, 0.99, 0.95);
         let mut order: Vec<usize> = (0..batch.len()).collect();
@@ -131,7 +131,7 @@ fn ppos_first_minibatch_of_its_first_epoch_gives_the_a2c_gradient() {
 
 #[test]
 fn a_minibatch_gradient_is_the_mean_of_its_samples() {
-    let policy = snapshot(None);
+    let policy = weights(None);
     let rollout = rollout(&policy);
     let batch = Batch::new(&rollout, 0.99, 0.95);
     let indices = [6, 1, 3];
@@ -160,7 +160,7 @@ fn the_autodiff_minibatch_loss_gives_the_written_gradient_and_terms() {
     type AB = burn::backend::Autodiff<NdArray>;
     let device = Default::default();
     for value_hidden in [None, Some(5)] {
-        let rolled = snapshot(value_hidden);
+        let rolled = weights(value_hidden);
         let rollout = rollout(&rolled);
         let batch = Batch::new(&rollout, 0.99, 0.95);
         let mut moved = rolled.clone();

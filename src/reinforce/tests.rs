@@ -5,7 +5,7 @@ use model::{Policy, PolicyConfig};
 
 use super::*;
 use crate::config::OptimizerKind;
-use crate::episodes::{choose_action, ActionChoice};
+use crate::play::{choose_action, ActionChoice};
 
 type B = Autodiff<NdArray>;
 
@@ -103,7 +103,7 @@ fn observed(active: Vec<Vec<u32>>) -> Vec<Observation> {
 
 /// A trajectory of the given steps with the activations `policy` gives them.
 fn recorded(
-    policy: &PolicySnapshot,
+    policy: &PolicyWeights,
     observations: Vec<Vec<u32>>,
     actions: Vec<usize>,
 ) -> Trajectory {
@@ -130,14 +130,14 @@ fn the_one_pass_gradient_equals_autodiff_over_chunks() {
     let n = AUTODIFF_CHUNK + 37;
     let agent = PolicyAgent::new(small_policy(), 1e-2);
     let trajectory = recorded(
-        agent.snapshot(),
+        agent.weights(),
         (0..n)
             .map(|t| vec![(t % 4) as u32, ((t / 4) % 4) as u32])
             .collect(),
         (0..n).map(|t| (t / 3) % 2).collect(),
     );
     let weights: Vec<f32> = (0..n).map(|t| ((t % 7) as f32 - 3.0) / 10.0).collect();
-    let (loss, ours) = loss_gradient(agent.snapshot(), &trajectory, &weights);
+    let (loss, ours) = loss_gradient(agent.weights(), &trajectory, &weights);
     let (reference_loss, reference) = autodiff_gradients(&agent, &trajectory, &weights);
     assert!(
         (loss - reference_loss).abs() < 1e-3,
@@ -189,12 +189,12 @@ fn the_one_pass_gradient_equals_autodiff_over_chunks() {
 fn an_update_favours_actions_followed_by_positive_return() {
     let mut agent = PolicyAgent::new(small_policy(), 1e-2);
     // In state {0} action 0 was followed by +1; in state {1} action 1 by -1.
-    let mut trajectory = recorded(agent.snapshot(), vec![vec![0], vec![1]], vec![0, 1]);
+    let mut trajectory = recorded(agent.weights(), vec![vec![0], vec![1]], vec![0, 1]);
     trajectory.rewards = vec![1.0, -1.0];
     let probabilities = |agent: &PolicyAgent<B>| {
         (
-            agent.snapshot().probabilities(&[0]),
-            agent.snapshot().probabilities(&[1]),
+            agent.weights().probabilities(&[0]),
+            agent.weights().probabilities(&[1]),
         )
     };
     let before = probabilities(&agent);
@@ -204,7 +204,7 @@ fn an_update_favours_actions_followed_by_positive_return() {
     assert!(after.0[0] > before.0[0], "{before:?} -> {after:?}");
     assert!(after.1[1] < before.1[1], "{before:?} -> {after:?}");
     // The sampling copy follows the policy.
-    assert_eq!(agent.snapshot(), &agent.policy().snapshot());
+    assert_eq!(agent.weights(), &agent.policy().weights());
     assert!(update(&mut agent, &[]).unwrap().is_empty());
 }
 
@@ -236,28 +236,28 @@ fn normalized_values_have_zero_mean_and_unit_variance() {
 
 #[test]
 fn a_batch_update_is_the_update_of_the_summed_losses() {
-    let snapshot = small_policy().snapshot();
-    let first = recorded(&snapshot, vec![vec![0], vec![1, 2]], vec![0, 1]);
-    let second = recorded(&snapshot, vec![vec![3], vec![0, 3], vec![2]], vec![1, 1, 0]);
+    let weights = small_policy().weights();
+    let first = recorded(&weights, vec![vec![0], vec![1, 2]], vec![0, 1]);
+    let second = recorded(&weights, vec![vec![3], vec![0, 3], vec![2]], vec![1, 1, 0]);
     let (wa, wb) = (vec![1.0, -0.5], vec![0.25, 2.0, -1.0]);
     let mut batched = PolicyAgent::new(small_policy(), 1e-2);
     let losses = update(&mut batched, &[(&first, &wa), (&second, &wb)]).unwrap();
     // By hand: the sum of the two gradients, one step.
-    let (la, mut ga) = loss_gradient(&snapshot, &first, &wa);
-    let (lb, gb) = loss_gradient(&snapshot, &second, &wb);
+    let (la, mut ga) = loss_gradient(&weights, &first, &wa);
+    let (lb, gb) = loss_gradient(&weights, &second, &wb);
     assert_eq!(losses, vec![la, lb]);
     ga.add(&gb);
     let mut by_hand = PolicyAgent::new(small_policy(), 1e-2);
     by_hand.apply(&ga);
-    assert_eq!(batched.snapshot(), by_hand.snapshot());
+    assert_eq!(batched.weights(), by_hand.weights());
 }
 
-/// The first-layer weights of `snapshot`, in the layout of the gradient's first values
+/// The first-layer weights of `weights`, in the layout of the gradient's first values
 /// (`[input, hidden]`, a row per input).
-fn first_layer(snapshot: &PolicySnapshot) -> Vec<f32> {
-    let h = snapshot.hidden_size();
-    let units: Vec<Vec<f32>> = (0..h).map(|j| snapshot.input_weights(j)).collect();
-    (0..snapshot.input_size())
+fn first_layer(weights: &PolicyWeights) -> Vec<f32> {
+    let h = weights.hidden_size();
+    let units: Vec<Vec<f32>> = (0..h).map(|j| weights.input_weights(j)).collect();
+    (0..weights.input_size())
         .flat_map(|i| units.iter().map(move |u| u[i]))
         .collect()
 }
@@ -270,13 +270,13 @@ fn first_layer_step(
     w: &[f32],
     learning_rate: f64,
 ) -> (Vec<f32>, Vec<f32>) {
-    let before = small_policy().snapshot();
+    let before = small_policy().weights();
     let (_, gradient) = loss_gradient(&before, t, w);
     let n = before.input_size() * before.hidden_size();
     let gradient: Vec<f32> = gradient.values().take(n).collect();
     let mut agent = PolicyAgent::with_optimizer(small_policy(), learning_rate, kind, None);
     update(&mut agent, &[(t, w)]).unwrap();
-    let step = first_layer(agent.snapshot())
+    let step = first_layer(agent.weights())
         .iter()
         .zip(first_layer(&before))
         .map(|(a, b)| a - b)
@@ -288,8 +288,8 @@ fn first_layer_step(
 fn rmsprop_takes_its_own_step() {
     // From zero state, Adam's first step is lr * sign(g); RMSProp's (decay 0.99, no
     // momentum) is lr * g / sqrt(0.01 g^2) = 10 lr * sign(g).
-    let snapshot = small_policy().snapshot();
-    let t = recorded(&snapshot, vec![vec![0, 1], vec![2]], vec![0, 1]);
+    let weights = small_policy().weights();
+    let t = recorded(&weights, vec![vec![0, 1], vec![2]], vec![0, 1]);
     let w = [1.0f32, -1.0];
     let (adam, gradient) = first_layer_step(OptimizerKind::Adam, &t, &w, 1e-3);
     let (rms, _) = first_layer_step(OptimizerKind::Rmsprop, &t, &w, 1e-3);
@@ -315,8 +315,8 @@ fn rmsprop_takes_its_own_step() {
 #[test]
 fn rmsprop_adds_pg_pongs_epsilon_outside_the_square_root() {
     // With gradients near epsilon its value shows: step = -lr g / (sqrt(0.01 g^2) + eps).
-    let snapshot = small_policy().snapshot();
-    let t = recorded(&snapshot, vec![vec![0, 1], vec![2]], vec![0, 1]);
+    let weights = small_policy().weights();
+    let t = recorded(&weights, vec![vec![0, 1], vec![2]], vec![0, 1]);
     let w = [2e-5f32, -2e-5];
     let lr = 1e-3;
     let (rms, gradient) = first_layer_step(OptimizerKind::Rmsprop, &t, &w, lr);
@@ -336,10 +336,10 @@ fn rmsprop_adds_pg_pongs_epsilon_outside_the_square_root() {
 
 #[test]
 fn clipping_scales_a_long_gradient_to_the_limit() {
-    let snapshot = small_policy().snapshot();
-    let t = recorded(&snapshot, vec![vec![0, 1], vec![2]], vec![0, 1]);
+    let weights = small_policy().weights();
+    let t = recorded(&weights, vec![vec![0, 1], vec![2]], vec![0, 1]);
     let w = [100.0f32, -100.0];
-    let (_, g) = loss_gradient(&snapshot, &t, &w);
+    let (_, g) = loss_gradient(&weights, &t, &w);
     let norm = g.norm();
     assert!(norm > 1.0);
     // With RMSProp the step depends on the gradient's scale, so clipping shows.
@@ -347,7 +347,7 @@ fn clipping_scales_a_long_gradient_to_the_limit() {
         let mut agent =
             PolicyAgent::with_optimizer(small_policy(), 1e-3, OptimizerKind::Rmsprop, clip);
         update(&mut agent, &[(&t, &w)]).unwrap();
-        agent.snapshot().clone()
+        agent.weights().clone()
     };
     assert_eq!(
         step(None),
@@ -361,7 +361,7 @@ fn clipping_scales_a_long_gradient_to_the_limit() {
         PolicyAgent::with_optimizer(small_policy(), 1e-3, OptimizerKind::Rmsprop, None);
     by_hand.apply(&clipped);
     let clipped_step = step(Some(1.0));
-    assert_eq!(&clipped_step, by_hand.snapshot());
+    assert_eq!(&clipped_step, by_hand.weights());
 }
 
 #[test]
@@ -396,7 +396,7 @@ fn autodiff_updates_give_the_written_paths_weights() {
             let actions: Vec<usize> = (0..n).map(|t| (t / 3 + update_index) % 2).collect();
             let weights: Vec<f32> = (0..n).map(|t| ((t % 7) as f32 - 3.0) / 10.0).collect();
             let mine = |agent: &PolicyAgent<B>| {
-                recorded(agent.snapshot(), observations.clone(), actions.clone())
+                recorded(agent.weights(), observations.clone(), actions.clone())
             };
             let (a, b) = (mine(&written), mine(&written));
             let written_losses = update(&mut written, &[(&a, &weights), (&b, &weights)]).unwrap();
@@ -406,8 +406,8 @@ fn autodiff_updates_give_the_written_paths_weights() {
             for (x, y) in written_losses.iter().zip(&autodiff_losses) {
                 assert!((x - y).abs() < 1e-3 * (1.0 + y.abs()), "loss {x} vs {y}");
             }
-            let (x, y) = (written.snapshot(), autodiff.snapshot());
-            assert_ne!(first_layer(x), first_layer(&small_policy().snapshot()));
+            let (x, y) = (written.weights(), autodiff.weights());
+            assert_ne!(first_layer(x), first_layer(&small_policy().weights()));
             for (p, q) in first_layer(x).iter().zip(first_layer(y)) {
                 assert!(
                     (p - q).abs() < 1e-5 * (1.0 + q.abs()),
@@ -432,9 +432,9 @@ fn autodiff_updates_give_the_written_paths_weights() {
 #[test]
 fn an_autodiff_loss_that_is_not_finite_stops_the_step() {
     let mut agent = PolicyAgent::new(small_policy(), 1e-2);
-    let before = first_layer(agent.snapshot());
-    let t = recorded(agent.snapshot(), vec![vec![0, 1]; 3], vec![0, 1, 0]);
+    let before = first_layer(agent.weights());
+    let t = recorded(agent.weights(), vec![vec![0, 1]; 3], vec![0, 1, 0]);
     let err = update_autodiff(&mut agent, &[(&t, &[f32::NAN, 1.0, 1.0])]).unwrap_err();
     assert!(matches!(err, NotFinite::Gradient { .. }), "{err}");
-    assert_eq!(first_layer(agent.snapshot()), before, "no step was taken");
+    assert_eq!(first_layer(agent.weights()), before, "no step was taken");
 }

@@ -91,7 +91,7 @@ fn write_runs_report(
             }
         };
         match &policy {
-            SavedPolicy::Mlp(snapshot) => weights::write_run_weights(&mut md, run, snapshot, out)?,
+            SavedPolicy::Mlp(policy) => weights::write_run_weights(&mut md, run, policy, out)?,
             SavedPolicy::Conv(sampler) => {
                 weights::write_conv_filters(&mut md, run, sampler.network(), out)?
             }
@@ -298,7 +298,7 @@ mod tests {
             // then the pixels turned on, then those turned off).
             let policy = Policy::<Compute>::load(&run, &backend::device())
                 .unwrap()
-                .snapshot();
+                .weights();
             let prefix = format!("weights_{name}_neuron");
             let file = images
                 .iter()

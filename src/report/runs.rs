@@ -136,14 +136,19 @@ fn resolve_root(target: &str) -> Result<PathBuf> {
         return Ok(path);
     }
     let under = Path::new("artifacts").join(target);
-    if !under.is_dir() {
-        bail!(
-            "no runs at '{target}' or {}: give an experiment name that has been trained, \
-             a folder of runs, or a run directory",
-            under.display()
-        );
+    if under.is_dir() {
+        return Ok(under);
     }
-    Ok(under)
+    // A name (not a path) may be an experiment's, under artifacts/.
+    let tried = if path.components().count() == 1 && !path.is_absolute() {
+        format!("'{target}' or {}", under.display())
+    } else {
+        format!("'{target}'")
+    };
+    bail!(
+        "no runs at {tried}: give an experiment name that has been trained, a folder of runs, \
+         or a run directory"
+    )
 }
 
 /// The metrics and evaluations of the run in `dir`, which must have a complete episode.

@@ -22,6 +22,7 @@ use super::win_rates::{
 use super::{milestones, sweep_curves, ReportOptions};
 use crate::eval::SavedPolicy;
 use crate::files::write_atomically;
+use crate::run_dir::RunDir;
 
 /// The file of the across-seed numbers in the report folder.
 pub(super) const SWEEP_FILE: &str = "sweep.json";
@@ -148,6 +149,20 @@ fn write_intro(md: &mut String, agents: &[SweepAgent], left_out: &[PathBuf]) -> 
             "Left out: {} (no complete episode yet).\n",
             dir.display()
         )?;
+    }
+    // A run is finished only once it wrote so, last of all its files.
+    for agent in agents {
+        for (seed, run) in &agent.seeds {
+            if RunDir::new(&run.dir).finished().is_none() {
+                writeln!(
+                    md,
+                    "Not finished: {}/seed-{seed}, at episode {}; its figures are of the run so \
+                     far.\n",
+                    agent.name,
+                    run.metrics.len()
+                )?;
+            }
+        }
     }
     writeln!(
         md,

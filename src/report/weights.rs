@@ -6,7 +6,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use model::{PolicyConfig, PolicySnapshot};
+use model::{PolicyConfig, PolicyWeights};
 use pong_env::ObservationKind;
 
 use super::runs::AgentRun;
@@ -146,7 +146,7 @@ fn write_difference_note(md: &mut String, run: &str, channels: usize) -> Result<
 pub(super) fn write_run_weights(
     md: &mut String,
     run: &AgentRun,
-    policy: &PolicySnapshot,
+    policy: &PolicyWeights,
     out: &Path,
 ) -> Result<()> {
     let Some(channels) = channels(policy.input_size()) else {
@@ -316,18 +316,18 @@ fn draw_unit(
 
 /// The policy the run started from, which its seed gives back (`None` without its config).
 /// Early in training the raw weights are mostly that initial noise.
-fn initial_policy(run: &AgentRun, policy: &PolicySnapshot) -> Option<PolicySnapshot> {
+fn initial_policy(run: &AgentRun, policy: &PolicyWeights) -> Option<PolicyWeights> {
     let config = TrainingConfig::read(&run.dir.join(CONFIG_FILE)).ok()?;
     let initial = PolicyConfig::new()
         .with_input_size(policy.input_size())
         .with_hidden_size(policy.hidden_size())
         .with_num_actions(policy.num_actions())
         .init::<Compute>(config.seed, &backend::device());
-    Some(initial.snapshot())
+    Some(initial.weights())
 }
 
 /// What training changed of unit `j`'s weights: the weights minus their initial values.
-fn change(policy: &PolicySnapshot, initial: Option<&PolicySnapshot>, j: usize) -> Option<Vec<f32>> {
+fn change(policy: &PolicyWeights, initial: Option<&PolicyWeights>, j: usize) -> Option<Vec<f32>> {
     let initial = initial?.input_weights(j);
     Some(
         policy
@@ -342,7 +342,7 @@ fn change(policy: &PolicySnapshot, initial: Option<&PolicySnapshot>, j: usize) -
 /// Every unit with the structure of its change (of its weights when the change is not known),
 /// averaged over its channels; most structured first.
 fn ranked_units(
-    policy: &PolicySnapshot,
+    policy: &PolicyWeights,
     change: &dyn Fn(usize) -> Option<Vec<f32>>,
 ) -> Vec<(usize, f64)> {
     let mut ranked: Vec<(usize, f64)> = (0..policy.hidden_size())
@@ -389,8 +389,8 @@ fn gray_of(w: f32, max: f32) -> u8 {
 
 /// Every hidden unit's weights of input channel `channel` in a grid, `columns` wide, 2-pixel
 /// gaps.
-fn weight_grid(snapshot: &PolicySnapshot, columns: usize, channel: usize) -> image::GrayImage {
-    let n = snapshot.hidden_size();
+fn weight_grid(policy: &PolicyWeights, columns: usize, channel: usize) -> image::GrayImage {
+    let n = policy.hidden_size();
     let rows = n.div_ceil(columns);
     let cell = SIDE as u32 + 2;
     let mut grid = image::GrayImage::from_pixel(
@@ -399,7 +399,7 @@ fn weight_grid(snapshot: &PolicySnapshot, columns: usize, channel: usize) -> ima
         image::Luma([255]),
     );
     for j in 0..n {
-        let weights = snapshot.input_weights(j);
+        let weights = policy.input_weights(j);
         let tile = weight_image(&weights[channel * SIDE * SIDE..][..SIDE * SIDE], 1);
         let (x, y) = (
             (j % columns) as u32 * cell + 1,

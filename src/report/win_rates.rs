@@ -13,9 +13,9 @@ use serde::{Deserialize, Serialize};
 use super::markdown::hours;
 use super::runs::AgentRun;
 use super::ReportOptions;
-use crate::episodes::ActionChoice;
 use crate::eval::{evaluate, rules_of_model, Evaluation};
 use crate::files::write_atomically;
+use crate::play::ActionChoice;
 use crate::run_dir::MODEL_STEM;
 use pong_env::GameRules;
 

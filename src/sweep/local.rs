@@ -12,7 +12,7 @@ use anyhow::{Context, Result};
 use indicatif::ProgressBar;
 
 use super::display::Board;
-use super::progress::{completed_episodes, log_tail};
+use super::progress::log_tail;
 use super::{Sweep, ATTEMPT_MARK, LOG_FILE};
 use crate::metrics::EpisodeRecord;
 use crate::run_dir::RunDir;
@@ -264,10 +264,9 @@ pub(super) fn classify(
     status: ExitStatus,
     stopping: bool,
 ) -> Outcome {
-    let total = sweep.runs[run.index].episodes;
-    let episodes = completed_episodes(&sweep.run_dir(run.index));
+    let length = sweep.runs[run.index].length();
     if status.success() {
-        return if episodes >= total {
+        return if RunDir::new(sweep.run_dir(run.index)).is_done(length) {
             Outcome::Done
         } else {
             Outcome::Stopped

@@ -19,9 +19,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::Settings;
 use crate::experiment::Experiment;
 use crate::files::{write_atomically, RunLock};
-use crate::run_dir::RunDir;
-
-use progress::completed_episodes;
+use crate::run_dir::{RunDir, RunLength};
 
 /// The manifest of a sweep, in its directory.
 pub const MANIFEST_FILE: &str = "sweep.json";
@@ -79,6 +77,11 @@ pub enum SweepError {
          '$', '\\\\', ...): use another --out or working directory for a Slurm sweep"
     )]
     UnscriptablePath(String),
+    #[error(
+        "{what} \"{name}\" cannot go into a Slurm script's #SBATCH lines: use letters, digits, \
+         '.', '_', '-' and '+' only (an experiment is named after its file: rename the file)"
+    )]
+    UnscriptableName { what: &'static str, name: String },
     #[error("sbatch was not found on PATH: run this on a Slurm login node, or pass --dry-run to print the script")]
     NoSbatch,
     #[error("sbatch refused {script}: {message}")]
@@ -104,6 +107,11 @@ pub fn parse_seeds(given: &str) -> Result<Vec<u64>, SweepError> {
         let item = item.trim();
         if item.is_empty() {
             return Err(fail("an empty item".into()));
+        }
+        if item.starts_with('-') {
+            return Err(fail(format!(
+                "'{item}' is not a seed: seeds are whole numbers >= 0 (a range is A-B)"
+            )));
         }
         let (first, last) = match item.split_once('-') {
             Some((a, b)) => (number(a)?, number(b)?),
@@ -228,6 +236,10 @@ pub struct SweepRun {
     pub dir: PathBuf,
     /// Episodes the run trains for, after `--episodes`.
     pub episodes: u64,
+    /// Emulator frames it stops at, if its config says (sweeps written before this was kept
+    /// read as none).
+    #[serde(default)]
+    pub max_frames: Option<u64>,
     /// Threads the run keeps busy ([`TrainingConfig::threads`]).
     pub threads: usize,
     /// The command that trains it, the program's absolute path first (always with
@@ -239,6 +251,14 @@ impl SweepRun {
     /// `agent/seed-S`.
     pub fn name(&self) -> String {
         format!("{}/seed-{}", self.agent, self.seed)
+    }
+
+    /// How long it trains.
+    pub fn length(&self) -> RunLength {
+        RunLength {
+            episodes: self.episodes,
+            max_frames: self.max_frames,
+        }
     }
 }
 
@@ -325,6 +345,7 @@ impl Sweep {
                     seed,
                     dir,
                     episodes: config.episodes,
+                    max_frames: config.max_frames,
                     threads: config.threads(),
                     command,
                 });
@@ -369,6 +390,21 @@ impl Sweep {
         Ok(Some(sweep))
     }
 
+    /// Deletes what this program wrote in each run's directory (the run's files and its
+    /// `train.log`), for `--force`; anything else there is left alone.
+    pub fn clear_runs(&self) -> Result<()> {
+        for i in 0..self.runs.len() {
+            let dir = self.run_dir(i);
+            RunDir::new(&dir).clear()?;
+            let log = dir.join(LOG_FILE);
+            if log.exists() {
+                std::fs::remove_file(&log)
+                    .with_context(|| format!("could not remove {}", log.display()))?;
+            }
+        }
+        Ok(())
+    }
+
     /// Writes the manifest into the sweep's directory.
     pub fn write(&self) -> Result<()> {
         std::fs::create_dir_all(&self.dir)
@@ -377,15 +413,11 @@ impl Sweep {
         write_atomically(&self.dir.join(MANIFEST_FILE), text.as_bytes())
     }
 
-    /// Makes the sweep's directory ready to run under `mode`: refuses one that holds a sweep
-    /// or runs (new), refuses another experiment's sweep (resume), deletes the runs (force).
-    /// Returns the indices of the runs to train: all of them, or with resume those not done.
-    /// Refuses to touch a run that a process trains now. With `dry_run` nothing is deleted.
-    pub fn prepare(
-        &mut self,
-        mode: crate::run_dir::StartMode,
-        dry_run: bool,
-    ) -> Result<Vec<usize>> {
+    /// Checks the sweep's directory for `mode`: refuses one that holds a sweep or runs (new),
+    /// another experiment's sweep (resume), and a run that a process trains now. Returns the
+    /// indices of the runs to train: all of them, or with resume those not done. Deletes
+    /// nothing: with `--force`, [`Sweep::clear_runs`] does, once everything else is checked.
+    pub fn prepare(&mut self, mode: crate::run_dir::StartMode) -> Result<Vec<usize>> {
         use crate::run_dir::StartMode;
         let existing = Sweep::read(&self.dir)?;
         let dirs: Vec<PathBuf> = (0..self.runs.len()).map(|i| self.run_dir(i)).collect();
@@ -411,15 +443,7 @@ impl Sweep {
                 }
                 Ok((0..self.runs.len()).collect())
             }
-            StartMode::Force => {
-                if !dry_run {
-                    for dir in dirs.iter().filter(|d| d.exists()) {
-                        std::fs::remove_dir_all(dir)
-                            .with_context(|| format!("could not remove {}", dir.display()))?;
-                    }
-                }
-                Ok((0..self.runs.len()).collect())
-            }
+            StartMode::Force => Ok((0..self.runs.len()).collect()),
             StartMode::Resume => {
                 if let Some(existing) = existing {
                     if existing.experiment != self.experiment {
@@ -435,7 +459,7 @@ impl Sweep {
                 }
                 let mut todo = Vec::new();
                 for (i, run) in self.runs.iter().enumerate() {
-                    if completed_episodes(&dirs[i]) < run.episodes {
+                    if !RunDir::new(&dirs[i]).is_done(run.length()) {
                         todo.push(i);
                     }
                 }

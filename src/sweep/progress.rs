@@ -9,7 +9,7 @@ use super::{ATTEMPT_MARK, LOG_FILE};
 use crate::config::TrainingConfig;
 use crate::files::RunLock;
 use crate::metrics::{read_metrics, EpisodeRecord};
-use crate::run_dir::RunDir;
+use crate::run_dir::{RunDir, RunLength};
 
 /// Complete rows of a run's metrics.csv; 0 when it has none.
 pub(super) fn completed_episodes(dir: &Path) -> u64 {
@@ -40,7 +40,7 @@ pub enum RunState {
     NotStarted,
     /// A process trains it now (its lock is held).
     Running,
-    /// Its metrics have all its episodes.
+    /// It reached its length and wrote everything (its `finished.json`).
     Done,
     /// Stopped before the end (Ctrl-C, SIGTERM, --max-minutes, a kill): continue with --resume.
     Stopped,
@@ -64,35 +64,34 @@ impl fmt::Display for RunState {
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunProgress {
     pub episodes: u64,
-    /// Its episodes in all; `None` when neither the sweep nor its config.json says.
-    pub total: Option<u64>,
     pub frames: u64,
+    /// How long it trains; `None` when neither the sweep nor its config.json says.
+    pub length: Option<RunLength>,
     /// Mean total reward of the last 100 episodes.
     pub recent_reward: Option<f32>,
     pub state: RunState,
 }
 
-/// Reads where the run in `dir` stands; `total` is its number of episodes if known (else
-/// its config.json's).
-pub fn run_progress(dir: &Path, total: Option<u64>) -> Result<RunProgress> {
+/// Reads where the run in `dir` stands; `length` is its length if known (else its
+/// config.json's). It is done once it wrote that it finished at or past that length.
+pub fn run_progress(dir: &Path, length: Option<RunLength>) -> Result<RunProgress> {
     let run = RunDir::new(dir);
     let rows: Vec<EpisodeRecord> = if run.metrics().exists() {
         read_metrics(&run.metrics())?
     } else {
         Vec::new()
     };
-    let total = match total {
-        Some(n) => Some(n),
-        None if run.config().exists() => Some(TrainingConfig::read(&run.config())?.episodes),
+    let length = match length {
+        Some(length) => Some(length),
+        None if run.config().exists() => Some(RunLength::of(&TrainingConfig::read(&run.config())?)),
         None => None,
     };
-    let episodes = rows.len() as u64;
     let last = rows.iter().rev().take(100);
     let recent_reward = (!rows.is_empty())
         .then(|| last.clone().map(|r| r.total_reward).sum::<f32>() / last.count() as f32);
     let state = if RunLock::is_held(dir)? {
         RunState::Running
-    } else if total.is_some_and(|t| episodes >= t) {
+    } else if length.is_some_and(|length| run.is_done(length)) {
         RunState::Done
     } else if let Some(error) = last_error(&dir.join(LOG_FILE)) {
         RunState::Failed(error)
@@ -102,9 +101,9 @@ pub fn run_progress(dir: &Path, total: Option<u64>) -> Result<RunProgress> {
         RunState::NotStarted
     };
     Ok(RunProgress {
-        episodes,
-        total,
+        episodes: rows.len() as u64,
         frames: rows.last().map_or(0, |r| r.total_frames),
+        length,
         recent_reward,
         state,
     })

@@ -96,6 +96,26 @@ pub(super) fn sbatch_path(path: &Path) -> Result<String, SweepError> {
     Ok(text)
 }
 
+/// `text` for a comment line of the script: a control character (a newline would end the
+/// comment and start a command) is written as `?`.
+fn comment_text(text: &str) -> String {
+    text.chars()
+        .map(|c| if c.is_control() { '?' } else { c })
+        .collect()
+}
+
+/// A name for an `#SBATCH` line, which takes no quoting: letters, digits, `.`, `_`, `-`, `+`.
+fn sbatch_name<'a>(what: &'static str, name: &'a str) -> Result<&'a str, SweepError> {
+    let plain = |c: char| c.is_ascii_alphanumeric() || "._-+".contains(c);
+    if name.is_empty() || !name.chars().all(plain) {
+        return Err(SweepError::UnscriptableName {
+            what,
+            name: name.escape_debug().to_string(),
+        });
+    }
+    Ok(name)
+}
+
 /// The sbatch script of `sweep`: a job array whose tasks `tasks` (indices into its runs) each
 /// run `train ... --resume` for their run, `exec`ed so that the SIGTERM of a preemption, a
 /// requeue or the time limit reaches the training process itself.
@@ -106,6 +126,7 @@ pub fn slurm_script(sweep: &Sweep, tasks: &[usize], options: &SlurmOptions) -> R
     if let Some(n) = options.throttle {
         array.push_str(&format!("%{n}"));
     }
+    sbatch_name("the experiment's name", &sweep.experiment)?;
     let mut s = sbatch_header(sweep, &array, options, &dir);
     s.push_str(&task_body(sweep, &dir));
     s.push_str(&format!(
@@ -127,9 +148,9 @@ fn sbatch_header(sweep: &Sweep, array: &str, options: &SlurmOptions, dir: &str) 
     s.push_str("#!/bin/bash\n");
     s.push_str(&format!(
         "# Pixel Perfect sweep of {} ({}): agents {}, seeds {seeds}.\n",
-        sweep.experiment,
-        sweep.source,
-        sweep.agents.join(",")
+        comment_text(&sweep.experiment),
+        comment_text(&sweep.source),
+        comment_text(&sweep.agents.join(","))
     ));
     s.push_str(
         "# A task per run (agent x seed), each `pixel-perfect train ... --resume` into its own run\n\
@@ -173,7 +194,8 @@ fn task_body(sweep: &Sweep, dir: &str) -> String {
     for (i, run) in sweep.runs.iter().enumerate() {
         s.push_str(&format!(
             "  {i}) agent={} seed={} ;;\n",
-            run.agent, run.seed
+            shell_quote(&run.agent),
+            run.seed
         ));
     }
     s.push_str(&format!(
@@ -214,6 +236,14 @@ fn task_command(first: &[String]) -> String {
         k += 2;
     }
     args.join(" ")
+}
+
+/// Whether `sbatch` can be run here (checked before `--force` deletes anything).
+pub fn sbatch_found() -> bool {
+    !matches!(
+        Command::new("sbatch").arg("--version").output(),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound
+    )
 }
 
 /// Submits the script at `script` with `sbatch`; returns the job id.

@@ -13,7 +13,8 @@ fn seeds_are_ranges_and_lists_each_once() {
         ("", "empty"),
         ("1,,2", "empty"),
         ("a", "'a' is not a seed"),
-        ("-1", "'' is not a seed"),
+        ("-1", "'-1' is not a seed: seeds are whole numbers >= 0"),
+        ("-3", "'-3' is not a seed"),
         ("0-100000", "more than"),
         ("1.5", "not a seed"),
     ] {

@@ -313,9 +313,55 @@ fn eval_of_a_missing_or_corrupt_model_is_a_clear_error() {
         r#"{"input_size":6400,"hidden_size":200,"num_actions":2}"#,
     )
     .unwrap();
-    assert_user_error(
-        &pixel_perfect(dir.path(), &["eval", "--model", "model.mpk"]),
-        &["model.mpk", "corrupt"],
+    let refused = pixel_perfect(dir.path(), &["eval", "--model", "model.mpk"]);
+    assert_user_error(&refused, &["model.mpk is damaged or not a record"]);
+    // Not Burn's guess that its format changed since an old release.
+    assert!(!stderr(&refused).contains("0.14"), "{}", stderr(&refused));
+}
+
+#[test]
+fn a_missing_report_path_is_named_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("no-such-runs");
+    let missing = missing.display().to_string();
+    let refused = pixel_perfect(dir.path(), &["report", &missing]);
+    assert_user_error(&refused, &["no runs at"]);
+    assert_eq!(
+        stderr(&refused).matches(missing.as_str()).count(),
+        1,
+        "{}",
+        stderr(&refused)
+    );
+    // A bare name may be an experiment's, under artifacts/: both places are named.
+    let refused = pixel_perfect(dir.path(), &["report", "exp9"]);
+    assert_user_error(&refused, &["'exp9'", "artifacts/exp9"]);
+}
+
+#[cfg(unix)]
+#[test]
+fn a_closed_pipe_ends_a_command_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    use std::process::Stdio;
+    // The reading end is closed before the program prints (as `| head -1` does once it has
+    // its line): the program must end as Unix tools do, not panic.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pixel-perfect"))
+        .arg("list")
+        .env_remove("RUST_BACKTRACE")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let output = child.wait_with_output().unwrap();
+    let text = stderr(&output);
+    assert!(
+        !text.contains("panicked") && !text.contains("Broken pipe"),
+        "{text}"
+    );
+    assert!(
+        output.status.success() || output.status.signal() == Some(13),
+        "{:?}: {text}",
+        output.status
     );
 }
 

@@ -7,9 +7,9 @@ use std::process::{Command, Output};
 
 use burn::backend::NdArray;
 use model::PolicyConfig;
-use pixel_perfect::episodes::ActionChoice;
 use pixel_perfect::eval::evaluate;
 use pixel_perfect::metrics::{read_rows, EvaluationRecord};
+use pixel_perfect::play::ActionChoice;
 use pong_env::GameRules;
 
 const BIN: &str = env!("CARGO_BIN_EXE_pixel-perfect");
@@ -37,7 +37,7 @@ fn json(output: &Output) -> serde_json::Value {
 fn the_same_seed_gives_the_same_games_on_any_number_of_threads() {
     let policy = PolicyConfig::new()
         .init::<NdArray>(4, &Default::default())
-        .snapshot();
+        .weights();
     let games = |threads| {
         evaluate(
             &policy,

@@ -140,7 +140,7 @@ fn updates_without_wall_clock(dir: &Path) -> Vec<UpdateRecord> {
 fn a_resumed_ppo_run_writes_the_metrics_of_an_uninterrupted_one() {
     let load = |dir: &Path| {
         let policy = model::Policy::<NdArray>::load(dir, &Default::default()).unwrap();
-        format!("{:?}", policy.snapshot())
+        format!("{:?}", policy.weights())
     };
     resumes_exactly(lights_config(Algorithm::Ppo), &|| Ok(Lights::new()), &load);
 }
@@ -274,14 +274,14 @@ fn a_short_pong_run_trains_end_to_end() {
 }
 
 /// A fixed policy with a value head for the lights.
-fn lights_policy() -> Arc<model::ActorCriticSnapshot> {
+fn lights_policy() -> Arc<model::ActorCriticWeights> {
     let policy = model::PolicyConfig::new()
         .with_input_size(2)
         .with_hidden_size(8);
     Arc::new(
         model::ActorCriticConfig::new(policy)
             .init::<NdArray>(4, &Default::default())
-            .snapshot(),
+            .weights(),
     )
 }
 

@@ -463,7 +463,7 @@ fn a_nan_stops_training_and_keeps_the_last_good_checkpoint() {
     );
     assert_eq!(newest_checkpoint(dir.path()), 3);
     let policy = model::Policy::<NdArray>::load(dir.path(), &Default::default()).unwrap();
-    assert!(policy.snapshot().is_finite());
+    assert!(policy.weights().is_finite());
 }
 
 #[test]
@@ -500,7 +500,7 @@ fn parameters_that_become_infinite_stop_training_and_keep_the_last_good_checkpoi
         "model.mpk is no longer the policy of episode 3"
     );
     let policy = model::Policy::<NdArray>::load(dir.path(), &Default::default()).unwrap();
-    assert!(policy.snapshot().is_finite());
+    assert!(policy.weights().is_finite());
 
     // The checkpoint kept carries on under a sane learning rate.
     let sane = config.clone().with_episodes(5);

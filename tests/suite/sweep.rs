@@ -291,6 +291,129 @@ fn a_sweep_is_one_train_run_per_agent_and_seed_and_status_shows_them() {
     assert_eq!(attempts(&out.join("b/seed-3")), 1);
 }
 
+/// Two tiny agents whose runs end at 1,500 emulator frames (about four 120-step episodes),
+/// their `episodes` far beyond, as the PPO experiments set them.
+const BY_FRAMES: &str = r#"
+description = "runs ended by their frames"
+[[agents]]
+name = "a"
+max_steps = 120
+hidden_size = 8
+episodes = 1000000
+max_frames = 1500
+checkpoint_every = 2
+
+[[agents]]
+name = "b"
+max_steps = 120
+hidden_size = 8
+episodes = 1000000
+max_frames = 1500
+checkpoint_every = 2
+"#;
+
+#[test]
+fn a_run_is_done_when_it_says_it_finished_whatever_ended_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let dir = dir.path();
+    std::fs::write(dir.join("frames.toml"), BY_FRAMES).unwrap();
+    let sweep = |extra: &[&str]| {
+        let mut args = vec!["sweep", "frames.toml", "--seeds", "0", "--out", "sweep"];
+        args.extend(extra);
+        run(dir, &args)
+    };
+    let output = sweep(&[]);
+    assert_ok(&output);
+    assert!(
+        text(&output.stderr).contains("2 done"),
+        "{}",
+        text(&output.stderr)
+    );
+    let run_a = dir.join("sweep/a/seed-0");
+    let episodes = metrics(&run_a).len();
+    assert!(episodes < 10, "{episodes} episodes");
+    let finished: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_a.join("finished.json")).unwrap())
+            .unwrap();
+    assert_eq!(finished["episodes"], episodes as u64);
+    assert!(finished["total_frames"].as_u64().unwrap() >= 1500);
+
+    // Ended by their frames, both runs are done: status says so, with their frame limit,
+    // and nothing is left to resume or to submit.
+    let table = text(&run(dir, &["status", "sweep"]).stdout);
+    let done: Vec<&str> = table
+        .lines()
+        .filter(|l| l.contains("/1,500") && l.ends_with("done"))
+        .collect();
+    assert_eq!(done.len(), 2, "{table}");
+    let resumed = sweep(&["--resume"]);
+    assert_ok(&resumed);
+    assert!(
+        text(&resumed.stderr).contains("all 2 runs are done"),
+        "{}",
+        text(&resumed.stderr)
+    );
+    let submit = sweep(&["--resume", "--slurm", "--dry-run"]);
+    assert_ok(&submit);
+    assert!(
+        text(&submit.stderr).contains("nothing to submit"),
+        "{}",
+        text(&submit.stderr)
+    );
+
+    // A run whose metrics are complete but that never wrote that it finished (killed before
+    // its last checkpoint and model were written) is not done: it is resumed, and only it.
+    std::fs::remove_file(run_a.join("finished.json")).unwrap();
+    let table = text(&run(dir, &["status", "sweep"]).stdout);
+    assert!(
+        table
+            .lines()
+            .any(|l| l.starts_with("a ") && l.ends_with("stopped")),
+        "{table}"
+    );
+    let submit = sweep(&["--resume", "--slurm", "--dry-run"]);
+    assert_ok(&submit);
+    let script = text(&submit.stdout);
+    assert!(script.contains("#SBATCH --array=0\n"), "{script}");
+    assert!(
+        text(&submit.stderr).contains("(1 task(s))"),
+        "{}",
+        text(&submit.stderr)
+    );
+    let resumed = sweep(&["--resume"]);
+    assert_ok(&resumed);
+    assert!(run_a.join("finished.json").is_file());
+    assert_eq!(metrics(&run_a).len(), episodes);
+    assert_eq!(attempts(&dir.join("sweep/b/seed-0")), 1);
+}
+
+#[test]
+fn force_checks_everything_first_then_deletes_only_what_the_program_wrote() {
+    let tmp = tempfile::tempdir().unwrap();
+    // A working directory whose path a #SBATCH line cannot hold.
+    let dir = tmp.path().join("my work");
+    std::fs::create_dir(&dir).unwrap();
+    std::fs::write(dir.join("tiny.toml"), EXPERIMENT.replace("EPISODES", "2")).unwrap();
+    let args = ["sweep", "tiny.toml", "--seeds", "0", "--out", "sweep"];
+    assert_ok(&run(&dir, &args));
+    let run_a = dir.join("sweep/a/seed-0");
+    let notes = run_a.join("notes.txt");
+    std::fs::write(&notes, "the user's own").unwrap();
+
+    // Refused for its path before anything is deleted.
+    let refused = run(&dir, &[&args[..], &["--slurm", "--force"]].concat());
+    assert_user_error(&refused, &["my work", "#SBATCH"]);
+    assert_eq!(metrics(&run_a).len(), 2);
+    assert!(run_a.join("model.mpk").is_file() && run_a.join("finished.json").is_file());
+
+    // Run here, --force starts the runs over and leaves the user's file alone.
+    let forced = run(&dir, &[&args[..], &["--force"]].concat());
+    assert_ok(&forced);
+    assert_eq!(std::fs::read_to_string(&notes).unwrap(), "the user's own");
+    assert_eq!(metrics(&run_a).len(), 2);
+    assert_eq!(attempts(&run_a), 1, "the old train.log was not deleted");
+}
+
 #[test]
 #[ignore = "long: a sweep stopped and resumed twice, about 45 s"]
 fn ctrl_c_and_sigterm_stop_every_run_at_a_checkpoint_and_resume_finishes_only_the_unfinished() {
@@ -314,7 +437,8 @@ fn ctrl_c_and_sigterm_stop_every_run_at_a_checkpoint_and_resume_finishes_only_th
     assert_ok(&output);
     let stderr = text(&output.stderr);
     assert!(stderr.contains("stopping"), "{stderr}");
-    assert!(stderr.contains("--resume"), "{stderr}");
+    // The hint continues the same sweep, its --jobs included.
+    assert!(stderr.contains("/sweep --jobs 1 --resume"), "{stderr}");
     assert_eq!(episodes_done(&run_dir("a", 0)), 40);
     let stopped = episodes_done(&run_dir("a", 1));
     assert!(stopped < 40, "{stopped}");
@@ -564,6 +688,38 @@ fn the_slurm_script_maps_each_task_to_its_run_and_trains_it() {
     .output()
     .unwrap();
     assert_user_error(&output, &["sbatch was not found", "--dry-run"]);
+}
+
+#[test]
+fn a_name_that_a_slurm_script_cannot_hold_is_refused_before_any_script() {
+    let (tmp, _) = setup(2);
+    let dir = tmp.path();
+    for name in ["my exp", "x\necho INJECTED"] {
+        std::fs::write(
+            dir.join(format!("{name}.toml")),
+            EXPERIMENT.replace("EPISODES", "2"),
+        )
+        .unwrap();
+        let file = format!("{name}.toml");
+        let output = run(
+            dir,
+            &[
+                "sweep",
+                &file,
+                "--seeds",
+                "0",
+                "--out",
+                "out",
+                "--slurm",
+                "--dry-run",
+            ],
+        );
+        assert_user_error(
+            &output,
+            &["cannot go into a Slurm script", "rename the file"],
+        );
+        assert!(output.stdout.is_empty(), "{}", text(&output.stdout));
+    }
 }
 
 #[test]

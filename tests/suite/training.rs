@@ -90,7 +90,7 @@ fn resumed_pong_run_equals_uninterrupted(trajectories_per_update: usize) {
     // The final models agree too, weight for weight.
     let load = |dir: &Path| {
         let policy = model::Policy::<NdArray>::load(dir, &Default::default()).unwrap();
-        format!("{:?}", policy.snapshot())
+        format!("{:?}", policy.weights())
     };
     resumes_exactly(config.clone(), &pong, &load);
 }

@@ -1,13 +1,13 @@
 //! The written-out gradient of PPO's loss for one sample
-//! ([`ActorCriticSnapshot::accumulate_ppo_gradient`]): its derivatives at the logits and V,
+//! ([`ActorCriticWeights::accumulate_ppo_gradient`]): its derivatives at the logits and V,
 //! backpropagated through both heads' layers by hand; `minibatch.rs` reuses the steps.
 
 use super::forward::{with_actions, Actions, ConstActions};
-use super::{Activations, ActorCriticGradient, ActorCriticSnapshot};
+use super::{Activations, ActorCriticGradient, ActorCriticWeights};
 use crate::backward::MAX_ACTIONS;
 use crate::{PpoLoss, PpoSample, PpoTerms};
 
-impl ActorCriticSnapshot {
+impl ActorCriticWeights {
     /// Adds to `gradient` the gradient of `weight` times the PPO loss of one sample under the
     /// current parameters (a minibatch's mean: `weight` = 1 / its size), and returns the
     /// sample's loss terms times `weight`:
@@ -275,7 +275,7 @@ impl ActorCriticSnapshot {
     }
 }
 
-/// The part of a gradient that [`ActorCriticSnapshot::add_output_layers`] writes for the
+/// The part of a gradient that [`ActorCriticWeights::add_output_layers`] writes for the
 /// policy's hidden units `units` and the value's own `value_units`: one thread's share of a
 /// minibatch's. One share holds the output biases.
 pub(super) struct OutputShare<'a> {

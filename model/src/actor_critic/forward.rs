@@ -1,4 +1,4 @@
-//! [`ActorCriticSnapshot`], an [`ActorCritic`]'s weights copied out for sampling, and its
+//! [`ActorCriticWeights`], an [`ActorCritic`]'s weights copied out for sampling, and its
 //! forward pass: only the first-layer rows of the active inputs are read, and the
 //! [`Activations`] it leaves are what the written-out gradient (`backward.rs`) starts from.
 
@@ -9,7 +9,7 @@ use burn::prelude::*;
 use super::{ActorCritic, Value};
 use crate::backward::MAX_ACTIONS;
 use crate::reductions::all_finite;
-use crate::{Policy, PolicySnapshot};
+use crate::{Policy, PolicyWeights};
 
 /// `$body` with `$actions` bound to the number of actions `$count`, as a constant where it is
 /// one of the action sets'.
@@ -39,7 +39,7 @@ pub(super) use with_actions;
 
 /// A read-only copy of a [`Value`]'s parameters. `Send + Sync`.
 #[derive(Debug, Clone, PartialEq)]
-pub struct ValueSnapshot {
+pub struct ValueWeights {
     /// Units of its own hidden layer; 0 when it reads the policy's.
     pub(super) hidden_size: usize,
     /// `[input_size, hidden_size]`, a row per input (empty when shared).
@@ -53,12 +53,12 @@ pub struct ValueSnapshot {
 
 /// A read-only copy of an [`ActorCritic`]'s parameters on the CPU. `Send + Sync`.
 #[derive(Debug, Clone, PartialEq)]
-pub struct ActorCriticSnapshot {
-    pub policy: PolicySnapshot,
-    pub value: ValueSnapshot,
+pub struct ActorCriticWeights {
+    pub policy: PolicyWeights,
+    pub value: ValueWeights,
 }
 
-/// What one forward pass of an [`ActorCriticSnapshot`] leaves behind; reused from step to step.
+/// What one forward pass of an [`ActorCriticWeights`] leaves behind; reused from step to step.
 #[derive(Debug, Clone, Default)]
 pub struct Activations {
     /// The policy's hidden units, after the ReLU.
@@ -86,10 +86,10 @@ fn first_layer(weight: &[f32], bias: &[f32], active: &[u32], out: &mut [f32]) {
     relu_keeping_nan(out);
 }
 
-/// [`ActorCriticSnapshot::forward`], compiled for AVX2 too and chosen at run time (the same
+/// [`ActorCriticWeights::forward`], compiled for AVX2 too and chosen at run time (the same
 /// bits): the rollouts' forward pass, a step of every emulator.
 #[multiversion::multiversion(targets("x86_64+avx2"))]
-fn forward(net: &ActorCriticSnapshot, active: &[u32], out: &mut Activations) -> f32 {
+fn forward(net: &ActorCriticWeights, active: &[u32], out: &mut Activations) -> f32 {
     net.forward_inline(active, out)
 }
 
@@ -113,7 +113,7 @@ fn log_softmax_in_place(logits: &mut [f32]) {
     }
 }
 
-impl ActorCriticSnapshot {
+impl ActorCriticWeights {
     /// Every parameter as a slice: the policy's first layer's weight and bias, its output
     /// weight and bias, then the value head's in the same order (its own first layer's empty
     /// when it reads the policy's). [`ActorCriticGradient::parts`] lays its values out alike.
@@ -135,7 +135,7 @@ impl ActorCriticSnapshot {
     }
 
     /// The values per row of the policy's first-layer weight and of the value's own (0 when
-    /// it reads the policy's), parts 0 and 4 of [`ActorCriticSnapshot::parts_mut`].
+    /// it reads the policy's), parts 0 and 4 of [`ActorCriticWeights::parts_mut`].
     pub(crate) fn first_layer_widths(&self) -> [usize; 2] {
         [self.policy.hidden_size, self.value.hidden_size]
     }
@@ -145,7 +145,7 @@ impl ActorCriticSnapshot {
         self.policy.hidden_weight.len() / self.policy.hidden_size.max(1)
     }
 
-    /// The lengths of [`ActorCriticSnapshot::parts_mut`], to check saved state against.
+    /// The lengths of [`ActorCriticWeights::parts_mut`], to check saved state against.
     pub(crate) fn shapes(&self) -> Vec<usize> {
         let (p, v) = (&self.policy, &self.value);
         [

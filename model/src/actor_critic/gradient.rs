@@ -7,14 +7,14 @@ use burn::prelude::*;
 use burn::tensor::backend::AutodiffBackend;
 
 use super::backward::OutputShare;
-use super::{minibatch, Activations, ActorCritic, ActorCriticSnapshot};
+use super::{minibatch, Activations, ActorCritic, ActorCriticWeights};
 use crate::backward::PolicyGradient;
 use crate::reductions::{sum_of_squares, sum_of_squares_of_rows};
 use crate::split::split_off_front;
 
-/// A gradient of a value head's parameters, laid out as in [`ValueSnapshot`].
+/// A gradient of a value head's parameters, laid out as in [`ValueWeights`].
 ///
-/// [`ValueSnapshot`]: super::ValueSnapshot
+/// [`ValueWeights`]: super::ValueWeights
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct ValueGradient {
     pub(super) hidden_weight: Vec<f32>,
@@ -74,11 +74,11 @@ impl TouchedRows {
 }
 
 impl ActorCriticGradient {
-    /// A zero gradient for a network of `snapshot`'s sizes.
-    pub fn zeros_like(snapshot: &ActorCriticSnapshot) -> Self {
-        let v = &snapshot.value;
+    /// A zero gradient for a network of the sizes of `weights`.
+    pub fn zeros_like(weights: &ActorCriticWeights) -> Self {
+        let v = &weights.value;
         Self {
-            policy: PolicyGradient::zeros_like(&snapshot.policy),
+            policy: PolicyGradient::zeros_like(&weights.policy),
             value: ValueGradient {
                 hidden_weight: vec![0.0; v.hidden_weight.len()],
                 hidden_bias: vec![0.0; v.hidden_bias.len()],
@@ -109,7 +109,7 @@ impl ActorCriticGradient {
         ]
     }
 
-    /// Every value, laid out as [`ActorCriticSnapshot::parts_mut`].
+    /// Every value, laid out as [`ActorCriticWeights::parts_mut`].
     pub(crate) fn parts(&self) -> [&[f32]; 8] {
         let [a, b, c, d] = self.policy.parts();
         let [e, f, g, h] = self.value_parts();

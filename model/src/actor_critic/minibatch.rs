@@ -1,5 +1,5 @@
 //! A minibatch's gradient taken row by row and split over threads, to the bit the gradient of
-//! its samples added one after the other ([`ActorCriticSnapshot::accumulate_ppo_gradient`]).
+//! its samples added one after the other ([`ActorCriticWeights::accumulate_ppo_gradient`]).
 //!
 //! A PPO update takes 16 optimizer steps of 1,024 samples each while the emulators wait, and
 //! sample by sample each step read and wrote some 45 first-layer rows per sample, scattered
@@ -92,7 +92,7 @@ impl RowIndex {
     }
 }
 
-impl ActorCriticSnapshot {
+impl ActorCriticWeights {
     /// Adds to `gradient` the gradient of `weight` times the PPO loss of every sample in
     /// `samples`, on `threads` threads, and returns the sum of their terms: the same values,
     /// to the bit, as [`Self::accumulate_ppo_gradient`] sample after sample.
@@ -220,7 +220,7 @@ impl ActorCriticSnapshot {
 /// pre-activations. Compiled for AVX2 too, chosen at run time (the same bits).
 #[multiversion::multiversion(targets("x86_64+avx2"))]
 fn forward_and_derivatives(
-    net: &ActorCriticSnapshot,
+    net: &ActorCriticWeights,
     rows_from: Option<(&RowIndex, usize)>,
     samples: &[PpoSample],
     (loss, weight): (&PpoLoss, f32),
@@ -262,7 +262,7 @@ fn forward_and_derivatives(
 /// Step 2: every parameter's gradient but the first layers' weights, sample after sample, the
 /// hidden units split over `threads`; returns the sum of the samples' terms.
 fn add_small_parameters(
-    net: &ActorCriticSnapshot,
+    net: &ActorCriticWeights,
     gradient: &mut ActorCriticGradient,
     scratch: &MinibatchScratch,
     threads: usize,
@@ -281,7 +281,7 @@ fn add_small_parameters(
 /// same bits).
 #[multiversion::multiversion(targets("x86_64+avx2"))]
 fn add_output_share<'a>(
-    net: &ActorCriticSnapshot,
+    net: &ActorCriticWeights,
     share: &mut OutputShare<'a>,
     scratch: &MinibatchScratch,
 ) {

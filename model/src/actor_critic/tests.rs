@@ -79,7 +79,7 @@ impl Step {
 /// unclipped term is the larger and keeps its gradient), 1 (inside), e^-1 (A < 0: clipped,
 /// no gradient); V moved by -0.8 (outside the clip, the unclipped error the larger), 0.1
 /// (inside), 0, and 2 (outside, the clipped error the larger: no gradient).
-fn steps(snapshot: &ActorCriticSnapshot) -> Vec<Step> {
+fn steps(weights: &ActorCriticWeights) -> Vec<Step> {
     let actions = [0, 2, 1, 1];
     let log_ratios = [0.5, -0.3, 0.0, -1.0];
     let advantages = [1.5, 2.0, -0.7, -1.2];
@@ -90,7 +90,7 @@ fn steps(snapshot: &ActorCriticSnapshot) -> Vec<Step> {
         .into_iter()
         .enumerate()
         .map(|(t, active)| {
-            let value = snapshot.forward(&active, &mut activations);
+            let value = weights.forward(&active, &mut activations);
             let log_p = activations.log_probabilities[actions[t]];
             Step {
                 action: actions[t],
@@ -158,15 +158,15 @@ fn autodiff_gradient(model: &ActorCritic<AB>, loss: Tensor<AB, 1>) -> Vec<f32> {
 
 /// The written-out gradient and loss terms (means) of `steps`.
 fn written_out(
-    snapshot: &ActorCriticSnapshot,
+    weights: &ActorCriticWeights,
     steps: &[Step],
     loss: &PpoLoss,
 ) -> (Vec<f32>, PpoTerms) {
-    let mut gradient = ActorCriticGradient::zeros_like(snapshot);
+    let mut gradient = ActorCriticGradient::zeros_like(weights);
     let mut terms = PpoTerms::default();
     let weight = 1.0 / steps.len() as f32;
     for step in steps {
-        terms += snapshot.accumulate_ppo_gradient(&mut gradient, &step.sample(), loss, weight);
+        terms += weights.accumulate_ppo_gradient(&mut gradient, &step.sample(), loss, weight);
     }
     (gradient.values().collect(), terms)
 }
@@ -186,18 +186,18 @@ const A2C: PpoLoss = PpoLoss {
 };
 
 #[test]
-fn the_snapshot_gives_the_dense_burn_probabilities_and_values() {
+fn the_weights_give_the_dense_burn_probabilities_and_values() {
     let device = Default::default();
     for value_hidden in [None, Some(7)] {
         let model = config(value_hidden).init::<B>(1, &device);
-        let snapshot = model.snapshot();
+        let weights = model.weights();
         let obs = observations();
         let (logits, values) = model.forward(dense::<B>(&obs, &device));
         let log_probs = to_vec(log_softmax(logits, 1));
         let values = to_vec(values);
         let mut activations = Activations::default();
         for (t, active) in obs.iter().enumerate() {
-            let v = snapshot.forward(active, &mut activations);
+            let v = weights.forward(active, &mut activations);
             assert!((v - values[t]).abs() < 1e-5, "{v} vs {}", values[t]);
             assert_close(
                 &activations.log_probabilities,
@@ -212,9 +212,9 @@ fn the_snapshot_gives_the_dense_burn_probabilities_and_values() {
         }
         // The policy part is the policy the same seed gives alone, so that a run's model.mpk
         // holds the same network whichever algorithm made it.
-        let alone = config(value_hidden).policy.init::<B>(1, &device).snapshot();
-        assert_eq!(snapshot.policy, alone);
-        assert!(snapshot.is_finite());
+        let alone = config(value_hidden).policy.init::<B>(1, &device).weights();
+        assert_eq!(weights.policy, alone);
+        assert!(weights.is_finite());
     }
 }
 
@@ -224,9 +224,9 @@ fn the_written_out_ppo_gradient_equals_autodiff_through_the_dense_network() {
     for value_hidden in [None, Some(7)] {
         for loss in [PPO, A2C] {
             let model = config(value_hidden).init::<AB>(2, &device);
-            let snapshot = model.snapshot();
-            let steps = steps(&snapshot);
-            let (ours, terms) = written_out(&snapshot, &steps, &loss);
+            let weights = model.weights();
+            let steps = steps(&weights);
+            let (ours, terms) = written_out(&weights, &steps, &loss);
             let reference = burn_loss(&model, &steps, &loss);
             let reference_loss = reference.clone().into_scalar();
             assert!(
@@ -240,9 +240,9 @@ fn the_written_out_ppo_gradient_equals_autodiff_through_the_dense_network() {
             assert_close(&ours, &expected, 2e-5);
 
             // And as Burn parameters, keyed by the model's ids.
-            let mut gradient = ActorCriticGradient::zeros_like(&snapshot);
+            let mut gradient = ActorCriticGradient::zeros_like(&weights);
             for step in &steps {
-                snapshot.accumulate_ppo_gradient(&mut gradient, &step.sample(), &loss, 0.25);
+                weights.accumulate_ppo_gradient(&mut gradient, &step.sample(), &loss, 0.25);
             }
             let params = gradient.to_params(&model);
             let w: Tensor<B, 2> = params.get(model.value.output.weight.id).unwrap();
@@ -259,8 +259,8 @@ fn each_term_alone_matches_autodiff_too() {
     let device = Default::default();
     let only = |value: f32, entropy: f32, advantage_scale: f32| {
         let model = config(Some(5)).init::<AB>(3, &device);
-        let snapshot = model.snapshot();
-        let mut steps = steps(&snapshot);
+        let weights = model.weights();
+        let mut steps = steps(&weights);
         for s in &mut steps {
             s.advantage *= advantage_scale;
         }
@@ -269,7 +269,7 @@ fn each_term_alone_matches_autodiff_too() {
             entropy_coefficient: entropy,
             ..PPO
         };
-        let (ours, _) = written_out(&snapshot, &steps, &loss);
+        let (ours, _) = written_out(&weights, &steps, &loss);
         let expected = autodiff_gradient(&model, burn_loss(&model, &steps, &loss));
         assert!(ours.iter().any(|g| g.abs() > 1e-3));
         assert_close(&ours, &expected, 2e-5);
@@ -282,16 +282,16 @@ fn each_term_alone_matches_autodiff_too() {
 #[test]
 fn a_clipped_sample_contributes_no_policy_gradient() {
     let device = Default::default();
-    let snapshot = config(None).init::<B>(4, &device).snapshot();
+    let weights = config(None).init::<B>(4, &device).weights();
     let loss = PpoLoss {
         value_coefficient: 0.0,
         entropy_coefficient: 0.0,
         ..PPO
     };
-    let steps = steps(&snapshot);
+    let steps = steps(&weights);
     // Step 0: ratio e^0.5 > 1.2 with A > 0; step 3: ratio e^-1 < 0.8 with A < 0.
     for t in [0, 3] {
-        let (gradient, terms) = written_out(&snapshot, &steps[t..t + 1], &loss);
+        let (gradient, terms) = written_out(&weights, &steps[t..t + 1], &loss);
         assert!(gradient.iter().all(|&g| g == 0.0), "step {t}");
         assert_eq!(terms.clipped, 1.0);
         // Its loss is the clipped term's: -A (1 +- epsilon).
@@ -300,7 +300,7 @@ fn a_clipped_sample_contributes_no_policy_gradient() {
     }
     // Step 1's ratio is outside the range too (counted as clipped), but below it with A > 0:
     // the unclipped term is the larger, and it has its gradient.
-    let (gradient, terms) = written_out(&snapshot, &steps[1..2], &loss);
+    let (gradient, terms) = written_out(&weights, &steps[1..2], &loss);
     assert_eq!(terms.clipped, 1.0);
     assert!(gradient.iter().any(|&g| g != 0.0));
 }
@@ -315,10 +315,10 @@ fn the_entropy_gradient_is_the_hand_computed_one() {
             .with_input_size(INPUTS)
             .with_hidden_size(6),
     );
-    let snapshot = config.init::<B>(5, &device).snapshot();
+    let weights = config.init::<B>(5, &device).weights();
     let active = [2u32, 9, 11];
     let mut activations = Activations::default();
-    snapshot.forward(&active, &mut activations);
+    weights.forward(&active, &mut activations);
     let (p0, p1) = (activations.probabilities[0], activations.probabilities[1]);
     let c = 0.3;
     let loss = PpoLoss {
@@ -335,8 +335,8 @@ fn the_entropy_gradient_is_the_hand_computed_one() {
         advantage: 0.0,
         target: 0.0,
     };
-    let mut gradient = ActorCriticGradient::zeros_like(&snapshot);
-    let terms = snapshot.accumulate_ppo_gradient(&mut gradient, &step.sample(), &loss, 1.0);
+    let mut gradient = ActorCriticGradient::zeros_like(&weights);
+    let terms = weights.accumulate_ppo_gradient(&mut gradient, &step.sample(), &loss, 1.0);
     let entropy = -(p0 * p0.ln() + p1 * p1.ln());
     assert!((terms.entropy - entropy).abs() < 1e-6);
     assert!((terms.loss + c * entropy).abs() < 1e-6);
@@ -355,15 +355,15 @@ fn at_ratio_one_ppo_gives_the_a2c_gradient() {
     // the current ones, so nothing is clipped and the clipped loss has the plain loss's gradient.
     let device = Default::default();
     for value_hidden in [None, Some(4)] {
-        let snapshot = config(value_hidden).init::<B>(6, &device).snapshot();
-        let mut steps = steps(&snapshot);
+        let weights = config(value_hidden).init::<B>(6, &device).weights();
+        let mut steps = steps(&weights);
         let mut activations = Activations::default();
         for s in &mut steps {
-            s.old_value = snapshot.forward(&s.active, &mut activations);
+            s.old_value = weights.forward(&s.active, &mut activations);
             s.old_log_probability = activations.log_probabilities[s.action];
         }
-        let (ppo, ppo_terms) = written_out(&snapshot, &steps, &PPO);
-        let (a2c, a2c_terms) = written_out(&snapshot, &steps, &A2C);
+        let (ppo, ppo_terms) = written_out(&weights, &steps, &PPO);
+        let (a2c, a2c_terms) = written_out(&weights, &steps, &A2C);
         assert_eq!(ppo_terms.clipped, 0.0);
         assert_eq!(ppo_terms.approx_kl, 0.0);
         assert_close(&ppo, &a2c, 1e-7);
@@ -380,7 +380,7 @@ fn a_value_head_saves_and_loads_and_refuses_other_sizes() {
     model.value.save(&path).unwrap();
     let fresh = config(Some(7)).init::<B>(8, &device).value;
     let loaded = Value::load_like(fresh, &path, &device).unwrap();
-    assert_eq!(loaded.snapshot(), model.value.snapshot());
+    assert_eq!(loaded.weights(), model.value.weights());
 
     let other = config(Some(3)).init::<B>(8, &device).value;
     let err = Value::load_like(other, &path, &device).unwrap_err();

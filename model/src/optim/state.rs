@@ -60,8 +60,8 @@ impl InPlaceOptimizer {
         let steps = steps.first().copied().unwrap_or(0).max(0) as u64;
         let loaded = Self {
             rule: self.rule,
-            first: state.first.snapshot(),
-            second: state.second.snapshot(),
+            first: state.first.weights(),
+            second: state.second.weights(),
             steps,
             behind: Behind::up_to_date(self.behind.taken.len(), steps),
         };

@@ -24,7 +24,7 @@ fn network(value_hidden_size: Option<usize>) -> ActorCritic<AB> {
 }
 
 /// The gradient of PPO's loss over a few random samples at `weights`.
-fn gradient(weights: &ActorCriticSnapshot, seed: u64) -> ActorCriticGradient {
+fn gradient(weights: &ActorCriticWeights, seed: u64) -> ActorCriticGradient {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let loss = PpoLoss {
         clip: Some(0.1),
@@ -50,7 +50,7 @@ fn gradient(weights: &ActorCriticSnapshot, seed: u64) -> ActorCriticGradient {
     gradient
 }
 
-fn assert_close(ours: &ActorCriticSnapshot, burn: &ActorCriticSnapshot) {
+fn assert_close(ours: &ActorCriticWeights, burn: &ActorCriticWeights) {
     let mut ours = ours.clone();
     let mut burn = burn.clone();
     for (part, (a, b)) in ours.parts_mut().iter().zip(burn.parts_mut()).enumerate() {
@@ -69,7 +69,7 @@ fn assert_close(ours: &ActorCriticSnapshot, burn: &ActorCriticSnapshot) {
 fn holds_to_burn<O: Optimizer<ActorCritic<AB>, AB>>(mut burn: O, rule: InPlaceRule) {
     for value_hidden in [None, Some(16)] {
         let mut model = network(value_hidden);
-        let mut weights = model.snapshot();
+        let mut weights = model.weights();
         let mut ours = InPlaceOptimizer::new(rule, &weights);
         for step in 0..5 {
             let (learning_rate, scale) = (1e-3 / (step + 1) as f64, [1.0, 0.5][step % 2]);
@@ -78,7 +78,7 @@ fn holds_to_burn<O: Optimizer<ActorCritic<AB>, AB>>(mut burn: O, rule: InPlaceRu
             gradient.scale(scale);
             let params: GradientsParams = gradient.to_params(&model);
             model = burn.step(learning_rate, model, params);
-            assert_close(&weights, &model.snapshot());
+            assert_close(&weights, &model.weights());
         }
         assert_eq!(ours.steps(), 5);
     }
@@ -120,7 +120,7 @@ fn one_thread_and_two_give_the_same_weights() {
         beta_2: 0.999,
         epsilon: 1e-8,
     };
-    let start = network(None).snapshot();
+    let start = network(None).weights();
     let (mut one, mut two) = (start.clone(), start.clone());
     let (mut a, mut b) = (
         InPlaceOptimizer::new(rule, &start),
@@ -143,7 +143,7 @@ fn a_saved_state_loads_and_goes_on_alike() {
         epsilon: 1e-8,
     };
     let device = Default::default();
-    let mut weights = network(Some(16)).snapshot();
+    let mut weights = network(Some(16)).weights();
     let mut optimizer = InPlaceOptimizer::new(rule, &weights);
     for step in 0..3 {
         let g = gradient(&weights, step);
@@ -157,7 +157,7 @@ fn a_saved_state_loads_and_goes_on_alike() {
     assert_eq!(loaded, optimizer);
 
     // Another network's sizes, and a damaged file, are refused by name.
-    let other = InPlaceOptimizer::new(rule, &network(None).snapshot());
+    let other = InPlaceOptimizer::new(rule, &network(None).weights());
     let err = other.load::<NdArray>(&path, &device).unwrap_err();
     assert!(
         matches!(
@@ -179,7 +179,7 @@ fn a_step_to_infinity_is_reported() {
         beta_2: 0.999,
         epsilon: 1e-8,
     };
-    let mut weights = network(None).snapshot();
+    let mut weights = network(None).weights();
     let mut optimizer = InPlaceOptimizer::new(rule, &weights);
     let g = gradient(&weights, 0);
     assert!(optimizer.step(1e-3, &mut weights, &g, 1.0, 2));
@@ -280,7 +280,7 @@ fn the_vectorised_step_is_the_plain_formula_to_the_bit() {
 fn step_every_row(
     optimizer: &mut InPlaceOptimizer,
     learning_rate: f64,
-    weights: &mut ActorCriticSnapshot,
+    weights: &mut ActorCriticWeights,
     gradient: &ActorCriticGradient,
     scale: f32,
 ) {
@@ -297,9 +297,9 @@ fn step_every_row(
     }
 }
 
-fn bits(snapshot: &ActorCriticSnapshot) -> Vec<u32> {
-    let mut snapshot = snapshot.clone();
-    let parts = snapshot.parts_mut();
+fn bits(weights: &ActorCriticWeights) -> Vec<u32> {
+    let mut weights = weights.clone();
+    let parts = weights.parts_mut();
     parts
         .iter()
         .flat_map(|p| p.iter().map(|x| x.to_bits()))
@@ -331,7 +331,7 @@ fn deferred_steps_are_every_step_to_the_bit() {
         },
     ];
     for (rule, value_hidden) in [(rules[0], None), (rules[0], Some(200)), (rules[1], None)] {
-        let start = network(value_hidden).snapshot();
+        let start = network(value_hidden).weights();
         let (mut deferred_weights, mut reference_weights) = (start.clone(), start.clone());
         let mut deferred = InPlaceOptimizer::new(rule, &start);
         let mut reference = InPlaceOptimizer::new(rule, &start);
@@ -365,7 +365,7 @@ fn deferred_steps_are_every_step_to_the_bit() {
                     target: rng.random_range(-1.0..1.0),
                 })
                 .collect();
-            let gradient_at = |weights: &ActorCriticSnapshot| {
+            let gradient_at = |weights: &ActorCriticWeights| {
                 let mut gradient = ActorCriticGradient::zeros_like(weights);
                 for sample in &samples {
                     weights.accumulate_ppo_gradient(&mut gradient, sample, &loss, 1.0 / 8.0);
@@ -435,7 +435,7 @@ fn a_deferred_optimizer_is_saved_only_up_to_date() {
         beta_2: 0.999,
         epsilon: 1e-8,
     };
-    let mut weights = network(None).snapshot();
+    let mut weights = network(None).weights();
     let mut optimizer = InPlaceOptimizer::new(rule, &weights);
     let g = gradient(&weights, 0);
     assert!(optimizer.step_deferred(1e-3, &mut weights, &g, 1.0, 2));

@@ -5,7 +5,7 @@ use super::*;
 use crate::actor_critic::tests::Step;
 
 /// A network of `inputs` inputs and 3 actions, its value head shared or with 5 units of its own.
-fn snapshot(inputs: usize, value_hidden: Option<usize>) -> ActorCriticSnapshot {
+fn weights(inputs: usize, value_hidden: Option<usize>) -> ActorCriticWeights {
     ActorCriticConfig::new(
         PolicyConfig::new()
             .with_input_size(inputs)
@@ -14,14 +14,14 @@ fn snapshot(inputs: usize, value_hidden: Option<usize>) -> ActorCriticSnapshot {
     )
     .with_value_hidden_size(value_hidden)
     .init::<NdArray>(7, &Default::default())
-    .snapshot()
+    .weights()
 }
 
 /// `n` steps of 0 to 30 active inputs each (some none), their rollout log-probabilities and
 /// values the current ones moved by up to 0.5, so that some are clipped and some not.
-fn steps(snapshot: &ActorCriticSnapshot, n: usize, seed: u64) -> Vec<Step> {
+fn steps(weights: &ActorCriticWeights, n: usize, seed: u64) -> Vec<Step> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let inputs = (snapshot.policy.hidden_weight.len() / snapshot.policy.hidden_size) as u32;
+    let inputs = (weights.policy.hidden_weight.len() / weights.policy.hidden_size) as u32;
     let mut activations = Activations::default();
     (0..n)
         .map(|_| {
@@ -29,7 +29,7 @@ fn steps(snapshot: &ActorCriticSnapshot, n: usize, seed: u64) -> Vec<Step> {
             let mut active: Vec<u32> = (0..count).map(|_| rng.random_range(0..inputs)).collect();
             active.sort_unstable();
             active.dedup();
-            let value = snapshot.forward(&active, &mut activations);
+            let value = weights.forward(&active, &mut activations);
             let action = rng.random_range(0..3);
             Step {
                 old_log_probability: activations.log_probabilities[action]
@@ -69,7 +69,7 @@ fn dense_norm(gradient: &ActorCriticGradient) -> f64 {
 #[test]
 fn a_minibatch_on_threads_is_its_samples_added_one_after_the_other_to_the_bit() {
     for value_hidden in [None, Some(5)] {
-        let network = snapshot(500, value_hidden);
+        let network = weights(500, value_hidden);
         let first = steps(&network, 300, 1);
         // The second minibatch has a sample whose inputs are out of order, one of them twice:
         // its samples' forward passes are then each their own.
@@ -124,7 +124,7 @@ fn a_minibatch_on_threads_is_its_samples_added_one_after_the_other_to_the_bit() 
 
 #[test]
 fn a_gradient_from_burns_autodiff_is_cleared_everywhere() {
-    let network = snapshot(40, None);
+    let network = weights(40, None);
     let mut gradient = ActorCriticGradient::zeros_like(&network);
     // Rows written without being listed, as `add_autodiff` writes them.
     gradient.policy.hidden_weight.fill(1.0);

@@ -1,16 +1,18 @@
-//! Playing episodes with a policy: the trajectories that training learns from and the games
-//! that evaluation counts, seeded per episode, on one emulator or on several threads at once.
-//! The policy is the paper's network's weight copy or any [`EpisodePolicy`] (the convolutional
-//! network on the backend); A2C and PPO's emulators play a [`RolloutPolicy`], with its value.
+//! Playing Pong with a policy, for training, evaluation and recording alike: what plays
+//! ([`GamePolicy`], and [`ActorCriticPolicy`] with its value), how an action is chosen, the
+//! seeds of each episode of a run, and one episode played from a reset into a [`Trajectory`].
+//! The threads that own the emulators are [`EmulatorThreads`].
 
-use std::sync::mpsc::{channel, Receiver, Sender};
+mod threads;
+
 use std::sync::Arc;
 
-use anyhow::Result;
-use model::{Activations, ActorCriticSnapshot, PolicySnapshot};
+use model::{Activations, ActorCriticWeights, PolicyWeights};
 use pong_env::{EnvError, Environment, Info, Observation};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+pub use threads::EmulatorThreads;
 
 /// One episode played by the policy: what the update needs, and how it ended.
 #[derive(Debug, Clone, Default)]
@@ -83,20 +85,36 @@ pub fn choose_action(probabilities: &[f32], choice: ActionChoice, rng: &mut impl
     }
 }
 
-/// A policy that episodes are sampled with, as the sampling threads share it: pi(. | s) of one
-/// observation, with the hidden activations a written-out gradient needs.
-pub trait EpisodePolicy: Send + Sync + 'static {
+/// A policy as the emulators play it, in training, evaluation and recording alike: pi(. | s)
+/// of one observation.
+pub trait GamePolicy {
+    /// The actions it chooses among (its action set's size).
     fn num_actions(&self) -> usize;
-    /// Hidden activations kept per step for the update (0 where the update recomputes them).
+    /// Inputs of an observation it takes.
+    fn input_size(&self) -> usize;
+    /// Hidden activations its forward pass writes per step, kept for a written-out gradient
+    /// (0 where the update recomputes them).
     fn kept_hidden(&self) -> usize;
     /// pi(. | s) into `probabilities`, and the kept activations into `hidden`.
     fn forward(&self, observation: &Observation, hidden: &mut [f32], probabilities: &mut [f32]);
 }
 
+/// A policy with its value V(s), as A2C and PPO's emulator threads each hold it: a batch of
+/// observations at a time (a thread's emulators in step), with each one's log-probabilities.
+pub trait ActorCriticPolicy: GamePolicy + Clone + Send + 'static {
+    /// For each observation, pi(. | s) and log pi(. | s) into its [`Activations`], and V(s)
+    /// into `values`.
+    fn evaluate(&self, observations: &[&Observation], out: &mut [Activations], values: &mut [f32]);
+}
+
 /// The paper's network: its sparse forward pass, its hidden layer kept for the written gradient.
-impl EpisodePolicy for PolicySnapshot {
+impl GamePolicy for PolicyWeights {
     fn num_actions(&self) -> usize {
-        PolicySnapshot::num_actions(self)
+        PolicyWeights::num_actions(self)
+    }
+
+    fn input_size(&self) -> usize {
+        PolicyWeights::input_size(self)
     }
 
     fn kept_hidden(&self) -> usize {
@@ -108,18 +126,32 @@ impl EpisodePolicy for PolicySnapshot {
     }
 }
 
-/// The policy a rollout plays, as each emulator thread holds it: for a batch of observations,
-/// each one's action probabilities and log-probabilities (into its [`Activations`]) and its
-/// value V(s).
-pub trait RolloutPolicy: Clone + Send + 'static {
-    fn evaluate(&self, observations: &[&Observation], out: &mut [Activations], values: &mut [f32]);
+/// The written-out actor-critic: one sparse forward pass per observation.
+impl GamePolicy for Arc<ActorCriticWeights> {
+    fn num_actions(&self) -> usize {
+        self.policy.num_actions()
+    }
+
+    fn input_size(&self) -> usize {
+        self.policy.input_size()
+    }
+
+    /// None: A2C and PPO's updates run the network forward again.
+    fn kept_hidden(&self) -> usize {
+        0
+    }
+
+    fn forward(&self, observation: &Observation, _hidden: &mut [f32], probabilities: &mut [f32]) {
+        let mut out = Activations::default();
+        ActorCriticWeights::forward(self, observation.active(), &mut out);
+        probabilities.copy_from_slice(&out.probabilities);
+    }
 }
 
-/// The written-out network: one sparse forward pass per observation.
-impl RolloutPolicy for Arc<ActorCriticSnapshot> {
+impl ActorCriticPolicy for Arc<ActorCriticWeights> {
     fn evaluate(&self, observations: &[&Observation], out: &mut [Activations], values: &mut [f32]) {
         for ((observation, out), value) in observations.iter().zip(out).zip(values) {
-            *value = self.forward(observation.active(), out);
+            *value = ActorCriticWeights::forward(self, observation.active(), out);
         }
     }
 }
@@ -137,7 +169,7 @@ pub enum Keep {
 /// or the environment cuts it off, choosing each action from `policy`.
 pub fn sample_trajectory(
     env: &mut impl Environment,
-    policy: &(impl EpisodePolicy + ?Sized),
+    policy: &(impl GamePolicy + ?Sized),
     choice: ActionChoice,
     rng: &mut impl Rng,
     env_seed: Option<u64>,
@@ -186,7 +218,7 @@ pub fn play_episode(
     seed: u64,
     episode: u64,
     env: &mut impl Environment,
-    policy: &(impl EpisodePolicy + ?Sized),
+    policy: &(impl GamePolicy + ?Sized),
 ) -> Result<Trajectory, EnvError> {
     let (sampling_seed, env_seed) = episode_seeds(seed, episode);
     let mut rng = ChaCha8Rng::seed_from_u64(sampling_seed);
@@ -198,91 +230,4 @@ pub fn play_episode(
         Some(env_seed),
         Keep::Trajectory,
     )
-}
-
-/// Episodes `first..first + n` of a run seeded `seed`, played with `policy`: the first on this
-/// thread's emulator, the others on the workers'.
-pub fn sample_batch<P: EpisodePolicy>(
-    seed: u64,
-    env: &mut impl Environment,
-    workers: &Workers<P>,
-    policy: &Arc<P>,
-    first: u64,
-    n: usize,
-) -> Result<Vec<Trajectory>> {
-    for (k, worker) in workers.jobs.iter().enumerate().take(n - 1) {
-        worker
-            .send(Job {
-                seed,
-                episode: first + 1 + k as u64,
-                policy: Arc::clone(policy),
-            })
-            .map_err(|_| anyhow::anyhow!("a sampling thread stopped"))?;
-    }
-    let mut trajectories = vec![play_episode(seed, first, env, policy.as_ref())?];
-    for worker in workers.results.iter().take(n - 1) {
-        let result = worker
-            .recv()
-            .map_err(|_| anyhow::anyhow!("a sampling thread stopped"))?;
-        trajectories.push(result?);
-    }
-    Ok(trajectories)
-}
-
-/// A request to a sampling thread: play this episode with this policy.
-struct Job<P> {
-    seed: u64,
-    episode: u64,
-    policy: Arc<P>,
-}
-
-/// Threads that each own an emulator and play the episodes they are sent.
-pub struct Workers<P> {
-    jobs: Vec<Sender<Job<P>>>,
-    results: Vec<Receiver<Result<Trajectory>>>,
-}
-
-impl<P: EpisodePolicy> Workers<P> {
-    /// Starts `count` threads in `scope`, each with an emulator made by `make_env`, and waits
-    /// until every emulator is made.
-    pub fn start<'scope, E: Environment>(
-        scope: &'scope std::thread::Scope<'scope, '_>,
-        make_env: &'scope (dyn Fn() -> Result<E, EnvError> + Sync),
-        count: usize,
-    ) -> Self {
-        let (mut jobs, mut results) = (Vec::new(), Vec::new());
-        let (ready_tx, ready_rx) = channel::<()>();
-        for _ in 0..count {
-            let (job_tx, job_rx) = channel::<Job<P>>();
-            let (result_tx, result_rx) = channel();
-            let ready_tx = ready_tx.clone();
-            scope.spawn(move || {
-                // The emulator is made on the thread that uses it (ALE is not Send).
-                let mut env = make_env();
-                let _ = ready_tx.send(());
-                drop(ready_tx);
-                for job in job_rx {
-                    let result = match &mut env {
-                        Ok(env) => play_episode(job.seed, job.episode, env, &*job.policy)
-                            .map_err(Into::into),
-                        Err(e) => Err(anyhow::anyhow!("could not start an emulator: {e}")),
-                    };
-                    if result_tx.send(result).is_err() {
-                        return;
-                    }
-                }
-            });
-            jobs.push(job_tx);
-            results.push(result_rx);
-        }
-        // Each worker says when its emulator is made (or failed to be: the error comes with
-        // its first result).
-        drop(ready_tx);
-        for _ in 0..count {
-            if ready_rx.recv().is_err() {
-                break; // a worker died before its emulator was made
-            }
-        }
-        Self { jobs, results }
-    }
 }
