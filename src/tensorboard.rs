@@ -1,5 +1,5 @@
 //! TensorBoard event files: each run directory holds one, `events.out.tfevents.<unix
-//! seconds>.<host>`, with a scalar per episode (`episode/total_reward`, `episode/loss`,
+//! seconds>.<host>.pixel-perfect`, with a scalar per episode (`episode/total_reward`, `episode/loss`,
 //! `episode/steps`, `episode/frames_per_s`; step = episode number, as in `metrics.csv`) and per
 //! evaluation during training (`eval/<sampled|greedy>/win_rate` and `.../score`, mean points
 //! for minus against; step = episodes trained, as in `evaluations.csv`), and with A2C and PPO
@@ -11,7 +11,8 @@
 //! [`RunEvents::open`] writes a fresh event file holding the points of the rows kept, renames
 //! it into place and only then deletes the run's older event files, so that a resumed run
 //! neither repeats the points of replayed episodes nor loses any, and a crash never leaves
-//! the run without an event file. Live points are then appended through a buffer, flushed
+//! the run without an event file. Only files of this program's own name (ending in
+//! [`OWN_SUFFIX`]) are replaced: another tool's event file in the run directory is left as it is. Live points are then appended through a buffer, flushed
 //! when the CSV logs are synced (checkpoints and the end of the run).
 //!
 //! The format: a sequence of TFRecords (u64 length little-endian, its masked CRC-32C, the
@@ -30,6 +31,9 @@ use crate::run_dir::RunDir;
 
 /// How every event file's name starts.
 pub const FILE_PREFIX: &str = "events.out.tfevents.";
+/// How the name of every event file this program writes ends (TensorBoard reads any file with
+/// "tfevents" in its name).
+pub const OWN_SUFFIX: &str = ".pixel-perfect";
 /// The file version TensorBoard expects in the first event.
 pub const FILE_VERSION: &str = "brain.Event:2";
 /// Where a new event file is written before it is renamed into place (no "tfevents" in its
@@ -118,42 +122,43 @@ pub fn scalar_event(wall_time: f64, step: i64, tag: &str, value: f32) -> Vec<u8>
     event
 }
 
-/// Frames per second of training time for each episode. The episodes of one update are
-/// played at once (`trajectories_per_update` of them, from episode 1 on) and their rows written
-/// together, so each gets its update's frames over the time since the previous update's last
-/// row; with one trajectory per update that is the episode's frames over the time since the
-/// previous row. The same rows give the same values, live or read back from `metrics.csv`.
+/// Frames per second of training time for each episode. The episodes that end in one update
+/// have their rows written together, at the update's end, all with its `wall_clock_s`: so each
+/// gets the frames of those episodes over the time since the previous such group of rows. With
+/// REINFORCE that is its update's frames over the time since the update before; with A2C and
+/// PPO, whose episodes run across updates, the frames of the episodes that ended, which average
+/// out to the emulators' rate. A group ends where `wall_clock_s` changes, so the same rows
+/// give the same values, live or read back from `metrics.csv`.
 #[derive(Debug, Clone)]
 pub struct FrameRate {
-    batch: usize,
-    /// `wall_clock_s` of the previous update's last row (0 before the first).
+    /// `wall_clock_s` of the previous group (0 before the first).
     before: f64,
     pending: Vec<(u64, u64, f64)>,
 }
 
 impl FrameRate {
     /// After `before` seconds of training (the last kept row's `wall_clock_s`).
-    pub fn new(trajectories_per_update: usize, before: f64) -> Self {
+    pub fn new(before: f64) -> Self {
         Self {
-            batch: trajectories_per_update.max(1),
             before,
             pending: Vec::new(),
         }
     }
 
-    /// Takes the next row; returns (episode, frames/s, wall_clock_s) for each row of an update
-    /// that it completes.
+    /// Takes the next row; returns (episode, frames/s, wall_clock_s) for each row of the
+    /// group that it shows to be complete (the one before it, if its time differs).
     pub fn push(&mut self, row: &EpisodeRecord) -> Vec<(u64, f64, f64)> {
+        let done = match self.pending.last() {
+            Some(&(_, _, wall)) if wall != row.wall_clock_s => self.finish(),
+            _ => Vec::new(),
+        };
         self.pending
             .push((row.episode, row.episode_frames, row.wall_clock_s));
-        if self.pending.len() == self.batch {
-            self.finish()
-        } else {
-            Vec::new()
-        }
+        done
     }
 
-    /// The rows taken since the last completed update, as a (partial, last) update of their own.
+    /// The rows taken since the last completed group, as a group (called once an update's
+    /// rows are all in: at a checkpoint, and after the last row).
     pub fn finish(&mut self) -> Vec<(u64, f64, f64)> {
         let Some(&(_, _, end)) = self.pending.last() else {
             return Vec::new();
@@ -226,11 +231,25 @@ impl RunEvents {
     /// Starts the run's event file from its rows of `metrics.csv` and `evaluations.csv` up to
     /// the episodes of `counters`, and of `updates.csv` up to its updates (what a run that
     /// starts or resumes has kept, its logs already cut back to its checkpoint), then removes
-    /// its older event files.
-    pub fn open(run: &RunDir, counters: &Counters, trajectories_per_update: usize) -> Result<Self> {
+    /// its older event files (those it wrote: see [`own_event_files`]).
+    pub fn open(run: &RunDir, counters: &Counters) -> Result<Self> {
         let (episodes, elapsed_s) = (counters.episodes, counters.elapsed_s);
         let dir = run.path();
-        let older = event_files(dir)?;
+        let older = own_event_files(dir)?;
+        let others: Vec<String> = event_files(dir)?
+            .iter()
+            .filter(|p| !older.contains(p))
+            .map(|p| p.display().to_string())
+            .collect();
+        if !others.is_empty() {
+            // Most likely an earlier version's file (before OWN_SUFFIX): left, as any other.
+            eprintln!(
+                "note: left in place {} (not named as this program names its event files, so \
+                 not replaced): TensorBoard shows its points beside the run's; delete it if it \
+                 is an older copy of them",
+                others.join(", ")
+            );
+        }
         let metrics: Vec<EpisodeRecord> = read_if_there(&run.metrics())?;
         let evaluations: Vec<EvaluationRecord> = read_if_there(&run.evaluations())?;
         let updates: Vec<UpdateRecord> = read_if_there(&run.updates())?;
@@ -238,13 +257,13 @@ impl RunEvents {
         let now = SystemTime::now()
             .duration_since(UNIX_EPOCH)
             .unwrap_or_default();
-        let name = format!("{FILE_PREFIX}{}.{}", now.as_secs(), host_name());
+        let name = format!("{FILE_PREFIX}{}.{}{OWN_SUFFIX}", now.as_secs(), host_name());
         let path = dir.join(name);
         let partial = dir.join(PARTIAL_FILE);
         let mut events = Self {
             writer: EventWriter::create(&partial)?,
             start: now.as_secs_f64() - elapsed_s,
-            rate: FrameRate::new(trajectories_per_update, 0.0),
+            rate: FrameRate::new(0.0),
         };
         let mut evaluations = evaluations
             .iter()
@@ -358,7 +377,15 @@ fn read_if_there<T: CsvRow>(path: &Path) -> Result<Vec<T>> {
     }
 }
 
-/// The event files in `dir`, by name.
+/// The event files in `dir` that this program wrote (their names end in [`OWN_SUFFIX`]), by
+/// name.
+pub fn own_event_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut files = event_files(dir)?;
+    files.retain(|p| p.to_string_lossy().ends_with(OWN_SUFFIX));
+    Ok(files)
+}
+
+/// The event files in `dir`, whoever wrote them, by name.
 pub fn event_files(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
     let entries = match std::fs::read_dir(dir) {
@@ -411,6 +438,35 @@ fn host_name() -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_new_event_file_replaces_only_the_files_this_program_wrote() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = RunDir::new(dir.path());
+        // Another tool's file (PyTorch's SummaryWriter names them so), and one that only
+        // starts like ours.
+        let foreign = [
+            "events.out.tfevents.1700000000.host.4242.0",
+            "events.out.tfevents.1700000000.host.pixel-perfect.v2",
+        ];
+        for name in foreign {
+            std::fs::write(dir.path().join(name), name.as_bytes()).unwrap();
+        }
+        let first = RunEvents::open(&run, &Counters::default()).unwrap();
+        let first = first.path().to_path_buf();
+        assert!(first.to_string_lossy().ends_with(OWN_SUFFIX), "{first:?}");
+        // A second start (a resume) writes a file of a later second, or the same name.
+        std::thread::sleep(std::time::Duration::from_millis(1100));
+        let second = RunEvents::open(&run, &Counters::default()).unwrap();
+        assert_eq!(own_event_files(dir.path()).unwrap(), [second.path()]);
+        assert_ne!(first, second.path(), "the test needs two names");
+        assert!(!first.exists());
+        for name in foreign {
+            let kept = std::fs::read(dir.path().join(name)).unwrap();
+            assert_eq!(kept, name.as_bytes(), "{name}");
+        }
+        assert_eq!(event_files(dir.path()).unwrap().len(), 3);
+    }
 
     #[test]
     fn crc32c_and_its_mask() {
@@ -493,20 +549,28 @@ mod tests {
 
     #[test]
     fn frame_rates_per_update() {
-        let mut one = FrameRate::new(1, 0.0);
-        assert_eq!(one.push(&row(1, 100, 2.0)), [(1, 50.0, 2.0)]);
-        assert_eq!(one.push(&row(2, 300, 5.0)), [(2, 100.0, 5.0)]);
+        let mut one = FrameRate::new(0.0);
+        assert!(one.push(&row(1, 100, 2.0)).is_empty());
+        assert_eq!(one.push(&row(2, 300, 5.0)), [(1, 50.0, 2.0)]);
+        assert_eq!(one.finish(), [(2, 100.0, 5.0)]);
         assert!(one.finish().is_empty());
 
-        // Two at once: the update's 400 frames over its 4 seconds, for both.
-        let mut two = FrameRate::new(2, 1.0);
-        assert!(two.push(&row(3, 100, 4.999)).is_empty());
+        // Two ended in one update: its 400 frames over its 4 seconds, for both.
+        let mut two = FrameRate::new(1.0);
+        assert!(two.push(&row(3, 100, 5.0)).is_empty());
+        assert!(two.push(&row(4, 300, 5.0)).is_empty());
         assert_eq!(
-            two.push(&row(4, 300, 5.0)),
-            [(3, 100.0, 4.999), (4, 100.0, 5.0)]
+            two.push(&row(5, 60, 6.0)),
+            [(3, 100.0, 5.0), (4, 100.0, 5.0)]
         );
-        // A last, partial update.
-        assert!(two.push(&row(5, 60, 6.0)).is_empty());
-        assert_eq!(two.finish(), [(5, 60.0, 6.0)]);
+        // Then three (PPO's emulators end episodes in any number per update), then the last.
+        for e in 6..=7 {
+            assert!(two.push(&row(e, 60, 6.0)).is_empty());
+        }
+        assert_eq!(
+            two.push(&row(8, 10, 8.0)),
+            [(5, 180.0, 6.0), (6, 180.0, 6.0), (7, 180.0, 6.0)]
+        );
+        assert_eq!(two.finish(), [(8, 5.0, 8.0)]);
     }
 }

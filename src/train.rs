@@ -29,7 +29,7 @@ use crate::snapshots::SnapshotTaker;
 use crate::tensorboard::RunEvents;
 
 /// Whether training has been asked to stop: asked once per iteration, before it starts, with
-/// the seconds this call of [`train`] has trained so far. A stop ends the loop after the update
+/// the seconds the run has trained so far, in all its processes (its checkpoints carry them). A stop ends the loop after the update
 /// in progress, and the run is checkpointed where it stopped.
 pub trait StopRequest {
     fn requested(&self, trained_s: f64) -> bool;
@@ -45,7 +45,8 @@ impl StopRequest for AtomicBool {
 /// A stop flag (Ctrl-C, SIGTERM) and a limit on each run's training time (`--max-minutes`).
 /// The limit is read off the training loop's own clock, the one snapshots and `metrics.csv`
 /// count in, so a run limited to 30 minutes has trained 30 minutes, whatever its start took,
-/// and keeps the snapshot of its 30th minute.
+/// and keeps the snapshot of its 30th minute. The minutes are the run's, not the process's: a
+/// run resumed (or requeued) under the same limit stops at the same total.
 pub struct StopAfter<'a> {
     flag: &'a AtomicBool,
     max_minutes: Option<f64>,
@@ -73,12 +74,11 @@ impl StopRequest for StopAfter<'_> {
         let up = trained_s >= minutes * 60.0;
         // Each of an experiment's runs stops on its own clock; the message is said once.
         if up && !self.announced.swap(true, Ordering::SeqCst) {
-            let span = if minutes == 1.0 {
-                "1 minute is".to_string()
-            } else {
-                format!("{minutes} minutes are")
-            };
-            eprintln!("\n{span} up: stopping after the current update");
+            eprintln!(
+                "\nthe run has trained {:.1} minutes, --max-minutes {minutes}: stopping, \
+                 checkpoint written (a larger --max-minutes trains it longer)",
+                trained_s / 60.0
+            );
         }
         up
     }
@@ -209,9 +209,7 @@ impl<E: Environment> Run<'_, E> {
             let mut checkpointed = (counters.episodes, counters.updates);
             // The stop request is read once per update, here: whatever moment it arrives at,
             // the loop ends with the checkpoint after it.
-            while !length_reached(config, &counters)
-                && !stop.requested(counters.elapsed_s - elapsed_before)
-            {
+            while !length_reached(config, &counters) && !stop.requested(counters.elapsed_s) {
                 let episodes_before = counters.episodes;
                 let update = updater
                     .update(&mut agent, &counters)
@@ -308,7 +306,7 @@ impl RunLogs {
             metrics: run.open_metrics(counters.episodes)?,
             updates,
             evaluations,
-            events: RunEvents::open(run, counters, config.threads())?,
+            events: RunEvents::open(run, counters)?,
         })
     }
 

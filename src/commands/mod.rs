@@ -37,8 +37,8 @@ pub struct StartFlags {
     /// Delete the run in the output directory and start over.
     #[arg(long)]
     force: bool,
-    /// Stop cleanly (checkpoint written) after this many minutes of training; continue with
-    /// --resume.
+    /// Stop cleanly (checkpoint written) once the run has trained this many minutes in all,
+    /// its earlier processes counted; continue with --resume and a larger M.
     #[arg(long, value_name = "M")]
     max_minutes: Option<f64>,
 }
@@ -79,6 +79,11 @@ static STOP: AtomicBool = AtomicBool::new(false);
 /// Ctrl-Cs (SIGINT) and SIGTERMs received, for `sweep` to pass on to its runs.
 static CTRL_C: AtomicUsize = AtomicUsize::new(0);
 static TERMINATE: AtomicUsize = AtomicUsize::new(0);
+
+/// Whether this process has received SIGTERM.
+fn terminated() -> bool {
+    TERMINATE.load(Ordering::SeqCst) > 0
+}
 
 /// What a Ctrl-C after the first does.
 #[derive(Clone, Copy, PartialEq, Eq)]

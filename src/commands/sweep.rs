@@ -28,8 +28,8 @@ pub struct Args {
     /// Episodes of every run [default: the experiment's].
     #[arg(long, value_name = "N")]
     episodes: Option<u64>,
-    /// Each run stops cleanly (checkpoint written) after this many minutes of training;
-    /// continue with --resume.
+    /// Each run stops cleanly (checkpoint written) once it has trained this many minutes in
+    /// all, its earlier processes counted; continue with --resume and a larger M.
     #[arg(long, value_name = "M")]
     max_minutes: Option<f64>,
     /// The sweep's directory; runs go in DIR/<agent>/seed-<S> [default:

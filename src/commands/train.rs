@@ -6,8 +6,9 @@ use anyhow::{anyhow, bail, Result};
 use pixel_perfect::config::{self, Settings, TrainingConfig};
 use pixel_perfect::experiment;
 use pixel_perfect::run::{train_all, AgentRun};
+use pixel_perfect::sweep::{self, Requeue};
 
-use super::{experiments_dir, StartFlags};
+use super::{experiments_dir, terminated, StartFlags};
 
 #[derive(clap::Args)]
 #[command(allow_negative_numbers = true)]
@@ -34,7 +35,30 @@ pub fn run(args: Args) -> Result<()> {
         .clone()
         .unwrap_or_else(|| Path::new("artifacts/train").join(&name));
     let stop = args.start.arm()?;
-    train_all(&[AgentRun { name, config, out }], args.start.mode(), &stop)?;
+    let summaries = train_all(&[AgentRun { name, config, out }], args.start.mode(), &stop)?;
+    if terminated() && summaries.iter().any(|s| s.stopped) {
+        requeue_at_time_limit()?;
+    }
+    Ok(())
+}
+
+/// Inside a Slurm task stopped by its time limit's SIGTERM, puts the task back in the queue
+/// (see [`pixel_perfect::sweep::requeue_at_time_limit`]) and says so.
+fn requeue_at_time_limit() -> Result<()> {
+    match sweep::requeue_at_time_limit()? {
+        Requeue::Requeued { job, left } => eprintln!(
+            "Slurm job {job} has {left} s left of its time limit: requeued, it resumes from \
+             this checkpoint"
+        ),
+        Requeue::NotTimeLimit { state, left } => {
+            let left = left.map_or_else(|| "no time limit".to_string(), |s| format!("{s} s left"));
+            eprintln!(
+                "this Slurm task's SIGTERM is not its time limit's ({state}, {left}): not \
+                 requeued (continue with `sweep ... --resume`)"
+            )
+        }
+        Requeue::NotSlurm => {}
+    }
     Ok(())
 }
 

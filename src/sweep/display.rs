@@ -224,7 +224,7 @@ impl Board {
 
     /// The most seconds the sweep has left when its runs stop after --max-minutes: what the
     /// running runs have left of their minutes, and the waiting runs' minutes, shared by the
-    /// runs at a time. (A resumed run's minutes count from its restart.)
+    /// runs at a time. (A resumed run's earlier minutes are not taken off: a bound.)
     fn time_bound(&self, sweep: &Sweep, running: &[Running], waiting: usize) -> Option<f64> {
         let limit = sweep.max_minutes? * 60.0;
         let left: f64 = running

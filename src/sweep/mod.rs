@@ -472,10 +472,12 @@ impl Sweep {
 mod display;
 mod local;
 mod progress;
+mod requeue;
 mod slurm;
 #[cfg(test)]
 mod tests;
 
 pub use local::*;
 pub use progress::*;
+pub use requeue::*;
 pub use slurm::*;

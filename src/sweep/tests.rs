@@ -89,12 +89,13 @@ fn a_resumed_runs_frame_rate_counts_only_the_frames_played_since_the_first_look(
     tail.poll();
     assert_eq!(tail.episodes, 3);
     assert_eq!(tail.first.map(|(_, frames)| frames), Some(3000));
-    // One new episode, 5,000 frames, seen 2 seconds (or a little more) after the first look.
+    // One new episode, 5,000 frames, seen (as the test sets the clock) 2 s after the first look.
     write!(file, "{}", row(4, 8000)).unwrap();
     file.flush().unwrap();
     tail.poll();
-    let (seen, frames) = tail.first.unwrap();
-    tail.first = Some((seen.checked_sub(Duration::from_secs(2)).unwrap(), frames));
+    let (_, frames) = tail.first.unwrap();
+    let latest = tail.latest.unwrap();
+    tail.first = Some((latest.checked_sub(Duration::from_secs(2)).unwrap(), frames));
     let rate = tail.frames_per_s().unwrap();
-    assert!(rate > 1000.0 && rate <= 2500.0, "{rate} frames/s");
+    assert!((rate - 2500.0).abs() < 1e-9, "{rate} frames/s");
 }

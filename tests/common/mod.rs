@@ -220,6 +220,27 @@ pub fn metrics(run: &Path) -> Vec<EpisodeRecord> {
     without_wall_clock(read_metrics(&run.join("metrics.csv")).unwrap_or_default())
 }
 
+/// Asserts that a resumed run went on from its checkpoint of episode `kept`: its first `kept`
+/// rows are those it held before (`before`, read then), to the wall clock, which a run
+/// started over, playing them again, would not give.
+pub fn assert_resumed_from(run: &Path, before: &[EpisodeRecord], kept: u64) {
+    let after = read_metrics(&run.join("metrics.csv")).unwrap();
+    let kept = kept as usize;
+    assert!(
+        before.len() >= kept && after.len() >= kept,
+        "{}: {kept} episodes checkpointed, {} rows before, {} after",
+        run.display(),
+        before.len(),
+        after.len()
+    );
+    assert_eq!(
+        after[..kept],
+        before[..kept],
+        "{}: the episodes of its checkpoint were played again",
+        run.display()
+    );
+}
+
 /// The episodes a run's metrics.csv holds (0 when it has none).
 pub fn episodes_done(run: &Path) -> usize {
     read_metrics(&run.join("metrics.csv")).map_or(0, |r| r.len())

@@ -466,14 +466,14 @@ fn a_slurm_sweep(cluster: Cluster) {
         if signalled.is_none() {
             signalled = part_way(Some(requeued));
             if let Some(task) = signalled {
-                // Its exit status says little: it may fail while the signal was delivered
-                // (the run's log below tells).
                 let sent = cluster.output(cluster.command("scancel").args([
                     "--batch",
                     "--signal=TERM",
                     &format!("{job}_{task}"),
                 ]));
-                eprintln!("scancel --batch --signal=TERM {job}_{task}: {sent:?}");
+                if let Err(why) = sent {
+                    panic!("scancel --batch --signal=TERM {job}_{task} failed: {why}");
+                }
             }
         }
         let tasks = cluster.tasks(&job);
@@ -515,6 +515,10 @@ fn a_slurm_sweep(cluster: Cluster) {
     assert!(
         log.contains("SIGTERM: stopping") && log.contains("checkpoint written"),
         "the batch shell's SIGTERM reached the training process:\n{log}"
+    );
+    assert!(
+        log.contains("not its time limit's") && log.contains("not requeued"),
+        "a user's SIGTERM, long before the time limit, does not requeue the task:\n{log}"
     );
     let stopped_at = episodes_done(&run);
     assert!(
@@ -571,6 +575,7 @@ fn a_slurm_sweep(cluster: Cluster) {
     assert!(table.contains(&format!("{second}_{signalled}")), "{table}");
     eprintln!("{table}");
 
+    let mut rates = Vec::new();
     for i in 0..4 {
         let (agent, seed) = [("a", "0"), ("a", "1"), ("b", "0"), ("b", "1")][i];
         let alone = dir.join("alone").join(agent).join(seed);
@@ -596,5 +601,127 @@ fn a_slurm_sweep(cluster: Cluster) {
         );
         assert_eq!(episodes_done(&run_dir(i)), EPISODES, "{agent} seed {seed}");
         assert_eq!(metrics(&run_dir(i)), metrics(&alone), "{agent} seed {seed}");
+        let rows = pixel_perfect::metrics::read_metrics(&alone.join("metrics.csv")).unwrap();
+        rates.push(rows.len() as f64 / rows.last().unwrap().wall_clock_s);
     }
+    let episodes_per_s = rates.iter().sum::<f64>() / rates.len() as f64;
+    a_task_at_its_time_limit_requeues_itself(&cluster, dir, episodes_per_s);
+}
+
+/// The real time limit: a task of `--time 00:05:00` whose run needs about 400 s gets the
+/// limit's SIGTERM 120 s before it, writes its checkpoint, requeues itself, comes back (as
+/// often as it takes) and ends with the metrics of a local run, while `episodes_per_s` is this
+/// machine's speed at the tiny agent.
+fn a_task_at_its_time_limit_requeues_itself(cluster: &Cluster, dir: &Path, episodes_per_s: f64) {
+    let conf = cluster.conf.clone();
+    let episodes = ((episodes_per_s * 400.0) as u64).max(500);
+    let experiment = EXPERIMENT
+        .split("[[agents]]")
+        .nth(1)
+        .unwrap()
+        .replace("episodes = 60", &format!("episodes = {episodes}"))
+        .replace("checkpoint_every = 2", "checkpoint_every = 50");
+    std::fs::write(
+        dir.join("limited.toml"),
+        format!(
+            "description = \"one tiny agent that outlasts its time limit\"\n[[agents]]{experiment}"
+        ),
+    )
+    .unwrap();
+    let submitted = pixel_perfect(
+        dir,
+        &conf,
+        &[
+            "sweep",
+            "limited.toml",
+            "--seeds",
+            "7",
+            "--out",
+            "limited",
+            "--slurm",
+            "--time",
+            "00:05:00",
+        ],
+    );
+    assert!(
+        submitted.status.success(),
+        "{}",
+        String::from_utf8_lossy(&submitted.stderr)
+    );
+    let job = String::from_utf8_lossy(&submitted.stdout)
+        .trim()
+        .to_string();
+    // The same run here, meanwhile, on the other core.
+    let alone = Command::new(BIN)
+        .args([
+            "train",
+            "--from",
+            "limited.toml",
+            "--seed",
+            "7",
+            "--out",
+            "limited-alone",
+        ])
+        .current_dir(dir)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let run = dir.join("limited/a/seed-7");
+    let _explain = OnFailure(|| {
+        let log = std::fs::read_to_string(run.join("train.log")).unwrap_or_default();
+        eprintln!("--- limited/a/seed-7/train.log:\n{log}\n{}", cluster.logs());
+    });
+    let start = Instant::now();
+    // A requeued task waits (BeginTime) before it may start again: let it start now.
+    wait_until("the time-limited task to end", 1500, cluster, || {
+        let tasks = cluster.tasks(&job);
+        for (task, state, _) in &tasks {
+            if state == "PENDING" {
+                let _ = cluster.output(cluster.command("scontrol").args([
+                    "update",
+                    &format!("jobid={job}_{task}"),
+                    "StartTime=now",
+                ]));
+            }
+        }
+        tasks.is_empty()
+    });
+    let log = std::fs::read_to_string(run.join("train.log")).unwrap();
+    let attempts: Vec<&str> = log.split("\n== ").collect();
+    assert!(attempts.len() >= 2, "the task came back:\n{log}");
+    for attempt in &attempts[..attempts.len() - 1] {
+        assert!(
+            attempt.contains("SIGTERM: stopping")
+                && attempt.contains("s left of its time limit: requeued"),
+            "each attempt but the last ended at the time limit and requeued itself:\n{log}"
+        );
+    }
+    assert!(
+        attempts
+            .last()
+            .unwrap()
+            .contains(&format!("done: {episodes} episodes")),
+        "{log}"
+    );
+    let alone_status = alone.wait_with_output().unwrap();
+    assert!(
+        alone_status.status.success(),
+        "{}",
+        String::from_utf8_lossy(&alone_status.stderr)
+    );
+    assert_eq!(episodes_done(&run), episodes as usize);
+    assert_eq!(metrics(&run), metrics(&dir.join("limited-alone")));
+    let status = pixel_perfect(dir, &conf, &["status", "limited"]);
+    let table = String::from_utf8_lossy(&status.stdout);
+    assert!(
+        table.contains(&format!("{episodes}/{episodes}")) && table.contains(" done "),
+        "{table}"
+    );
+    eprintln!(
+        "the time-limited task: {} attempts, {episodes} episodes, {:.0} s",
+        attempts.len(),
+        start.elapsed().as_secs_f64()
+    );
 }

@@ -140,28 +140,54 @@ const EPISODE_TAGS: [&str; 4] = [
     "episode/total_reward",
 ];
 
-/// Frames per second of training time for each row, worked out here again: the episodes of
-/// an update (`per_update` of them) share its frames over the time since the update before.
-fn frame_rates(rows: &[EpisodeRecord], per_update: usize) -> Vec<f64> {
+/// Frames per second of training time for each row, worked out here again from where each
+/// update's episodes end (`ends`: the episodes played after each update, as `updates.csv`
+/// counts them): the episodes that ended in an update share their frames over the time since
+/// the last update before it in which episodes ended.
+fn frame_rates(rows: &[EpisodeRecord], ends: &[u64]) -> Vec<f64> {
     let mut rates = Vec::new();
-    let mut before = 0.0;
-    for update in rows.chunks(per_update) {
+    let (mut before, mut from) = (0.0, 0);
+    for &end in ends {
+        let update = &rows[from..end as usize];
+        if update.is_empty() {
+            continue;
+        }
         let frames: u64 = update.iter().map(|r| r.episode_frames).sum();
-        let end = update.last().unwrap().wall_clock_s;
-        rates.extend(update.iter().map(|_| frames as f64 / (end - before)));
-        before = end;
+        let wall = update.last().unwrap().wall_clock_s;
+        rates.extend(update.iter().map(|_| frames as f64 / (wall - before)));
+        (before, from) = (wall, end as usize);
     }
+    assert_eq!(from, rows.len(), "every episode is in an update");
     rates
+}
+
+/// Where REINFORCE's updates of `per_update` episodes end, in a run of `episodes`.
+fn reinforce_ends(episodes: u64, per_update: usize) -> Vec<u64> {
+    let mut ends: Vec<u64> = (per_update as u64..=episodes).step_by(per_update).collect();
+    if ends.last() != Some(&episodes) {
+        ends.push(episodes);
+    }
+    ends
+}
+
+/// Where A2C's and PPO's updates end, from `updates.csv`.
+fn update_ends(dir: &Path) -> Vec<u64> {
+    let rows: Vec<UpdateRecord> = read_rows(&dir.join("updates.csv")).unwrap();
+    rows.iter().map(|r| r.episodes).collect()
 }
 
 /// Every episode tag has exactly one point per row of `metrics.csv`, in order, of its value.
 fn assert_episode_points(
     dir: &Path,
     tags: &BTreeMap<String, Vec<Point>>,
-    per_update: usize,
+    ends: Option<&[u64]>,
 ) -> Vec<EpisodeRecord> {
     let rows = read_metrics(&dir.join("metrics.csv")).unwrap();
-    let rates = frame_rates(&rows, per_update);
+    let ends = match ends {
+        Some(ends) => ends.to_vec(),
+        None => reinforce_ends(rows.len() as u64, 1),
+    };
+    let rates = frame_rates(&rows, &ends);
     let expected = |tag: &str, r: &EpisodeRecord, i: usize| match tag {
         "episode/total_reward" => r.total_reward,
         "episode/loss" => r.loss,
@@ -243,7 +269,8 @@ fn one_event_file(dir: &Path) -> String {
     let parts: Vec<&str> = name.split('.').collect();
     assert_eq!(parts[..3], ["events", "out", "tfevents"], "{name}");
     assert!(parts[3].parse::<u64>().is_ok(), "{name}");
-    assert!(parts.len() > 4 && !parts[4].is_empty(), "{name}");
+    assert!(parts.len() > 5 && !parts[4].is_empty(), "{name}");
+    assert_eq!(parts.last(), Some(&"pixel-perfect"), "{name}");
     name
 }
 
@@ -260,7 +287,8 @@ fn each_episode_is_a_point_of_each_tag_equal_to_its_metrics_row() {
         one_event_file(dir.path());
         let tags = scalars(dir.path());
         assert_eq!(tag_names(&tags), EPISODE_TAGS);
-        let rows = assert_episode_points(dir.path(), &tags, per_update);
+        let ends = reinforce_ends(10, per_update);
+        let rows = assert_episode_points(dir.path(), &tags, Some(&ends));
         assert_eq!(rows.len(), 10);
     }
 }
@@ -285,7 +313,7 @@ fn evaluations_during_training_are_points_too() {
     ]);
     expected.sort();
     assert_eq!(tag_names(&tags), expected);
-    assert_episode_points(dir.path(), &tags, 1);
+    assert_episode_points(dir.path(), &tags, None);
     assert_evaluation_points(dir.path(), &tags);
     assert_eq!(tags["eval/sampled/win_rate"].len(), 2);
 }
@@ -307,6 +335,7 @@ fn a_resumed_run_has_exactly_one_point_per_episode() {
     // Lose the last checkpoint: the resumed run goes back to episode 4 and replays 5 and 6
     // (and their evaluation at 6) before it plays 7 and 8.
     std::fs::remove_dir_all(dir.path().join("checkpoints/episode-00000006")).unwrap();
+    let rows_before = read_metrics(&dir.path().join("metrics.csv")).unwrap();
     // A second later, so that the new event file has a name of its own.
     std::thread::sleep(std::time::Duration::from_millis(1100));
     train_in(
@@ -316,8 +345,9 @@ fn a_resumed_run_has_exactly_one_point_per_episode() {
         StartMode::Resume,
     )
     .unwrap();
+    crate::common::assert_resumed_from(dir.path(), &rows_before, 4);
     let tags = scalars(dir.path());
-    let rows = assert_episode_points(dir.path(), &tags, 1);
+    let rows = assert_episode_points(dir.path(), &tags, None);
     assert_eq!(rows.len(), 8);
     assert_evaluation_points(dir.path(), &tags);
     let steps: Vec<u64> = tags["eval/greedy/score"].iter().map(|p| p.0).collect();
@@ -337,7 +367,7 @@ fn a_run_started_over_keeps_no_point_of_the_old_one() {
     train_in(&config, &lights, dir.path(), StartMode::Force).unwrap();
     one_event_file(dir.path());
     let tags = scalars(dir.path());
-    assert_eq!(assert_episode_points(dir.path(), &tags, 1).len(), 3);
+    assert_eq!(assert_episode_points(dir.path(), &tags, None).len(), 3);
     assert!(!dir.path().join(".tensorboard.partial").exists());
 }
 
@@ -380,23 +410,26 @@ fn ppo_updates_are_points_too_once_each_after_a_resume() {
     let lights = || Ok(Lights::new());
     let dir = tempfile::tempdir().unwrap();
     train_in(&config, &lights, dir.path(), StartMode::New).unwrap();
-    let before = assert_update_points(dir.path(), &scalars(dir.path()));
+    let tags = scalars(dir.path());
+    let before = assert_update_points(dir.path(), &tags);
+    // Live, each episode's frames/s is that of the episodes that ended in its update.
+    let ends = update_ends(dir.path());
+    assert_episode_points(dir.path(), &tags, Some(&ends));
 
     // Lose the last checkpoint: the resumed run replays the updates after the one before it.
     let newest = crate::common::checkpoint_names(dir.path()).pop().unwrap();
     std::fs::remove_dir_all(dir.path().join("checkpoints").join(newest)).unwrap();
+    let rows_before = read_metrics(&dir.path().join("metrics.csv")).unwrap();
+    let kept = crate::common::newest_checkpoint(dir.path());
     // A second later, so that the new event file has a name of its own.
     std::thread::sleep(std::time::Duration::from_millis(1100));
     let longer = config.with_episodes(90);
     train_in(&longer, &lights, dir.path(), StartMode::Resume).unwrap();
+    crate::common::assert_resumed_from(dir.path(), &rows_before, kept);
     one_event_file(dir.path());
     let tags = scalars(dir.path());
     assert!(assert_update_points(dir.path(), &tags) > before);
-    let episodes: Vec<u64> = read_metrics(&dir.path().join("metrics.csv"))
-        .unwrap()
-        .iter()
-        .map(|r| r.episode)
-        .collect();
-    let steps: Vec<u64> = tags["episode/loss"].iter().map(|p| p.0).collect();
-    assert_eq!(steps, episodes, "one point per episode");
+    // Rebuilt from the rows kept, then live: one point per episode, each of the same value.
+    let ends = update_ends(dir.path());
+    assert_episode_points(dir.path(), &tags, Some(&ends));
 }

@@ -2,7 +2,7 @@
 //! and checkpoints, and a resumed run (its emulators stopped mid-episode) writes exactly what
 //! an uninterrupted one does.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 
@@ -12,6 +12,7 @@ use pixel_perfect::checkpoint::EmulatorState;
 use pixel_perfect::config::{
     Algorithm, GradientPath, Network, ObservationKind, TrainingConfig, ValueHead,
 };
+use pixel_perfect::eval::SavedPolicy;
 use pixel_perfect::metrics::{read_metrics, read_rows, EpisodeRecord, UpdateRecord};
 use pixel_perfect::ppo::Emulators;
 use pixel_perfect::run_dir::StartMode;
@@ -199,10 +200,15 @@ fn resumes_exactly<E: Environment>(
     assert!(holds("optimizer.mpk"));
     assert_eq!(holds("value.mpk"), config.network == Network::Mlp);
     std::fs::remove_dir_all(parts.path().join("checkpoints").join(&last)).unwrap();
+    let stopped = read_metrics(&parts.path().join("metrics.csv")).unwrap();
+    let kept = crate::common::newest_checkpoint(parts.path()) as usize;
     train_in(&config, lights, parts.path(), StartMode::Resume).unwrap();
 
     let resumed = without_wall_clock(read_metrics(&parts.path().join("metrics.csv")).unwrap());
     assert_eq!(resumed, expected);
+    // It went on from the checkpoint before, not from the start.
+    assert!(kept > 0, "{checkpoints:?}");
+    crate::common::assert_resumed_from(parts.path(), &stopped, kept as u64);
     assert_eq!(
         updates_without_wall_clock(parts.path()),
         updates_without_wall_clock(whole.path())
@@ -230,13 +236,15 @@ fn a_run_with_more_emulators_than_cores_is_reproducible() {
 
 #[test]
 fn a_nan_reward_stops_training_with_the_last_good_checkpoint_kept() {
+    // Each of the 4 emulators turns NaN from its 7th episode on: by then several checkpoints
+    // of 4 episodes have been written.
     let config = lights_config(Algorithm::Ppo)
-        .with_episodes(40)
+        .with_episodes(100)
         .with_checkpoint_every(4);
     let dir = tempfile::tempdir().unwrap();
     let err = train_in(
         &config,
-        &|| Ok(Lights::poisoned_after(3)),
+        &|| Ok(Lights::poisoned_after(6)),
         dir.path(),
         StartMode::New,
     )
@@ -244,6 +252,41 @@ fn a_nan_reward_stops_training_with_the_last_good_checkpoint_kept() {
     let message = format!("{err:#}");
     assert!(message.contains("Training stopped"), "{message}");
     assert!(message.contains("not a finite number"), "{message}");
+    let kept = crate::common::newest_checkpoint(dir.path());
+    assert!(
+        kept >= 8,
+        "checkpoints {:?}",
+        crate::common::checkpoint_names(dir.path())
+    );
+    assert!(
+        message.contains(&format!(
+            "the last good checkpoint, of episode {kept}, is kept"
+        )),
+        "{message}"
+    );
+    // No NaN reached the logs or the model, and the kept checkpoint is one to go on from.
+    let rows = read_metrics(&dir.path().join("metrics.csv")).unwrap();
+    assert!(rows.len() as u64 >= kept);
+    assert!(rows
+        .iter()
+        .all(|r| r.total_reward.is_finite() && r.loss.is_finite()));
+    let policy = |path: PathBuf| match SavedPolicy::load(&path) {
+        Ok(SavedPolicy::Mlp(weights)) => weights,
+        Ok(SavedPolicy::Conv(_)) => panic!("{}: not the paper's network", path.display()),
+        Err(e) => panic!("{}: {e}", path.display()),
+    };
+    assert!(
+        policy(dir.path().join("model.mpk"))
+            == policy(
+                dir.path()
+                    .join(format!("checkpoints/episode-{kept:08}/model.mpk"))
+            ),
+        "model.mpk is the last good checkpoint's policy"
+    );
+    let sane = config.with_episodes(kept + 8);
+    train_in(&sane, &|| Ok(Lights::new()), dir.path(), StartMode::Resume).unwrap();
+    crate::common::assert_resumed_from(dir.path(), &rows, kept);
+    assert!(crate::common::episodes_done(dir.path()) as u64 >= kept + 8);
 }
 
 #[test]

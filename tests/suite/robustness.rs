@@ -14,7 +14,7 @@ use burn::backend::NdArray;
 use pixel_perfect::agent::PolicyAgent;
 use pixel_perfect::checkpoint;
 use pixel_perfect::config::TrainingConfig;
-use pixel_perfect::metrics::read_metrics;
+use pixel_perfect::metrics::{read_metrics, EpisodeRecord};
 use pixel_perfect::run_dir::StartMode;
 use pixel_perfect::train::StopRequest;
 use pong_env::{Environment, Pong, PongConfig};
@@ -95,10 +95,18 @@ fn kill_9_then_resume(extra: &[&str], lost_at_most: u64) {
     let mut first = true;
     // A kill before the process writes its first new checkpoint loses everything it did, and
     // on a slow machine start-up alone can outlast the window: widen it after each such kill,
-    // so the run always moves on while the moments stay random.
+    // so the run always moves on while the moments stay random (up to a limit: a run that
+    // cannot move on in 20 s a try, or finish in 5 minutes, fails the test).
     let mut latest_kill_ms = 900.0_f64;
+    let started = Instant::now();
     loop {
         let checkpoint_before = newest_checkpoint(&run);
+        // The rows up to that checkpoint, wall clock and all: a resume must keep them as they
+        // are (a run started over would write them again, at times of its own).
+        let kept = |rows: Vec<EpisodeRecord>| -> Vec<EpisodeRecord> {
+            rows.into_iter().take(checkpoint_before as usize).collect()
+        };
+        let rows_before = kept(read_metrics(&run.join("metrics.csv")).unwrap_or_default());
         let mut args = extra.to_vec();
         if !first {
             args.push("--resume");
@@ -130,10 +138,15 @@ fn kill_9_then_resume(extra: &[&str], lost_at_most: u64) {
                 child.wait().unwrap();
                 kills += 1;
                 if newest_checkpoint(&run) == checkpoint_before {
-                    latest_kill_ms *= 1.5;
+                    latest_kill_ms = (latest_kill_ms * 1.5).min(20_000.0);
                 }
             }
         }
+        let rows_after = kept(read_metrics(&run.join("metrics.csv")).unwrap_or_default());
+        assert_eq!(
+            rows_after, rows_before,
+            "the process resumed from episode {checkpoint_before} played them again"
+        );
         // Every complete row is valid; at most one torn row at the end.
         let text = std::fs::read_to_string(run.join("metrics.csv")).unwrap_or_default();
         let complete = text.matches('\n').count().saturating_sub(1);
@@ -151,8 +164,9 @@ fn kill_9_then_resume(extra: &[&str], lost_at_most: u64) {
             newest_checkpoint(&run)
         );
         assert!(
-            kills < 60,
-            "the run never finished: {kills} kills, the last window {latest_kill_ms:.0} ms"
+            kills < 60 && started.elapsed() < Duration::from_secs(300),
+            "the run never finished: {kills} kills in {:.0?}, the last window {latest_kill_ms:.0} ms",
+            started.elapsed()
         );
     }
     assert!(
@@ -161,7 +175,10 @@ fn kill_9_then_resume(extra: &[&str], lost_at_most: u64) {
     );
     let resumed = without_wall_clock(read_metrics(&run.join("metrics.csv")).unwrap());
     assert_eq!(resumed, expected);
-    if whole.join("updates.csv").exists() {
+    // A2C and PPO log their updates: those must come out as uninterrupted too.
+    let logs_updates = extra.contains(&"--algorithm");
+    assert_eq!(whole.join("updates.csv").exists(), logs_updates);
+    if logs_updates {
         assert_eq!(updates(&run), updates(&whole));
     }
 }
@@ -240,8 +257,11 @@ fn a_stop_at_any_moment_leaves_a_checkpoint_of_the_last_episode_played() {
             checkpoint_names(&run)
         );
         let checkpointed = run.join(format!("checkpoints/episode-{played:08}/model.mpk"));
+        let read = |path: &Path| {
+            std::fs::read(path).unwrap_or_else(|e| panic!("stop on asking {n}: {path:?}: {e}"))
+        };
         assert!(
-            std::fs::read(run.join("model.mpk")).ok() == std::fs::read(checkpointed).ok(),
+            read(&run.join("model.mpk")) == read(&checkpointed),
             "stop on asking {n}: model.mpk is not the last episode's policy"
         );
         if summary.stopped {

@@ -7,11 +7,13 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::common::{assert_user_error, episodes_done, metrics, newest_checkpoint};
+use crate::common::{
+    assert_resumed_from, assert_user_error, episodes_done, metrics, newest_checkpoint,
+};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use pixel_perfect::files::RunLock;
-use pixel_perfect::metrics::EpisodeRecord;
+use pixel_perfect::metrics::{read_metrics, EpisodeRecord};
 
 const BIN: &str = env!("CARGO_BIN_EXE_pixel-perfect");
 
@@ -180,10 +182,12 @@ fn sigterm_stops_a_train_run_with_its_checkpoint_and_it_resumes_to_the_uninterru
         "the checkpoint is of the episode it stopped at"
     );
 
+    let before = read_metrics(&stopped.join("metrics.csv")).unwrap();
     let args = train(&stopped, &["--resume"]);
     let refs: Vec<&str> = args.iter().map(String::as_str).collect();
     assert_ok(&run(dir.path(), &refs));
     assert_eq!(metrics(&stopped), expected);
+    assert_resumed_from(&stopped, &before, done as u64);
 }
 
 #[test]
@@ -497,8 +501,19 @@ fn ctrl_c_and_sigterm_stop_every_run_at_a_checkpoint_and_resume_finishes_only_th
         })
         .collect();
     assert!(before[0].1, "a/seed-0 finished in the first sweep");
+    let rows_before: Vec<_> = runs
+        .iter()
+        .map(|(a, s)| {
+            let run = run_dir(a, *s);
+            let rows = read_metrics(&run.join("metrics.csv")).unwrap_or_default();
+            (run.clone(), rows, newest_checkpoint(&run))
+        })
+        .collect();
     let output = sweep(&["--resume"]).wait_with_output().unwrap();
     assert_ok(&output);
+    for (run, rows, checkpoint) in &rows_before {
+        assert_resumed_from(run, rows, *checkpoint);
+    }
     for ((agent, seed), (attempts_before, done)) in runs.iter().zip(before) {
         let wanted = attempts_before + usize::from(!done);
         assert_eq!(

@@ -3,12 +3,17 @@
 //! with the convolutional one.
 
 use std::path::Path;
+use std::sync::atomic::AtomicBool;
 
-use crate::common::{conv_weights, train_in, without_wall_clock, Lights, PixelLights};
+use crate::common::{
+    assert_resumed_from, conv_weights, train_in, train_until, without_wall_clock, Lights,
+    PixelLights,
+};
 use burn::backend::NdArray;
 use pixel_perfect::config::{GradientPath, Network, TrainingConfig};
 use pixel_perfect::metrics::{read_metrics, EpisodeRecord};
 use pixel_perfect::run_dir::StartMode;
+use pixel_perfect::train::StopAfter;
 use pong_env::{EnvError, Environment, ObservationKind, Pong};
 
 fn run<E: Environment>(
@@ -128,16 +133,51 @@ fn resumes_exactly<E: Environment>(
         StartMode::New,
     );
     std::fs::remove_dir_all(parts.path().join("checkpoints/episode-00000005")).unwrap();
-    assert_eq!(
-        read_metrics(&parts.path().join("metrics.csv"))
-            .unwrap()
-            .len(),
-        5
-    );
+    let stopped = read_metrics(&parts.path().join("metrics.csv")).unwrap();
+    assert_eq!(stopped.len(), 5);
     run(&config, make_env, parts.path(), StartMode::Resume);
-    let resumed = without_wall_clock(read_metrics(&parts.path().join("metrics.csv")).unwrap());
-    assert_eq!(resumed, expected);
+    let resumed = read_metrics(&parts.path().join("metrics.csv")).unwrap();
+    assert_eq!(without_wall_clock(resumed.clone()), expected);
     assert_eq!(load(whole.path()), load(parts.path()));
+    // It went on from the checkpoint: the rows it kept are the first process's, to the wall
+    // clock (a run started over would have written them again, at times of its own), and its
+    // own rows continue that clock.
+    assert_resumed_from(parts.path(), &stopped, 4);
+    assert!(resumed[4].wall_clock_s >= stopped[3].wall_clock_s);
+}
+
+/// `--max-minutes` is the run's budget, not the process's: resumed under the same limit, a run
+/// that used it up trains no further; under a larger one it goes on to that total.
+#[test]
+fn the_minutes_limit_counts_the_minutes_of_earlier_processes() {
+    let config = lights_config()
+        .with_episodes(100_000_000)
+        .with_checkpoint_every(1_000_000);
+    let lights = || Ok(Lights::new());
+    let dir = tempfile::tempdir().unwrap();
+    let flag = AtomicBool::new(false);
+    let limit = |seconds: f64| StopAfter::new(&flag, Some(seconds / 60.0));
+    let train = |mode, seconds| train_until(&config, &lights, dir.path(), mode, &limit(seconds));
+
+    let first = train(StartMode::New, 0.5).unwrap();
+    assert!(first.stopped);
+    assert!(first.counters.elapsed_s >= 0.5, "{:?}", first.counters);
+    let played = first.counters.episodes;
+    assert!(played > 0);
+
+    let again = train(StartMode::Resume, 0.5).unwrap();
+    assert_eq!(
+        again.counters, first.counters,
+        "no more training under the same limit"
+    );
+    assert_eq!(
+        read_metrics(&dir.path().join("metrics.csv")).unwrap().len() as u64,
+        played
+    );
+
+    let longer = train(StartMode::Resume, 1.0).unwrap();
+    assert!(longer.counters.episodes > played, "{:?}", longer.counters);
+    assert!(longer.counters.elapsed_s >= 1.0, "{:?}", longer.counters);
 }
 
 /// Two short Pong runs from the same seed, one with `change` applied to its config: each run's
