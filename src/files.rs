@@ -62,17 +62,46 @@ pub struct RunLock {
     path: PathBuf,
 }
 
+/// The lock file of a run directory.
+const RUN_LOCK: &str = ".lock";
+/// The lock file of a sweep's directory, held while a sweep runs there or changes its manifest.
+const SWEEP_LOCK: &str = ".sweep.lock";
+
 impl RunLock {
     pub fn acquire(dir: &Path) -> Result<Self> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("could not create the run directory {}", dir.display()))?;
-        let path = dir.join(".lock");
+        Self::acquire_file(&dir.join(RUN_LOCK), |holder| {
+            format!(
+                "{} is in use by another training process (pid {holder}): wait for it to finish \
+                 or stop it, or write this run elsewhere with --out",
+                dir.display()
+            )
+        })
+    }
+
+    /// The lock of a sweep's directory: one `sweep` at a time runs there or submits from it
+    /// (`status` does not take it).
+    pub fn acquire_sweep(dir: &Path) -> Result<Self> {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("could not create the sweep directory {}", dir.display()))?;
+        Self::acquire_file(&dir.join(SWEEP_LOCK), |holder| {
+            format!(
+                "{} is in use by another sweep (pid {holder}): wait for it to finish or stop it \
+                 (Ctrl-C), then run this one, or give this sweep another --out",
+                dir.display()
+            )
+        })
+    }
+
+    /// Takes the lock of `path`, or fails with `busy(pid of the holder)`.
+    fn acquire_file(path: &Path, busy: impl FnOnce(&str) -> String) -> Result<Self> {
         let mut file = OpenOptions::new()
             .read(true)
             .write(true)
             .create(true)
             .truncate(false)
-            .open(&path)
+            .open(path)
             .with_context(|| format!("could not open {}", path.display()))?;
         // `status` takes the lock for an instant to tell whether a run is training
         // ([`RunLock::is_held`]): a process starting then waits for it rather than failing.
@@ -89,12 +118,7 @@ impl RunLock {
             Err(TryLockError::WouldBlock) => {
                 let mut holder = String::new();
                 let _ = file.read_to_string(&mut holder);
-                bail!(
-                    "{} is in use by another training process (pid {}): wait for it to finish or \
-                     stop it, or write this run elsewhere with --out",
-                    dir.display(),
-                    holder.trim()
-                );
+                bail!(busy(holder.trim()));
             }
             Err(TryLockError::Error(e)) => {
                 return Err(e).with_context(|| format!("could not lock {}", path.display()))
@@ -103,7 +127,10 @@ impl RunLock {
         file.set_len(0)?;
         write!(file, "{}", std::process::id())?;
         file.sync_all()?;
-        Ok(Self { _file: file, path })
+        Ok(Self {
+            _file: file,
+            path: path.to_path_buf(),
+        })
     }
 
     pub fn path(&self) -> &Path {
@@ -113,7 +140,7 @@ impl RunLock {
     /// Whether a process trains in `dir` now: its lock is held. Takes a shared lock for an
     /// instant to tell, and creates nothing.
     pub fn is_held(dir: &Path) -> Result<bool> {
-        let path = dir.join(".lock");
+        let path = dir.join(RUN_LOCK);
         let file = match File::open(&path) {
             Ok(file) => file,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),

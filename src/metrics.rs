@@ -181,16 +181,23 @@ impl CsvRow for UpdateRecord {
 }
 
 /// Reads the complete, valid rows of a metrics file. A torn or garbled last row is ignored,
-/// as a crash mid-write can leave one; a damaged row with rows after it is an error naming its
-/// line, as no crash leaves one.
+/// as a crash mid-write can leave one; so is a last row without its line end, even one that
+/// parses (a number cut short is still a number): every row is written whole, line end
+/// included. A damaged row with rows after it is an error naming its line, as no crash leaves
+/// one.
 pub fn read_metrics(path: &Path) -> Result<Vec<EpisodeRecord>> {
     read_rows(path)
 }
 
 /// Reads the complete, valid rows of a CSV log (see [`read_metrics`]).
 pub fn read_rows<T: CsvRow>(path: &Path) -> Result<Vec<T>> {
-    let mut reader = csv::Reader::from_path(path)
+    let text = std::fs::read(path)
         .with_context(|| format!("could not read the metrics file {}", path.display()))?;
+    let whole = text
+        .iter()
+        .rposition(|&b| b == b'\n')
+        .map_or(0, |end| end + 1);
+    let mut reader = csv::Reader::from_reader(&text[..whole]);
     let mut rows = Vec::new();
     let mut damaged: Option<(u64, String)> = None;
     for row in reader.deserialize() {
@@ -387,6 +394,16 @@ mod tests {
         let torn = format!("{}\n{}\n{}\n20,80", lines[0], lines[1], lines[2]);
         std::fs::write(&path, torn).unwrap();
         assert_eq!(read_rows::<EvaluationRecord>(&path).unwrap().len(), 2);
+        // Cut short where what is left still parses (a row of episode 20 whose last column,
+        // 17.5, lost its 5): without its line end it is torn all the same.
+        let parses = format!("{}\n{}\n{}\n{}", lines[0], lines[1], lines[2], lines[3]);
+        let parses = parses.strip_suffix(".5").unwrap().to_string() + ".";
+        std::fs::write(&path, &parses).unwrap();
+        assert_eq!(read_rows::<EvaluationRecord>(&path).unwrap().len(), 2);
+        std::fs::write(&path, parses.replace("17.", "17")).unwrap();
+        assert_eq!(read_rows::<EvaluationRecord>(&path).unwrap().len(), 2);
+        std::fs::write(&path, OLDER_EVALUATIONS).unwrap();
+        assert_eq!(read_rows::<EvaluationRecord>(&path).unwrap().len(), 3);
         // The same row damaged in the middle of the file.
         let damaged = format!("{}\n{}\n10,40\n{}\n", lines[0], lines[1], lines[3]);
         std::fs::write(&path, damaged).unwrap();

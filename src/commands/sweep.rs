@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use pixel_perfect::experiment;
+use pixel_perfect::files::RunLock;
 use pixel_perfect::run_dir::StartMode;
 use pixel_perfect::sweep::{
     check_partition, parse_seeds, run_local, sbatch_found, slurm_script, submit, Outcome, SlurmJob,
@@ -110,6 +111,12 @@ pub fn run(args: Args) -> Result<()> {
         (_, true) => StartMode::Force,
         _ => StartMode::New,
     };
+    // One sweep at a time in a directory: from reading its manifest to writing it, and while
+    // its runs train here (a dry run writes nothing, not even the lock).
+    let _lock = match args.dry_run {
+        true => None,
+        false => Some(RunLock::acquire_sweep(&sweep.dir)?),
+    };
     if args.slurm {
         slurm(&args, sweep, mode, &options)
     } else {
@@ -213,6 +220,7 @@ fn slurm(args: &Args, mut sweep: Sweep, mode: StartMode, options: &SlurmOptions)
     sweep.slurm_jobs.push(SlurmJob {
         id: id.clone(),
         array: pixel_perfect::sweep::array_spec(&todo),
+        runs: sweep.runs.iter().map(|r| r.name()).collect(),
     });
     sweep.write()?;
     println!("{id}");

@@ -73,6 +73,12 @@ pub enum SweepError {
     #[error("{run} is being trained by another process now: stop it first (or wait for it)")]
     Busy { run: String },
     #[error(
+        "Slurm still has a task for {runs}: starting them again would train them twice. Wait \
+         for the tasks to end (`pixel-perfect status {dir}`) or cancel them with scancel, then \
+         run this again"
+    )]
+    Queued { runs: String, dir: String },
+    #[error(
         "the path {0} holds a character that a #SBATCH line cannot hold (space, quote, '%', \
          '$', '\\\\', ...): use another --out or working directory for a Slurm sweep"
     )]
@@ -268,6 +274,21 @@ pub struct SlurmJob {
     pub id: String,
     /// The array's tasks (the indices of the runs it trains), as `--array` gives them.
     pub array: String,
+    /// The run (`agent/seed-S`) of each task index, as the job's script has them: a later
+    /// `--resume` with other agents or seeds renumbers the sweep's runs, not its jobs' tasks.
+    /// (Empty in manifests written before this was kept: the sweep's runs then.)
+    #[serde(default)]
+    pub runs: Vec<String>,
+}
+
+impl SlurmJob {
+    /// The name of the run that task `index` of this job trains, in `sweep`.
+    pub fn run_of_task(&self, index: usize, sweep: &Sweep) -> Option<String> {
+        match self.runs.is_empty() {
+            true => sweep.runs.get(index).map(SweepRun::name),
+            false => self.runs.get(index).cloned(),
+        }
+    }
 }
 
 /// What a sweep is made of, before it is expanded.
@@ -425,6 +446,22 @@ impl Sweep {
             if mode != StartMode::New && RunLock::is_held(dir)? {
                 return Err(SweepError::Busy {
                     run: self.runs[i].name(),
+                }
+                .into());
+            }
+        }
+        if let (Some(existing), false) = (&existing, mode == StartMode::New) {
+            let names: Vec<String> = self.runs.iter().map(SweepRun::name).collect();
+            let queued: Vec<String> = slurm::queued_runs(existing)
+                .into_iter()
+                .map(|(i, task)| (existing.runs[i].name(), task))
+                .filter(|(name, _)| names.contains(name))
+                .map(|(name, task)| format!("{name} ({task})"))
+                .collect();
+            if !queued.is_empty() {
+                return Err(SweepError::Queued {
+                    runs: queued.join(", "),
+                    dir: self.dir.display().to_string(),
                 }
                 .into());
             }

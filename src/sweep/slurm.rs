@@ -178,7 +178,8 @@ fn sbatch_header(sweep: &Sweep, array: &str, options: &SlurmOptions, dir: &str) 
          # A preemption, `scontrol requeue` and the time limit (--signal: SIGTERM that many\n\
          # seconds before it) send the batch shell SIGTERM. The shell is replaced by the program\n\
          # (exec), so the program gets it: it stops after its current update, writes a\n\
-         # checkpoint and exits; a requeued task (--requeue) resumes from that checkpoint.\n\
+         # checkpoint and exits; a requeued task (--requeue) resumes from that checkpoint. At\n\
+         # the time limit the program requeues its own task (scontrol requeue).\n\
          set -eu\n",
     );
     s
@@ -281,10 +282,33 @@ pub fn submit(script: &Path) -> Result<String> {
 /// from `squeue` while the task is queued or running, else from `sacct` where accounting is
 /// on. `None` when `squeue` is not installed or the sweep was never submitted.
 pub fn slurm_states(sweep: &Sweep) -> Option<HashMap<usize, String>> {
+    let by_task = task_states(sweep, true)?;
+    Some(run_states(sweep, &by_task))
+}
+
+/// The runs of `sweep` (index, `JOB_TASK STATE`) whose Slurm task is still queued or running
+/// (any state `squeue` lists: pending, running, requeued, completing, ...). Empty when `squeue`
+/// is not installed or the sweep was never submitted.
+pub fn queued_runs(sweep: &Sweep) -> Vec<(usize, String)> {
+    let Some(by_task) = task_states(sweep, false) else {
+        return Vec::new();
+    };
+    let mut queued: Vec<(usize, String)> = run_states(sweep, &by_task)
+        .into_iter()
+        .filter(|(_, state)| !state.ends_with(" ended"))
+        .collect();
+    queued.sort();
+    queued
+}
+
+/// `JOB_TASK` -> state of the tasks of the sweep's jobs that `squeue` lists, and with
+/// `accounting` those `sacct` knows of (the ended ones).
+fn task_states(sweep: &Sweep, accounting: bool) -> Option<HashMap<String, String>> {
     if sweep.slurm_jobs.is_empty() {
         return None;
     }
     let ids: Vec<&str> = sweep.slurm_jobs.iter().map(|j| j.id.as_str()).collect();
+    // An id Slurm has forgotten makes squeue exit 1: what it lists is read all the same.
     let squeue = Command::new("squeue")
         .args(["-h", "-r", "-o", "%i|%T", "-j", &ids.join(",")])
         .stderr(Stdio::null())
@@ -300,6 +324,9 @@ pub fn slurm_states(sweep: &Sweep) -> Option<HashMap<usize, String>> {
         }
     };
     parse(&squeue.stdout);
+    if !accounting {
+        return Some(by_task);
+    }
     if let Ok(sacct) = Command::new("sacct")
         .args(["-n", "-X", "-P", "-o", "JobID,State", "-j", &ids.join(",")])
         .stderr(Stdio::null())
@@ -309,16 +336,31 @@ pub fn slurm_states(sweep: &Sweep) -> Option<HashMap<usize, String>> {
             parse(&sacct.stdout);
         }
     }
+    Some(by_task)
+}
+
+/// Each run's (by its index in `sweep`) `JOB_TASK STATE` in the latest job that has a task for
+/// it, the task found through that job's own map of tasks to runs; `ended` for a task that
+/// `by_task` does not list.
+pub fn run_states(sweep: &Sweep, by_task: &HashMap<String, String>) -> HashMap<usize, String> {
+    let index_of: HashMap<String, usize> = sweep
+        .runs
+        .iter()
+        .enumerate()
+        .map(|(i, run)| (run.name(), i))
+        .collect();
     let mut states = HashMap::new();
     for job in &sweep.slurm_jobs {
-        for index in array_indices(&job.array) {
+        for task in array_indices(&job.array) {
+            let Some(run) = job.run_of_task(task, sweep).and_then(|r| index_of.get(&r)) else {
+                continue;
+            };
             let state = by_task
-                .get(&format!("{}_{index}", job.id))
-                .cloned()
-                .unwrap_or_else(|| "ended".to_string());
+                .get(&format!("{}_{task}", job.id))
+                .map_or("ended", String::as_str);
             // Later jobs replace earlier ones.
-            states.insert(index, format!("{}_{index} {state}", job.id));
+            states.insert(*run, format!("{}_{task} {state}", job.id));
         }
     }
-    Some(states)
+    states
 }

@@ -1,3 +1,5 @@
+use std::collections::HashMap;
+
 use super::*;
 
 #[test]
@@ -98,4 +100,70 @@ fn a_resumed_runs_frame_rate_counts_only_the_frames_played_since_the_first_look(
     tail.first = Some((latest.checked_sub(Duration::from_secs(2)).unwrap(), frames));
     let rate = tail.frames_per_s().unwrap();
     assert!((rate - 2500.0).abs() < 1e-9, "{rate} frames/s");
+}
+
+/// A sweep of `runs` (agent, seed), with nothing else that the Slurm maps read.
+fn sweep_of(runs: &[(&str, u64)]) -> Sweep {
+    Sweep {
+        experiment: "exp".into(),
+        source: "exp.toml".into(),
+        from: "/exp.toml".into(),
+        agents: Vec::new(),
+        seeds: Vec::new(),
+        episodes: None,
+        max_minutes: None,
+        workdir: PathBuf::from("/"),
+        runs: runs
+            .iter()
+            .map(|&(agent, seed)| SweepRun {
+                agent: agent.into(),
+                seed,
+                dir: PathBuf::from(format!("{agent}/seed-{seed}")),
+                episodes: 10,
+                max_frames: None,
+                threads: 1,
+                command: Vec::new(),
+            })
+            .collect(),
+        slurm_jobs: Vec::new(),
+        dir: PathBuf::from("/sweep"),
+    }
+}
+
+#[test]
+fn a_jobs_tasks_are_its_own_runs_after_the_sweep_lists_other_ones() {
+    // Job 7 was submitted for a/seed-0 and a/seed-1 (tasks 0 and 1); the sweep was then resumed
+    // with seeds 1 and 2, which renumbered a/seed-1 to 0, and job 8 trains a/seed-2 (task 1).
+    let mut sweep = sweep_of(&[("a", 1), ("a", 2)]);
+    sweep.slurm_jobs = vec![
+        SlurmJob {
+            id: "7".into(),
+            array: "0-1".into(),
+            runs: vec!["a/seed-0".into(), "a/seed-1".into()],
+        },
+        SlurmJob {
+            id: "8".into(),
+            array: "1".into(),
+            runs: vec!["a/seed-1".into(), "a/seed-2".into()],
+        },
+    ];
+    let queue: HashMap<String, String> = [("7_1", "RUNNING"), ("8_1", "PENDING")]
+        .into_iter()
+        .map(|(t, s)| (t.to_string(), s.to_string()))
+        .collect();
+    let states = run_states(&sweep, &queue);
+    assert_eq!(states[&0], "7_1 RUNNING", "{states:?}");
+    assert_eq!(states[&1], "8_1 PENDING", "{states:?}");
+    assert_eq!(
+        states.len(),
+        2,
+        "a/seed-0 is not in the sweep now: {states:?}"
+    );
+
+    // A manifest written before the maps were kept: a task's run is the sweep's run of its
+    // index.
+    sweep.slurm_jobs[1].runs.clear();
+    assert_eq!(run_states(&sweep, &queue)[&1], "8_1 PENDING");
+    let ended = run_states(&sweep, &HashMap::new());
+    assert_eq!(ended[&0], "7_1 ended");
 }

@@ -1,8 +1,9 @@
 //! A sweep on a real Slurm: a one-node cluster started on this machine (munged, slurmctld and
 //! slurmd of Debian's `slurm-wlm` and `munge`, with a key and a slurm.conf in a temporary
 //! folder, used through SLURM_CONF), a 2-agent x 2-seed sweep submitted with `--slurm`, one
-//! running task requeued with `scontrol requeue` mid-run, another's batch shell sent the time
-//! limit's SIGTERM, and every run's metrics compared with local runs of the same seeds.
+//! running task requeued with `scontrol requeue` mid-run, another's batch shell sent a user's
+//! SIGTERM, and every run's metrics compared with local runs of the same seeds; then a task of
+//! `--time 00:05:00` that outlasts it, requeues itself at the limit and ends as a local run.
 //!
 //! It needs root and the two packages, which a developer's machine may lack. Where the cluster
 //! cannot start, the test is reported as ignored with the reason (it never counts as passed);
@@ -432,6 +433,19 @@ fn a_slurm_sweep(cluster: Cluster) {
     let sweep = dir.join("sweep");
     let script = std::fs::read_to_string(sweep.join("sweep.sbatch")).unwrap();
     assert!(script.contains("#SBATCH --array=0-3"), "{script}");
+    // Submitted again while its tasks are queued or running: refused, nothing submitted.
+    let twice = submit(&["--resume"]);
+    let stderr = String::from_utf8_lossy(&twice.stderr);
+    assert!(!twice.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("Slurm still has a task for a/seed-0 (")
+            && stderr.contains("train them twice"),
+        "{stderr}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(sweep.join("sweep.sbatch")).unwrap(),
+        script
+    );
     let run_dir = |i: usize| {
         let (agent, seed) = [("a", 0), ("a", 1), ("b", 0), ("b", 1)][i];
         sweep.join(agent).join(format!("seed-{seed}"))
@@ -467,12 +481,24 @@ fn a_slurm_sweep(cluster: Cluster) {
             signalled = part_way(Some(requeued));
             if let Some(task) = signalled {
                 let sent = cluster.output(cluster.command("scancel").args([
+                    "-v",
                     "--batch",
                     "--signal=TERM",
                     &format!("{job}_{task}"),
                 ]));
-                if let Err(why) = sent {
-                    panic!("scancel --batch --signal=TERM {job}_{task} failed: {why}");
+                // Slurm 22.05's scancel may exit 1, saying nothing, when the task ends on the
+                // signal before it answers: the step has worked when the run's log says so.
+                let log = run_dir(task).join("train.log");
+                let start = Instant::now();
+                while !std::fs::read_to_string(&log).is_ok_and(|l| l.contains("SIGTERM: stopping"))
+                {
+                    assert!(
+                        start.elapsed() < Duration::from_secs(60),
+                        "scancel --batch --signal=TERM {job}_{task} did not reach the run \
+                         ({sent:?})\n{}",
+                        std::fs::read_to_string(&log).unwrap_or_default()
+                    );
+                    std::thread::sleep(Duration::from_millis(100));
                 }
             }
         }
@@ -517,7 +543,7 @@ fn a_slurm_sweep(cluster: Cluster) {
         "the batch shell's SIGTERM reached the training process:\n{log}"
     );
     assert!(
-        log.contains("not its time limit's") && log.contains("not requeued"),
+        log.contains("not its time limit's") && log.contains("does not requeue it"),
         "a user's SIGTERM, long before the time limit, does not requeue the task:\n{log}"
     );
     let stopped_at = episodes_done(&run);
@@ -602,19 +628,22 @@ fn a_slurm_sweep(cluster: Cluster) {
         assert_eq!(episodes_done(&run_dir(i)), EPISODES, "{agent} seed {seed}");
         assert_eq!(metrics(&run_dir(i)), metrics(&alone), "{agent} seed {seed}");
         let rows = pixel_perfect::metrics::read_metrics(&alone.join("metrics.csv")).unwrap();
-        rates.push(rows.len() as f64 / rows.last().unwrap().wall_clock_s);
+        // Past the first episodes, which the start slows.
+        let (warm, last) = (&rows[9], rows.last().unwrap());
+        rates.push((last.episode - warm.episode) as f64 / (last.wall_clock_s - warm.wall_clock_s));
     }
     let episodes_per_s = rates.iter().sum::<f64>() / rates.len() as f64;
     a_task_at_its_time_limit_requeues_itself(&cluster, dir, episodes_per_s);
 }
 
-/// The real time limit: a task of `--time 00:05:00` whose run needs about 400 s gets the
-/// limit's SIGTERM 120 s before it, writes its checkpoint, requeues itself, comes back (as
-/// often as it takes) and ends with the metrics of a local run, while `episodes_per_s` is this
-/// machine's speed at the tiny agent.
+/// The real time limit: a task of `--time 00:05:00` whose run needs about 450 s (at
+/// `episodes_per_s`, this machine's speed at the tiny agent: sized so that a machine twice as
+/// fast still outlasts the first limit) gets the limit's SIGTERM 120 s before it, writes its
+/// checkpoint, requeues itself, comes back as often as it takes (each time gets about 3
+/// minutes) and ends with the metrics of a local run.
 fn a_task_at_its_time_limit_requeues_itself(cluster: &Cluster, dir: &Path, episodes_per_s: f64) {
     let conf = cluster.conf.clone();
-    let episodes = ((episodes_per_s * 400.0) as u64).max(500);
+    let episodes = ((episodes_per_s * 450.0) as u64).max(500);
     let experiment = EXPERIMENT
         .split("[[agents]]")
         .nth(1)

@@ -36,7 +36,7 @@ print(json.dumps({tag: [[s.step, s.value, s.wall_time] for s in acc.Scalars(tag)
 /// The tests of this file, each reported as ignored (with the reason) where Python's
 /// `tensorboard` package is missing, and failed there with `PIXEL_PERFECT_REQUIRE_TENSORBOARD`.
 pub fn trials() -> Vec<Trial> {
-    let tests: [(&str, fn()); 5] = [
+    let tests: [(&str, fn()); 6] = [
         (
             "each_episode_is_a_point_of_each_tag_equal_to_its_metrics_row",
             each_episode_is_a_point_of_each_tag_equal_to_its_metrics_row,
@@ -56,6 +56,10 @@ pub fn trials() -> Vec<Trial> {
         (
             "ppo_updates_are_points_too_once_each_after_a_resume",
             ppo_updates_are_points_too_once_each_after_a_resume,
+        ),
+        (
+            "a_run_killed_while_its_event_file_is_open_resumes_to_one_point_per_episode",
+            a_run_killed_while_its_event_file_is_open_resumes_to_one_point_per_episode,
         ),
     ];
     tests
@@ -432,4 +436,56 @@ fn ppo_updates_are_points_too_once_each_after_a_resume() {
     // Rebuilt from the rows kept, then live: one point per episode, each of the same value.
     let ends = update_ends(dir.path());
     assert_episode_points(dir.path(), &tags, Some(&ends));
+}
+
+/// `kill -9` twice, while points are being appended (the file open, a buffer perhaps half
+/// written), then a resume to the end: one event file, one point per episode, each its row.
+fn a_run_killed_while_its_event_file_is_open_resumes_to_one_point_per_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let train = |resume: bool| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_pixel-perfect"));
+        c.args([
+            "train",
+            "--episodes",
+            "120",
+            "--max-steps",
+            "100",
+            "--hidden-size",
+            "8",
+        ])
+        .args(["--checkpoint-every", "7", "--seed", "3", "--out"])
+        .arg(&out)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+        if resume {
+            c.arg("--resume");
+        }
+        c
+    };
+    for (round, at) in [(0, 15), (1, 45)] {
+        let mut child = train(round > 0).spawn().unwrap();
+        let start = std::time::Instant::now();
+        while crate::common::episodes_done(&out) < at {
+            assert!(
+                start.elapsed().as_secs() < 120,
+                "no progress to episode {at}"
+            );
+            assert!(child.try_wait().unwrap().is_none(), "the run ended early");
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+        child.kill().unwrap();
+        child.wait().unwrap();
+        // A second later, so that the resumed run's event file has a name of its own.
+        std::thread::sleep(std::time::Duration::from_millis(1100));
+    }
+    let done = train(true).output().unwrap();
+    assert!(
+        done.status.success(),
+        "{}",
+        String::from_utf8_lossy(&done.stderr)
+    );
+    one_event_file(&out);
+    let rows = assert_episode_points(&out, &scalars(&out), None);
+    assert_eq!(rows.len(), 120);
 }

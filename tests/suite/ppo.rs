@@ -236,11 +236,12 @@ fn a_run_with_more_emulators_than_cores_is_reproducible() {
 
 #[test]
 fn a_nan_reward_stops_training_with_the_last_good_checkpoint_kept() {
-    // Each of the 4 emulators turns NaN from its 7th episode on: by then several checkpoints
-    // of 4 episodes have been written.
+    // Each of the 4 emulators turns NaN from its 7th episode on. The updates end at episodes
+    // 4, 12 and 16, the 4th meets the NaN: the checkpoint of episode 12 is the last, and the
+    // good update after it (to 16) must not reach model.mpk either.
     let config = lights_config(Algorithm::Ppo)
         .with_episodes(100)
-        .with_checkpoint_every(4);
+        .with_checkpoint_every(12);
     let dir = tempfile::tempdir().unwrap();
     let err = train_in(
         &config,
@@ -254,8 +255,8 @@ fn a_nan_reward_stops_training_with_the_last_good_checkpoint_kept() {
     assert!(message.contains("not a finite number"), "{message}");
     let kept = crate::common::newest_checkpoint(dir.path());
     assert!(
-        kept >= 8,
-        "checkpoints {:?}",
+        kept >= 12 && crate::common::episodes_done(dir.path()) as u64 > kept,
+        "a good update after the last checkpoint; checkpoints {:?}",
         crate::common::checkpoint_names(dir.path())
     );
     assert!(

@@ -794,3 +794,71 @@ fn bad_sweep_flags_are_clear_errors() {
     );
     assert_user_error(&run(dir, &["status", "."]), &["holds no sweep"]);
 }
+
+#[test]
+fn a_second_sweep_in_the_same_directory_is_refused_while_the_first_runs() {
+    let (tmp, _) = setup(400);
+    let dir = tmp.path();
+    let first = spawn(
+        dir,
+        &[
+            "sweep",
+            "tiny.toml",
+            "--seeds",
+            "0",
+            "--jobs",
+            "1",
+            "--out",
+            "sweep",
+        ],
+    );
+    let run_dir = dir.join("sweep/a/seed-0");
+    wait_for("the first sweep's run under way", || {
+        episodes_done(&run_dir) >= 2
+    });
+    let manifest = std::fs::read_to_string(dir.join("sweep/sweep.json")).unwrap();
+    // Other seeds, so no run of the first is touched: the directory's manifest is.
+    let second = run(
+        dir,
+        &[
+            "sweep",
+            "tiny.toml",
+            "--seeds",
+            "5-6",
+            "--out",
+            "sweep",
+            "--resume",
+        ],
+    );
+    let stderr = text(&second.stderr);
+    assert!(!second.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("is in use by another sweep (pid "),
+        "{stderr}"
+    );
+    assert!(stderr.contains(&first.id().to_string()), "{stderr}");
+    assert!(!dir.join("sweep/a/seed-5").exists(), "{stderr}");
+    assert_eq!(
+        std::fs::read_to_string(dir.join("sweep/sweep.json")).unwrap(),
+        manifest
+    );
+    signal(&first, Signal::SIGINT);
+    assert_ok(&first.wait_with_output().unwrap());
+    // Once it has ended, the same command goes ahead.
+    let again = run(
+        dir,
+        &[
+            "sweep",
+            "tiny.toml",
+            "--seeds",
+            "5",
+            "--out",
+            "sweep",
+            "--resume",
+            "--episodes",
+            "2",
+        ],
+    );
+    assert_ok(&again);
+    assert_eq!(episodes_done(&dir.join("sweep/a/seed-5")), 2);
+}
