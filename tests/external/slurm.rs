@@ -601,7 +601,6 @@ fn a_slurm_sweep(cluster: Cluster) {
     assert!(table.contains(&format!("{second}_{signalled}")), "{table}");
     eprintln!("{table}");
 
-    let mut rates = Vec::new();
     for i in 0..4 {
         let (agent, seed) = [("a", "0"), ("a", "1"), ("b", "0"), ("b", "1")][i];
         let alone = dir.join("alone").join(agent).join(seed);
@@ -628,35 +627,57 @@ fn a_slurm_sweep(cluster: Cluster) {
         assert_eq!(episodes_done(&run_dir(i)), EPISODES, "{agent} seed {seed}");
         assert_eq!(metrics(&run_dir(i)), metrics(&alone), "{agent} seed {seed}");
         let rows = pixel_perfect::metrics::read_metrics(&alone.join("metrics.csv")).unwrap();
-        // Past the first episodes, which the start slows.
-        let (warm, last) = (&rows[9], rows.last().unwrap());
-        rates.push((last.episode - warm.episode) as f64 / (last.wall_clock_s - warm.wall_clock_s));
     }
-    let episodes_per_s = rates.iter().sum::<f64>() / rates.len() as f64;
-    a_task_at_its_time_limit_requeues_itself(&cluster, dir, episodes_per_s);
+    a_task_at_its_time_limit_requeues_itself(&cluster, dir);
 }
 
-/// The real time limit: a task of `--time 00:05:00` whose run needs about 450 s (at
-/// `episodes_per_s`, this machine's speed at the tiny agent: sized so that a machine twice as
-/// fast still outlasts the first limit) gets the limit's SIGTERM 120 s before it, writes its
-/// checkpoint, requeues itself, comes back as often as it takes (each time gets about 3
-/// minutes) and ends with the metrics of a local run.
-fn a_task_at_its_time_limit_requeues_itself(cluster: &Cluster, dir: &Path, episodes_per_s: f64) {
+/// The real time limit: a task of `--time 00:05:00` whose run needs about 330 s (sized by a
+/// 20-second probe of the same agent here: a first attempt trains at most about 210 s) gets the
+/// limit's SIGTERM 120 s before it, writes its checkpoint, requeues itself, comes back as
+/// often as it takes (about 3 minutes each time) and ends with the metrics of a local run.
+fn a_task_at_its_time_limit_requeues_itself(cluster: &Cluster, dir: &Path) {
     let conf = cluster.conf.clone();
-    let episodes = ((episodes_per_s * 450.0) as u64).max(500);
-    let experiment = EXPERIMENT
-        .split("[[agents]]")
-        .nth(1)
-        .unwrap()
-        .replace("episodes = 60", &format!("episodes = {episodes}"))
-        .replace("checkpoint_every = 2", "checkpoint_every = 50");
-    std::fs::write(
-        dir.join("limited.toml"),
-        format!(
-            "description = \"one tiny agent that outlasts its time limit\"\n[[agents]]{experiment}"
-        ),
-    )
-    .unwrap();
+    let write = |episodes: u64| {
+        let agent = EXPERIMENT
+            .split("[[agents]]")
+            .nth(1)
+            .unwrap()
+            .replace("episodes = 60", &format!("episodes = {episodes}"))
+            .replace("checkpoint_every = 2", "checkpoint_every = 50");
+        std::fs::write(
+            dir.join("limited.toml"),
+            format!(
+                "description = \"one tiny agent that outlasts its time limit\"\n[[agents]]{agent}"
+            ),
+        )
+        .unwrap();
+    };
+    // The probe: the same agent for 20 s of training, at the speed it will train at.
+    write(1_000_000);
+    let probe = pixel_perfect(
+        dir,
+        &conf,
+        &[
+            "train",
+            "--from",
+            "limited.toml",
+            "--seed",
+            "7",
+            "--out",
+            "probe",
+            "--max-minutes",
+            "0.34",
+        ],
+    );
+    assert!(
+        probe.status.success(),
+        "{}",
+        String::from_utf8_lossy(&probe.stderr)
+    );
+    let rows = pixel_perfect::metrics::read_metrics(&dir.join("probe/metrics.csv")).unwrap();
+    let episodes_per_s = rows.len() as f64 / rows.last().unwrap().wall_clock_s;
+    let episodes = ((episodes_per_s * 330.0) as u64).max(500);
+    write(episodes);
     let submitted = pixel_perfect(
         dir,
         &conf,
