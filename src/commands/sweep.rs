@@ -172,8 +172,15 @@ fn local(args: &Args, sweep: &Sweep, todo: &[usize]) -> Result<()> {
         );
     }
     if unfinished > 0 {
+        // The minutes are each run's in all: one that trained all of them stops again at once.
+        let minutes = match args.max_minutes {
+            Some(m) => {
+                format!(" (a run that trained its {m} minutes needs a larger --max-minutes)")
+            }
+            None => String::new(),
+        };
         eprintln!(
-            "{unfinished} run(s) unfinished, each with a checkpoint: continue with {}",
+            "{unfinished} run(s) unfinished, each with a checkpoint: continue with {}{minutes}",
             resume_command(args, sweep)
         );
     }

@@ -246,6 +246,21 @@ impl Cluster {
         output_of(command.env("SLURM_CONF", &self.conf))
     }
 
+    /// A requeued task waits (BeginTime, 2 minutes on Slurm 22.05) before it may start again:
+    /// lets `task` (pending since `since`, which this sets) start once it has been pending
+    /// 10 s, as a real cluster would a little later. Sooner, the node may still be ending its
+    /// last run, and Slurm kills the new one ("Job credential revoked").
+    fn start_soon(&self, task: &str, since: &mut Option<Instant>) {
+        let since = since.get_or_insert_with(Instant::now);
+        if since.elapsed() > Duration::from_secs(10) {
+            let _ = self.output(self.command("scontrol").args([
+                "update",
+                &format!("jobid={task}"),
+                "StartTime=now",
+            ]));
+        }
+    }
+
     /// `JOB_TASK STATE REASON` of each task of `job` still queued or running.
     fn tasks(&self, job: &str) -> Vec<(usize, String, String)> {
         self.output(
@@ -471,11 +486,11 @@ fn a_slurm_sweep(cluster: Cluster) {
         requeued.is_some()
     });
     let requeued = requeued.unwrap();
-    // The time limit: another running task's batch shell alone gets SIGTERM, as with
-    // `--signal=B:TERM@...`; only `exec` in the script lets it reach the training process.
-    // A requeued task waits 2 minutes (BeginTime) before it may start again on Slurm 22.05:
-    // it is let start now, as a real cluster would a little later.
+    // A user's SIGTERM to another running task's batch shell alone (`--signal=B:TERM@...`
+    // sends the time limit's the same way): only `exec` in the script lets it reach the
+    // training process, which stops and, long before the limit, does not requeue itself.
     let mut signalled = None;
+    let mut pending_since = None;
     wait_until("the requeued task to start again", 180, &cluster, || {
         if signalled.is_none() {
             signalled = part_way(Some(requeued));
@@ -505,11 +520,7 @@ fn a_slurm_sweep(cluster: Cluster) {
         let tasks = cluster.tasks(&job);
         let restarted = match tasks.iter().find(|(t, _, _)| *t == requeued) {
             Some((_, state, _)) if state == "PENDING" => {
-                let _ = scontrol(&[
-                    "update",
-                    &format!("jobid={job}_{requeued}"),
-                    "StartTime=now",
-                ]);
+                cluster.start_soon(&format!("{job}_{requeued}"), &mut pending_since);
                 false
             }
             Some((_, state, _)) if state == "COMPLETING" => false,
@@ -626,7 +637,6 @@ fn a_slurm_sweep(cluster: Cluster) {
         );
         assert_eq!(episodes_done(&run_dir(i)), EPISODES, "{agent} seed {seed}");
         assert_eq!(metrics(&run_dir(i)), metrics(&alone), "{agent} seed {seed}");
-        let rows = pixel_perfect::metrics::read_metrics(&alone.join("metrics.csv")).unwrap();
     }
     a_task_at_its_time_limit_requeues_itself(&cluster, dir);
 }
@@ -724,17 +734,14 @@ fn a_task_at_its_time_limit_requeues_itself(cluster: &Cluster, dir: &Path) {
         eprintln!("--- limited/a/seed-7/train.log:\n{log}\n{}", cluster.logs());
     });
     let start = Instant::now();
-    // A requeued task waits (BeginTime) before it may start again: let it start now.
+    let mut pending_since = None;
     wait_until("the time-limited task to end", 1500, cluster, || {
         let tasks = cluster.tasks(&job);
-        for (task, state, _) in &tasks {
-            if state == "PENDING" {
-                let _ = cluster.output(cluster.command("scontrol").args([
-                    "update",
-                    &format!("jobid={job}_{task}"),
-                    "StartTime=now",
-                ]));
+        match tasks.first() {
+            Some((task, state, _)) if state == "PENDING" => {
+                cluster.start_soon(&format!("{job}_{task}"), &mut pending_since)
             }
+            _ => pending_since = None,
         }
         tasks.is_empty()
     });
