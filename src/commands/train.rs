@@ -54,8 +54,8 @@ fn requeue_at_time_limit() -> Result<()> {
             let left = left.map_or_else(|| "no time limit".to_string(), |s| format!("{s} s left"));
             eprintln!(
                 "this Slurm task's SIGTERM is not its time limit's ({state}, {left}): the \
-                 program does not requeue it (a preempted task is requeued by Slurm; else \
-                 continue with `sweep ... --resume`)"
+                 program does not requeue it (a cluster that requeues preempted jobs does; \
+                 else continue with `sweep ... --resume`)"
             )
         }
         Requeue::NotSlurm => {}

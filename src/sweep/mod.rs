@@ -454,7 +454,6 @@ impl Sweep {
             let names: Vec<String> = self.runs.iter().map(SweepRun::name).collect();
             let queued: Vec<String> = slurm::queued_runs(existing)
                 .into_iter()
-                .map(|(i, task)| (existing.runs[i].name(), task))
                 .filter(|(name, _)| names.contains(name))
                 .map(|(name, task)| format!("{name} ({task})"))
                 .collect();
@@ -491,8 +490,14 @@ impl Sweep {
                         }
                         .into());
                     }
-                    // The jobs it was submitted as stay known to `status`.
-                    self.slurm_jobs = existing.slurm_jobs;
+                    // The jobs it was submitted as stay known to `status`, each with its map
+                    // of tasks to runs (made from the runs then, for older manifests).
+                    self.slurm_jobs = existing.slurm_jobs.clone();
+                    for job in &mut self.slurm_jobs {
+                        if job.runs.is_empty() {
+                            job.runs = existing.runs.iter().map(SweepRun::name).collect();
+                        }
+                    }
                 }
                 let mut todo = Vec::new();
                 for (i, run) in self.runs.iter().enumerate() {

@@ -5,8 +5,9 @@
 //! ends and Slurm counts it COMPLETED: nothing brings it back. So a run stopped by SIGTERM with
 //! work left asks Slurm what sent it: a task still RUNNING with about the lead time left was
 //! sent it by its time limit, and requeues itself (`scontrol requeue`), to resume from its
-//! checkpoint; any other SIGTERM (a user's `scancel`, a preemption, which requeues the task
-//! itself) only stops the run.
+//! checkpoint; any other SIGTERM (a user's `scancel`, a preemption, which a cluster that
+//! requeues preempted jobs requeues itself) only stops the run. (A user's own SIGTERM in the
+//! last minutes before the limit is taken for the limit's: it requeues too.)
 
 use std::process::Command;
 
@@ -14,8 +15,9 @@ use anyhow::{bail, Context, Result};
 
 use super::SIGNAL_LEAD_S;
 
-/// Seconds beyond the lead that still count as the time limit's signal: slurmctld checks time
-/// limits about every 30 s, and the update under way and the checkpoint take some more.
+/// Seconds beyond the lead that still count as the time limit's signal: Slurm may send it up
+/// to 60 s early (its checks are periodic), and the update under way and the checkpoint take
+/// some more.
 const LEAD_MARGIN_S: u64 = 90;
 
 /// What a requeue check found.
@@ -29,10 +31,26 @@ pub enum Requeue {
     Requeued { job: String, left: u64 },
 }
 
+/// What the sweep's batch script sets for the program it starts: only a sweep's own task
+/// requeues itself, never a `train` that a user's own job script or a local `sweep` inside a
+/// Slurm job started.
+pub const TASK_MARK: &str = "PIXEL_PERFECT_SWEEP_TASK";
+
+/// This process's own Slurm task: `ARRAYJOB_TASK` for a task of an array (the first task's
+/// `SLURM_JOB_ID` is the array's, which names every task), else the job id.
+fn own_task() -> Option<String> {
+    let var = |name: &str| std::env::var(name).ok().filter(|v| !v.is_empty());
+    match (var("SLURM_ARRAY_JOB_ID"), var("SLURM_ARRAY_TASK_ID")) {
+        (Some(array), Some(task)) => Some(format!("{array}_{task}")),
+        _ => var("SLURM_JOB_ID"),
+    }
+}
+
 /// Called after a run stopped on SIGTERM with work left: requeues this process's Slurm task
-/// if its time limit sent the signal. An error is a requeue that was due and failed.
+/// if it is a sweep's task ([`TASK_MARK`]) and its time limit sent the signal. An error is a
+/// requeue that was due and failed, or a task whose state Slurm would not tell.
 pub fn requeue_at_time_limit() -> Result<Requeue> {
-    let Ok(job) = std::env::var("SLURM_JOB_ID") else {
+    let (Some(job), Ok(_)) = (own_task(), std::env::var(TASK_MARK)) else {
         return Ok(Requeue::NotSlurm);
     };
     let squeue = Command::new("squeue")
@@ -40,6 +58,15 @@ pub fn requeue_at_time_limit() -> Result<Requeue> {
         .output()
         .with_context(|| format!("could not run squeue for Slurm job {job}"))?;
     let text = String::from_utf8_lossy(&squeue.stdout);
+    if !squeue.status.success() || text.trim().lines().count() != 1 {
+        bail!(
+            "stopped by SIGTERM, and `squeue -j {job}` could not say whether it was this task's \
+             time limit ({} {}): the task is not requeued; continue the run with `sweep ... \
+             --resume`",
+            String::from_utf8_lossy(&squeue.stderr).trim(),
+            text.trim()
+        );
+    }
     let mut words = text.split_whitespace();
     let state = words.next().unwrap_or("").to_string();
     let left = words.next().and_then(parse_time_left);

@@ -204,6 +204,8 @@ fn task_body(sweep: &Sweep, dir: &str) -> String {
          esac\n",
         sweep.runs.len().saturating_sub(1)
     ));
+    // The program requeues the task at its time limit only where this says it is a sweep's.
+    s.push_str(&format!("export {}=1\n", super::TASK_MARK));
     s.push_str(&format!("run={}/\"$agent/seed-$seed\"\n", shell_quote(dir)));
     s.push_str("mkdir -p \"$run\"\n");
     s.push_str(&format!(
@@ -286,17 +288,23 @@ pub fn slurm_states(sweep: &Sweep) -> Option<HashMap<usize, String>> {
     Some(run_states(sweep, &by_task))
 }
 
-/// The runs of `sweep` (index, `JOB_TASK STATE`) whose Slurm task is still queued or running
-/// (any state `squeue` lists: pending, running, requeued, completing, ...). Empty when `squeue`
-/// is not installed or the sweep was never submitted.
-pub fn queued_runs(sweep: &Sweep) -> Vec<(usize, String)> {
+/// The runs (`agent/seed-S`, `JOB_TASK STATE`) that a task of any of the sweep's jobs still
+/// trains or will train (any state `squeue` lists: pending, running, requeued, completing,
+/// ...), each task found through its own job's map, whatever runs the sweep lists now. Empty
+/// when `squeue` is not installed or the sweep was never submitted.
+pub fn queued_runs(sweep: &Sweep) -> Vec<(String, String)> {
     let Some(by_task) = task_states(sweep, false) else {
         return Vec::new();
     };
-    let mut queued: Vec<(usize, String)> = run_states(sweep, &by_task)
-        .into_iter()
-        .filter(|(_, state)| !state.ends_with(" ended"))
-        .collect();
+    let mut queued = Vec::new();
+    for job in &sweep.slurm_jobs {
+        for task in array_indices(&job.array) {
+            let id = format!("{}_{task}", job.id);
+            if let (Some(run), Some(state)) = (job.run_of_task(task, sweep), by_task.get(&id)) {
+                queued.push((run, format!("{id} {state}")));
+            }
+        }
+    }
     queued.sort();
     queued
 }

@@ -641,8 +641,9 @@ fn a_slurm_sweep(cluster: Cluster) {
     a_task_at_its_time_limit_requeues_itself(&cluster, dir);
 }
 
-/// The real time limit: a task of `--time 00:05:00` whose run needs about 330 s (sized by a
-/// 20-second probe of the same agent here: a first attempt trains at most about 210 s) gets the
+/// The real time limit: a task of `--time 00:05:00` whose run needs about 480 s (sized by a
+/// 20-second probe of the same agent here: a first attempt trains at most about 210 s, and a
+/// machine whose load changes may run it twice as fast as the probe did) gets the
 /// limit's SIGTERM 120 s before it, writes its checkpoint, requeues itself, comes back as
 /// often as it takes (about 3 minutes each time) and ends with the metrics of a local run.
 fn a_task_at_its_time_limit_requeues_itself(cluster: &Cluster, dir: &Path) {
@@ -686,7 +687,7 @@ fn a_task_at_its_time_limit_requeues_itself(cluster: &Cluster, dir: &Path) {
     );
     let rows = pixel_perfect::metrics::read_metrics(&dir.join("probe/metrics.csv")).unwrap();
     let episodes_per_s = rows.len() as f64 / rows.last().unwrap().wall_clock_s;
-    let episodes = ((episodes_per_s * 330.0) as u64).max(500);
+    let episodes = ((episodes_per_s * 480.0) as u64).max(500);
     write(episodes);
     let submitted = pixel_perfect(
         dir,
