@@ -271,3 +271,13 @@ pub fn assert_user_error(output: &Output, wanted: &[&str]) {
         assert!(text.contains(w), "expected {w:?} in: {text}");
     }
 }
+
+/// Asserts that a command of the program succeeded, showing what it printed if not.
+pub fn assert_ok(output: &Output) {
+    assert!(
+        output.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    );
+}

@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::common::{episodes_done, metrics};
+use crate::common::{assert_ok, episodes_done, metrics};
 use libtest_mimic::{Completion, Trial};
 
 const BIN: &str = env!("CARGO_BIN_EXE_pixel-perfect");
@@ -579,11 +579,7 @@ fn a_slurm_sweep(cluster: Cluster) {
 
     // Resubmitted, the sweep's array has only the unfinished run.
     let again = submit(&["--resume"]);
-    assert!(
-        again.status.success(),
-        "{}",
-        String::from_utf8_lossy(&again.stderr)
-    );
+    assert_ok(&again);
     let second = String::from_utf8_lossy(&again.stdout).trim().to_string();
     let script = std::fs::read_to_string(sweep.join("sweep.sbatch")).unwrap();
     assert!(
@@ -630,11 +626,7 @@ fn a_slurm_sweep(cluster: Cluster) {
                 alone.to_str().unwrap(),
             ],
         );
-        assert!(
-            local.status.success(),
-            "{}",
-            String::from_utf8_lossy(&local.stderr)
-        );
+        assert_ok(&local);
         assert_eq!(episodes_done(&run_dir(i)), EPISODES, "{agent} seed {seed}");
         assert_eq!(metrics(&run_dir(i)), metrics(&alone), "{agent} seed {seed}");
     }
@@ -680,11 +672,7 @@ fn a_task_at_its_time_limit_requeues_itself(cluster: &Cluster, dir: &Path) {
             "0.34",
         ],
     );
-    assert!(
-        probe.status.success(),
-        "{}",
-        String::from_utf8_lossy(&probe.stderr)
-    );
+    assert_ok(&probe);
     let rows = pixel_perfect::metrics::read_metrics(&dir.join("probe/metrics.csv")).unwrap();
     let episodes_per_s = rows.len() as f64 / rows.last().unwrap().wall_clock_s;
     let episodes = ((episodes_per_s * 480.0) as u64).max(500);
@@ -704,11 +692,7 @@ fn a_task_at_its_time_limit_requeues_itself(cluster: &Cluster, dir: &Path) {
             "00:05:00",
         ],
     );
-    assert!(
-        submitted.status.success(),
-        "{}",
-        String::from_utf8_lossy(&submitted.stderr)
-    );
+    assert_ok(&submitted);
     let job = String::from_utf8_lossy(&submitted.stdout)
         .trim()
         .to_string();
@@ -764,11 +748,7 @@ fn a_task_at_its_time_limit_requeues_itself(cluster: &Cluster, dir: &Path) {
         "{log}"
     );
     let alone_status = alone.wait_with_output().unwrap();
-    assert!(
-        alone_status.status.success(),
-        "{}",
-        String::from_utf8_lossy(&alone_status.stderr)
-    );
+    assert_ok(&alone_status);
     assert_eq!(episodes_done(&run), episodes as usize);
     assert_eq!(metrics(&run), metrics(&dir.join("limited-alone")));
     let status = pixel_perfect(dir, &conf, &["status", "limited"]);

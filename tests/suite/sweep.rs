@@ -8,7 +8,7 @@ use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use crate::common::{
-    assert_resumed_from, assert_user_error, episodes_done, metrics, newest_checkpoint,
+    assert_ok, assert_resumed_from, assert_user_error, episodes_done, metrics, newest_checkpoint,
 };
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
@@ -68,15 +68,6 @@ fn spawn(dir: &Path, args: &[&str]) -> Child {
 
 fn text(bytes: &[u8]) -> String {
     String::from_utf8_lossy(bytes).into_owned()
-}
-
-fn assert_ok(output: &Output) {
-    assert!(
-        output.status.success(),
-        "{}\n{}",
-        text(&output.stdout),
-        text(&output.stderr)
-    );
 }
 
 /// Waits until `ready` holds, failing after 60 s.
