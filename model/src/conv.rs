@@ -36,7 +36,7 @@ pub struct ConvPolicyConfig {
 }
 
 /// The three convolutions: (filters, kernel, stride).
-const CONVOLUTIONS: [(usize, usize, usize); 3] = [(32, 8, 4), (64, 4, 2), (64, 3, 1)];
+pub(crate) const CONVOLUTIONS: [(usize, usize, usize); 3] = [(32, 8, 4), (64, 4, 2), (64, 3, 1)];
 
 impl ConvPolicyConfig {
     /// The side of the last convolution's output.
@@ -107,7 +107,7 @@ impl ConvPolicyConfig {
 
     /// The layers of these sizes with Burn's default initialisation (quick): what a record
     /// is loaded into.
-    fn layers<B: Backend>(&self, device: &B::Device) -> ConvPolicy<B> {
+    pub(crate) fn layers<B: Backend>(&self, device: &B::Device) -> ConvPolicy<B> {
         let mut channels = self.frames;
         let [conv1, conv2, conv3] = CONVOLUTIONS.map(|(filters, kernel, stride)| {
             let conv = Conv2dConfig::new([channels, filters], [kernel, kernel])

@@ -25,6 +25,7 @@ mod backward;
 mod conv;
 mod forward;
 mod optim;
+pub mod portable;
 mod ppo_loss;
 mod record;
 mod reductions;
