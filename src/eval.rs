@@ -31,7 +31,33 @@ pub enum SavedPolicy {
 impl SavedPolicy {
     /// The policy saved at `path` (a record, or a folder holding `model.mpk`), of whichever
     /// network its config beside it describes.
-    pub fn load(path: &Path) -> Result<Self, PolicyError> {
+    pub fn load(path: &Path) -> Result<Self> {
+        if let Some((weights, config)) = crate::export::portable_files(path, None) {
+            return Self::load_portable(&weights, &config);
+        }
+        Ok(Self::load_record(path)?)
+    }
+
+    /// The policy of a state dict (an exported `model.safetensors`, or PyTorch's `.pt`) with
+    /// the exported `config.json` that describes it.
+    pub fn load_portable(weights: &Path, config: &Path) -> Result<Self> {
+        use crate::export::{PortableConfig, PortablePolicy};
+        if !config.is_file() {
+            anyhow::bail!(
+                "{} has no config.json beside it: an exported policy's weights need the \
+                 config.json `export` wrote with them",
+                weights.display()
+            );
+        }
+        let config = PortableConfig::read(config)?;
+        Ok(match PortablePolicy::load_state_dict(weights, &config)? {
+            PortablePolicy::Mlp { policy, .. } => Self::Mlp(policy.weights()),
+            PortablePolicy::Conv(network) => Self::Conv(Box::new(ConvSampler::new(network))),
+        })
+    }
+
+    /// The policy of a Burn record saved by a run.
+    fn load_record(path: &Path) -> Result<Self, PolicyError> {
         let device = backend::device();
         let config = model::record_stem(path).with_extension("json");
         let conv = std::fs::read_to_string(&config).is_ok_and(|text| text.contains("\"side\""));
@@ -83,6 +109,10 @@ pub fn rules_of_model(path: &Path) -> Result<Option<(GameRules, PathBuf)>> {
         folder.join("../..").join(CONFIG_FILE),
     ];
     for candidate in candidates {
+        if candidate.is_file() && crate::export::PortableConfig::is_portable(&candidate) {
+            let config = crate::export::PortableConfig::read(&candidate)?;
+            return Ok(Some((config.rules, candidate)));
+        }
         if candidate.is_file() {
             let config = TrainingConfig::read(&candidate)?;
             return Ok(Some((config.rules(), candidate)));

@@ -25,6 +25,7 @@ pub mod config;
 pub mod conv;
 pub mod eval;
 pub mod experiment;
+pub mod export;
 pub mod files;
 pub mod gae;
 pub mod metrics;

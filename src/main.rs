@@ -5,7 +5,9 @@ mod commands;
 
 use clap::{Parser, Subcommand};
 
-use commands::{bench, eval, experiment, list, record, report, status, sweep, train};
+use commands::{
+    bench, eval, experiment, export, import, list, record, report, status, sweep, train,
+};
 
 /// Train a neural network to play Atari Pong from pixels with policy gradients (REINFORCE, A2C,
 /// PPO), reproducing "Pixel Perfect - Playing Atari Pong with Policy Gradient Reinforcement
@@ -38,6 +40,11 @@ enum Command {
     Report(report::Args),
     /// Record a GIF of a trained agent playing.
     Record(record::Args),
+    /// Write a trained agent as a folder in the Hugging Face layout: model.safetensors under
+    /// PyTorch's names, config.json, a model card and a replay.
+    Export(export::Args),
+    /// Read a PyTorch state dict (.safetensors or .pt) with its config.json as a run directory.
+    Import(import::Args),
     /// List the experiments available.
     List,
     /// Measure where training time goes: emulator, preprocessing, forward, update, training
@@ -67,6 +74,8 @@ fn main() {
         Command::Eval(args) => eval::run(args),
         Command::Report(args) => report::run(args),
         Command::Record(args) => record::run(args),
+        Command::Export(args) => export::run(args),
+        Command::Import(args) => import::run(args),
         Command::List => list::run(),
         Command::Bench(args) => bench::run(args),
     };

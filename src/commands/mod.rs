@@ -3,6 +3,8 @@
 pub mod bench;
 pub mod eval;
 pub mod experiment;
+pub mod export;
+pub mod import;
 pub mod list;
 pub mod record;
 pub mod report;

@@ -11,7 +11,8 @@ use super::{action_choice, checked, rules};
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// A model record (.mpk) or a run directory holding model.mpk.
+    /// A model record (.mpk), a run directory holding model.mpk, or an exported folder or
+    /// .safetensors file (with its config.json beside it).
     #[arg(long, value_name = "PATH")]
     model: PathBuf,
     /// The GIF to write.

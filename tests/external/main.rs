@@ -1,13 +1,15 @@
 //! Tests that need software outside the README's prerequisites: TensorBoard's own reader (the
-//! Python `tensorboard` package) and a real one-node Slurm cluster. Where one is missing, its
+//! Python `tensorboard` package), Python's `numpy`, `safetensors` and `torch`, and a real
+//! one-node Slurm cluster. Where one is missing, its
 //! tests are reported as ignored with the reason, never as passed; with its variable set
-//! (`PIXEL_PERFECT_REQUIRE_TENSORBOARD`, `PIXEL_PERFECT_REQUIRE_SLURM`, as `.ci/run` sets
-//! them, having installed both) a missing one fails instead. The harness is libtest-mimic's,
+//! (`PIXEL_PERFECT_REQUIRE_TENSORBOARD`, `PIXEL_PERFECT_REQUIRE_PYTORCH`,
+//! `PIXEL_PERFECT_REQUIRE_SLURM`, as `.ci/run` sets them, having installed them all) a missing one fails instead. The harness is libtest-mimic's,
 //! which can ignore at run time. The Slurm test is in the long tier (`-- --ignored`).
 
 #[path = "../common/mod.rs"]
 mod common;
 
+mod pytorch;
 mod slurm;
 mod tensorboard;
 
@@ -16,6 +18,7 @@ use libtest_mimic::{Arguments, Completion, Failed};
 fn main() -> std::process::ExitCode {
     let args = Arguments::from_args();
     let mut trials = tensorboard::trials();
+    trials.extend(pytorch::trials());
     trials.push(slurm::trial());
     libtest_mimic::run(&args, trials).exit_code()
 }

@@ -1,0 +1,291 @@
+//! Exported agents in Python: the `model.safetensors` that `export` writes, read with the
+//! `safetensors` and `numpy` packages under its documented names and shapes, gives this
+//! program's action probabilities on real Pong frames preprocessed in Python
+//! (`scripts/pixel_perfect_policy.py`); a state dict written by PyTorch's own `torch.save`
+//! imports, plays as PyTorch computes it, and exports again to the bit. Ignored (with the
+//! reason) where the Python packages are missing, failed there with
+//! `PIXEL_PERFECT_REQUIRE_PYTORCH` (which `.ci/run` sets, having installed them).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use burn::backend::NdArray;
+use libtest_mimic::{Completion, Trial};
+use model::{ActorCriticConfig, PolicyConfig};
+use pixel_perfect::config::{Algorithm, TrainingConfig};
+use pixel_perfect::eval::{evaluate, SavedPolicy};
+use pixel_perfect::export::{export, import, ExportOptions, PortableConfig};
+use pixel_perfect::play::{ActionChoice, GamePolicy};
+use pong_env::{ActionSet, Environment, GameRules, ObservationKind, Pong, PongConfig};
+
+/// Frames of real Pong the probabilities are compared on.
+const STEPS: usize = 40;
+
+pub fn trials() -> Vec<Trial> {
+    let tests: [(&str, &[&str], fn()); 2] = [
+        (
+            "an_exported_policy_gives_this_programs_probabilities_in_numpy",
+            &["numpy", "safetensors"],
+            an_exported_policy_gives_this_programs_probabilities_in_numpy,
+        ),
+        (
+            "a_state_dict_saved_by_torch_imports_plays_as_torch_computes_and_exports_to_the_bit",
+            &["numpy", "safetensors", "torch"],
+            a_state_dict_saved_by_torch_imports_plays_as_torch_computes_and_exports_to_the_bit,
+        ),
+    ];
+    tests
+        .into_iter()
+        .map(|(name, modules, test)| {
+            Trial::ignorable_test(format!("pytorch::{name}"), move || {
+                match modules_missing(modules) {
+                    None => {
+                        test();
+                        Ok(Completion::Completed)
+                    }
+                    Some(why) => crate::missing("PIXEL_PERFECT_REQUIRE_PYTORCH", why),
+                }
+            })
+        })
+        .collect()
+}
+
+fn python() -> String {
+    std::env::var("PIXEL_PERFECT_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
+/// Why Python cannot import `modules` here, if it cannot.
+fn modules_missing(modules: &[&str]) -> Option<String> {
+    let python = python();
+    let code = format!("import {}", modules.join(", "));
+    let hint = format!(
+        "install them with `{python} -m pip install {}` (or set PIXEL_PERFECT_PYTHON to a \
+         Python that has them; .ci/run installs them)",
+        modules.join(" ")
+    );
+    match Command::new(&python).args(["-c", &code]).output() {
+        Ok(out) if out.status.success() => None,
+        Ok(out) => Some(format!(
+            "{python} cannot import {}: {}; {hint}",
+            modules.join(", "),
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
+        )),
+        Err(e) => Some(format!("could not run {python} ({e}); {hint}")),
+    }
+}
+
+fn scripts_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts")
+}
+
+/// Runs `code` in Python with `scripts/` importable, panicking with its output on failure.
+fn run_python(code: &str, args: &[&Path]) -> String {
+    let out = Command::new(python())
+        .arg("-c")
+        .arg(code)
+        .args(args)
+        .env("PYTHONPATH", scripts_dir())
+        .output()
+        .expect("python runs");
+    assert!(
+        out.status.success(),
+        "python failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// An actor-critic run of the frame-and-difference observation with NOOP among its actions,
+/// saved as a run saves it (model.mpk, value.mpk, config.json), in `dir`.
+fn saved_run(dir: &Path) -> TrainingConfig {
+    let config = TrainingConfig::new()
+        .with_algorithm(Algorithm::Ppo)
+        .with_observation(ObservationKind::FrameAndDifference)
+        .with_action_set(ActionSet::PaperNoop)
+        .with_hidden_size(24)
+        .with_seed(7);
+    let sizes = ActorCriticConfig::new(
+        PolicyConfig::new()
+            .with_input_size(ObservationKind::FrameAndDifference.size())
+            .with_hidden_size(24)
+            .with_num_actions(3),
+    );
+    let network = sizes.init::<NdArray>(7, &Default::default());
+    network.policy.save(&dir.join("model")).unwrap();
+    network.value.save(&dir.join("value.mpk")).unwrap();
+    std::fs::write(dir.join("config.json"), config.to_string()).unwrap();
+    config
+}
+
+fn export_options(games: u64) -> ExportOptions {
+    ExportOptions {
+        precision: model::portable::Precision::F32,
+        rules: GameRules::default(),
+        games,
+        seed: 3,
+        threads: 2,
+    }
+}
+
+/// Plays `STEPS` steps of real Pong with `policy` (its most likely action), keeping each raw
+/// frame (the bytes of `frames.bin`, 210 x 160 x 3 each) and the policy's probabilities there.
+fn frames_and_probabilities(policy: &SavedPolicy, dir: &Path) -> Vec<Vec<f32>> {
+    let mut env = Pong::new(PongConfig {
+        observation: ObservationKind::FrameAndDifference,
+        action_set: ActionSet::PaperNoop,
+        keep_frame: true,
+        seed: 11,
+        ..PongConfig::default()
+    })
+    .unwrap();
+    let (mut observation, _) = env.reset(Some(11)).unwrap();
+    let mut frames = Vec::new();
+    let mut all = Vec::new();
+    let mut hidden = vec![0.0; policy.kept_hidden()];
+    for step in 0..STEPS {
+        frames.extend_from_slice(observation.frame().unwrap());
+        let mut probabilities = vec![0.0; policy.num_actions()];
+        policy.forward(&observation, &mut hidden, &mut probabilities);
+        all.push(probabilities);
+        // Moves that make the difference channels change: up, hold, down.
+        observation = env.step(step / 5 % 3).unwrap().observation;
+    }
+    std::fs::write(dir.join("frames.bin"), frames).unwrap();
+    all
+}
+
+fn numbers(text: &str) -> Vec<Vec<f32>> {
+    serde_json::from_str(text.trim().lines().last().unwrap()).unwrap()
+}
+
+fn assert_close(rust: &[Vec<f32>], python: &[Vec<f32>], what: &str) {
+    assert_eq!(rust.len(), python.len());
+    let worst = rust
+        .iter()
+        .flatten()
+        .zip(python.iter().flatten())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst <= 1e-5, "{what}: differs by up to {worst}");
+    // The comparison means something only if the policy is not the same everywhere.
+    assert!(
+        rust.iter().any(|p| p != &rust[0]),
+        "{what}: constant policy"
+    );
+}
+
+const NUMPY_FORWARD: &str = r#"
+import json, sys
+import numpy as np
+from safetensors.numpy import load_file
+from pixel_perfect_policy import Observer, load_config, numpy_probabilities
+folder, frames_path = sys.argv[1], sys.argv[2]
+config = load_config(folder)
+tensors = load_file(folder + "/model.safetensors")
+shapes = {name: list(t.shape) for name, t in tensors.items()}
+assert shapes == config["tensors"], (shapes, config["tensors"])
+inputs, hidden, actions = 3 * 6400, config["hidden_size"], len(config["ale_actions"])
+documented = {"fc1.weight": [hidden, inputs], "fc1.bias": [hidden],
+              "fc2.weight": [actions, hidden], "fc2.bias": [actions],
+              "critic.weight": [1, hidden], "critic.bias": [1]}
+assert shapes == documented, shapes
+assert all(t.dtype == np.float32 for t in tensors.values())
+frames = np.fromfile(frames_path, dtype=np.uint8).reshape(-1, 210, 160, 3)
+observer = Observer(config)
+out = []
+for i, frame in enumerate(frames):
+    x = observer.reset(frame) if i == 0 else observer.step(frame)
+    out.append([float(p) for p in numpy_probabilities(tensors, x.astype(np.float64))])
+print(json.dumps(out))
+"#;
+
+fn an_exported_policy_gives_this_programs_probabilities_in_numpy() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    saved_run(&run);
+    let folder = dir.path().join("exported");
+    export(&run, &folder, &export_options(2)).unwrap();
+    let config = PortableConfig::read(&folder.join("config.json")).unwrap();
+    assert_eq!(config.value_head, pixel_perfect::export::ValueHead::Shared);
+
+    let policy = SavedPolicy::load(&folder).unwrap();
+    let rust = frames_and_probabilities(&policy, dir.path());
+    let python = numbers(&run_python(
+        NUMPY_FORWARD,
+        &[&folder, &dir.path().join("frames.bin")],
+    ));
+    assert_close(
+        &rust,
+        &python,
+        "NumPy's forward pass on Python's preprocessing",
+    );
+}
+
+const TORCH_SAVE: &str = r#"
+import json, sys
+import numpy as np, torch
+from pixel_perfect_policy import Observer, load_config, PongPolicy
+folder, frames_path, pt = sys.argv[1], sys.argv[2], sys.argv[3]
+config = load_config(folder)
+torch.manual_seed(5)
+policy = PongPolicy(config)
+torch.save(policy.state_dict(), pt)
+frames = np.fromfile(frames_path, dtype=np.uint8).reshape(-1, 210, 160, 3)
+observer = Observer(config)
+out = []
+for i, frame in enumerate(frames):
+    x = observer.reset(frame) if i == 0 else observer.step(frame)
+    out.append([float(p) for p in policy.probabilities(x)])
+print(json.dumps(out))
+"#;
+
+const SAME_TENSORS: &str = r#"
+import sys, torch
+from safetensors.torch import load_file
+saved = torch.load(sys.argv[1])
+exported = load_file(sys.argv[2])
+assert saved.keys() == exported.keys(), (saved.keys(), exported.keys())
+for name in saved:
+    assert torch.equal(saved[name], exported[name]), name
+print("same")
+"#;
+
+fn a_state_dict_saved_by_torch_imports_plays_as_torch_computes_and_exports_to_the_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    saved_run(&run);
+    // The config.json of an export describes the network PyTorch builds.
+    let template = dir.path().join("template");
+    export(&run, &template, &export_options(1)).unwrap();
+    // Frames of real Pong, played by the exported policy.
+    let played = SavedPolicy::load(&template).unwrap();
+    frames_and_probabilities(&played, dir.path());
+
+    let pt = dir.path().join("policy.pt");
+    let torch = numbers(&run_python(
+        TORCH_SAVE,
+        &[&template, &dir.path().join("frames.bin"), &pt],
+    ));
+    let imported = dir.path().join("imported");
+    import(&pt, &template.join("config.json"), &imported).unwrap();
+    let policy = SavedPolicy::load(&imported).unwrap();
+    let frames = dir.path().join("replayed");
+    std::fs::create_dir_all(&frames).unwrap();
+    let rust = frames_and_probabilities(&policy, &frames);
+    assert_close(&rust, &torch, "the imported policy against PyTorch's");
+
+    // It plays whole games as any run's model does.
+    let games = evaluate(&policy, GameRules::default(), 2, 0, ActionChoice::Sample, 2).unwrap();
+    assert_eq!(games.games, 2);
+
+    let again = dir.path().join("again");
+    export(&imported, &again, &export_options(1)).unwrap();
+    let said = run_python(SAME_TENSORS, &[&pt, &again.join("model.safetensors")]);
+    assert_eq!(said.trim(), "same");
+}
