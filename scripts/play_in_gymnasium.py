@@ -60,7 +60,7 @@ def main():
         full_action_space=False,
     )
     ale = env.unwrapped.ale
-    minimal = list(ale.getMinimalActionSet())
+    minimal = [int(getattr(a, "value", a)) for a in ale.getMinimalActionSet()]
     # Output i of the network is ALE action ale_actions[i]; Gymnasium's actions index the
     # minimal set.
     to_env = [minimal.index(a) for a in config["ale_actions"]]

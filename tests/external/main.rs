@@ -1,10 +1,11 @@
 //! Tests that need software outside the README's prerequisites: TensorBoard's own reader (the
-//! Python `tensorboard` package), Python's `numpy`, `safetensors` and `torch`, and a real
-//! one-node Slurm cluster. Where one is missing, its
-//! tests are reported as ignored with the reason, never as passed; with its variable set
+//! Python `tensorboard` package), Python's `numpy`, `safetensors`, `torch`, `gymnasium` and
+//! `ale-py`, and a real one-node Slurm cluster. Where one is missing, its tests are reported as
+//! ignored with the reason, never as passed; with its variable set
 //! (`PIXEL_PERFECT_REQUIRE_TENSORBOARD`, `PIXEL_PERFECT_REQUIRE_PYTORCH`,
-//! `PIXEL_PERFECT_REQUIRE_SLURM`, as `.ci/run` sets them, having installed them all) a missing one fails instead. The harness is libtest-mimic's,
-//! which can ignore at run time. The Slurm test is in the long tier (`-- --ignored`).
+//! `PIXEL_PERFECT_REQUIRE_SLURM`, as `.ci/run` sets them, having installed them all) a missing
+//! one fails instead. The harness is libtest-mimic's, which can ignore at run time. The Slurm
+//! test is in the long tier (`-- --ignored`).
 
 #[path = "../common/mod.rs"]
 mod common;

@@ -22,7 +22,7 @@ use pong_env::{ActionSet, Environment, GameRules, ObservationKind, Pong, PongCon
 const STEPS: usize = 40;
 
 pub fn trials() -> Vec<Trial> {
-    let tests: [(&str, &[&str], fn()); 2] = [
+    let tests: [(&str, &[&str], fn()); 3] = [
         (
             "an_exported_policy_gives_this_programs_probabilities_in_numpy",
             &["numpy", "safetensors"],
@@ -32,6 +32,11 @@ pub fn trials() -> Vec<Trial> {
             "a_state_dict_saved_by_torch_imports_plays_as_torch_computes_and_exports_to_the_bit",
             &["numpy", "safetensors", "torch"],
             a_state_dict_saved_by_torch_imports_plays_as_torch_computes_and_exports_to_the_bit,
+        ),
+        (
+            "play_in_gymnasium_plays_an_exported_agent_in_ale_py",
+            &["numpy", "safetensors", "torch", "gymnasium", "ale_py"],
+            play_in_gymnasium_plays_an_exported_agent_in_ale_py,
         ),
     ];
     tests
@@ -288,4 +293,33 @@ fn a_state_dict_saved_by_torch_imports_plays_as_torch_computes_and_exports_to_th
     export(&imported, &again, &export_options(1)).unwrap();
     let said = run_python(SAME_TENSORS, &[&pt, &again.join("model.safetensors")]);
     assert_eq!(said.trim(), "same");
+}
+
+fn play_in_gymnasium_plays_an_exported_agent_in_ale_py() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    saved_run(&run);
+    let folder = dir.path().join("exported");
+    export(&run, &folder, &export_options(1)).unwrap();
+    let out = Command::new(python())
+        .arg(scripts_dir().join("play_in_gymnasium.py"))
+        .arg("--model")
+        .arg(&folder)
+        .args(["--games", "2", "--seed", "1"])
+        .output()
+        .expect("python runs");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(text.contains("games       2"), "{text}");
+    // An untrained agent loses whole games: 21 points to the computer in each.
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let games: Vec<&str> = stderr.lines().filter(|l| l.starts_with("game ")).collect();
+    assert_eq!(games.len(), 2, "{stderr}");
+    assert!(games.iter().all(|g| g.ends_with("-21")), "{stderr}");
+    assert!(text.contains("mean score  -"), "{text}");
 }

@@ -9,6 +9,7 @@ mod common;
 
 mod cli;
 mod evaluation;
+mod export;
 mod ppo;
 mod properties;
 mod report;
