@@ -1,11 +1,15 @@
 //! TensorBoard event files: each run directory holds one, `events.out.tfevents.<unix
-//! seconds>.<host>.pixel-perfect`, with a scalar per episode (`episode/total_reward`, `episode/loss`,
-//! `episode/steps`, `episode/frames_per_s`; step = episode number, as in `metrics.csv`) and per
-//! evaluation during training (`eval/<sampled|greedy>/win_rate` and `.../score`, mean points
-//! for minus against; step = episodes trained, as in `evaluations.csv`), and with A2C and PPO
-//! per update (`update/policy_loss`, `update/value_loss`, `update/entropy`, `update/approx_kl`,
-//! `update/clip_fraction`, `update/explained_variance`, `update/learning_rate`,
-//! `update/grad_norm`, CleanRL's diagnostics; step = update number, as in `updates.csv`).
+//! seconds>.<host>.pixel-perfect`. Every scalar is stepped by emulator frames (the row's
+//! `total_frames`: CleanRL's `global_step`, Stable-Baselines3's timesteps), so that runs of
+//! REINFORCE, A2C and PPO, and runs batched differently, line up in one chart; the episode and
+//! update counts are scalars of their own. Per episode: `episode/total_reward`, `episode/loss`,
+//! `episode/steps`, `episode/frames_per_s`, `episode/episodes` (its number, as in
+//! `metrics.csv`); per evaluation during training: `eval/<sampled|greedy>/win_rate`,
+//! `.../score` (mean points for minus against) and `.../episodes` (episodes trained, as in
+//! `evaluations.csv`); with A2C and PPO, per update: `update/policy_loss`, `update/value_loss`,
+//! `update/entropy`, `update/approx_kl`, `update/clip_fraction`, `update/explained_variance`,
+//! `update/learning_rate`, `update/grad_norm` (CleanRL's diagnostics), `update/updates` (its
+//! number, as in `updates.csv`) and `update/episodes`.
 //!
 //! `metrics.csv`, `evaluations.csv` and `updates.csv` are the source of truth. When a run starts or resumes,
 //! [`RunEvents::open`] writes a fresh event file holding the points of the rows kept, renames
@@ -133,6 +137,7 @@ pub fn scalar_event(wall_time: f64, step: i64, tag: &str, value: f32) -> Vec<u8>
 pub struct FrameRate {
     /// `wall_clock_s` of the previous group (0 before the first).
     before: f64,
+    /// (total frames, episode frames, wall_clock_s) of each row of the open group.
     pending: Vec<(u64, u64, f64)>,
 }
 
@@ -145,7 +150,7 @@ impl FrameRate {
         }
     }
 
-    /// Takes the next row; returns (episode, frames/s, wall_clock_s) for each row of the
+    /// Takes the next row; returns (total frames, frames/s, wall_clock_s) for each row of the
     /// group that it shows to be complete (the one before it, if its time differs).
     pub fn push(&mut self, row: &EpisodeRecord) -> Vec<(u64, f64, f64)> {
         let done = match self.pending.last() {
@@ -153,7 +158,7 @@ impl FrameRate {
             _ => Vec::new(),
         };
         self.pending
-            .push((row.episode, row.episode_frames, row.wall_clock_s));
+            .push((row.total_frames, row.episode_frames, row.wall_clock_s));
         done
     }
 
@@ -173,7 +178,7 @@ impl FrameRate {
         self.before = end;
         self.pending
             .drain(..)
-            .map(|(episode, _, wall)| (episode, rate, wall))
+            .map(|(total_frames, _, wall)| (total_frames, rate, wall))
             .collect()
     }
 }
@@ -305,14 +310,16 @@ impl RunEvents {
     /// The points of an episode's row of `metrics.csv`.
     pub fn episode(&mut self, row: &EpisodeRecord) -> Result<()> {
         let wall = self.start + row.wall_clock_s;
-        let step = row.episode;
+        let step = row.total_frames;
         self.writer
             .scalar(wall, step, "episode/total_reward", row.total_reward)?;
         self.writer.scalar(wall, step, "episode/loss", row.loss)?;
         self.writer
             .scalar(wall, step, "episode/steps", row.steps as f32)?;
-        for (episode, rate, wall_clock_s) in self.rate.push(row) {
-            self.frame_rate(episode, rate, wall_clock_s)?;
+        self.writer
+            .scalar(wall, step, "episode/episodes", row.episode as f32)?;
+        for (total_frames, rate, wall_clock_s) in self.rate.push(row) {
+            self.frame_rate(total_frames, rate, wall_clock_s)?;
         }
         Ok(())
     }
@@ -321,10 +328,13 @@ impl RunEvents {
     pub fn evaluation(&mut self, row: &EvaluationRecord) -> Result<()> {
         let wall = self.start + row.wall_clock_s;
         let tag = |what: &str| format!("eval/{}/{what}", row.actions);
+        let step = row.total_frames;
         self.writer
-            .scalar(wall, row.episode, &tag("win_rate"), row.win_rate as f32)?;
+            .scalar(wall, step, &tag("win_rate"), row.win_rate as f32)?;
         self.writer
-            .scalar(wall, row.episode, &tag("score"), row.mean_score as f32)
+            .scalar(wall, step, &tag("score"), row.mean_score as f32)?;
+        self.writer
+            .scalar(wall, step, &tag("episodes"), row.episode as f32)
     }
 
     /// The points of an update's row of `updates.csv` (A2C and PPO).
@@ -339,24 +349,26 @@ impl RunEvents {
             ("update/explained_variance", row.explained_variance),
             ("update/learning_rate", row.learning_rate as f32),
             ("update/grad_norm", row.grad_norm as f32),
+            ("update/updates", row.update as f32),
+            ("update/episodes", row.episodes as f32),
         ] {
-            self.writer.scalar(wall, row.update, tag, value)?;
+            self.writer.scalar(wall, row.total_frames, tag, value)?;
         }
         Ok(())
     }
 
-    fn frame_rate(&mut self, episode: u64, rate: f64, wall_clock_s: f64) -> Result<()> {
+    fn frame_rate(&mut self, total_frames: u64, rate: f64, wall_clock_s: f64) -> Result<()> {
         self.writer.scalar(
             self.start + wall_clock_s,
-            episode,
+            total_frames,
             "episode/frames_per_s",
             rate as f32,
         )
     }
 
     fn finish_rate(&mut self) -> Result<()> {
-        for (episode, rate, wall_clock_s) in self.rate.finish() {
-            self.frame_rate(episode, rate, wall_clock_s)?;
+        for (total_frames, rate, wall_clock_s) in self.rate.finish() {
+            self.frame_rate(total_frames, rate, wall_clock_s)?;
         }
         Ok(())
     }
@@ -537,7 +549,8 @@ mod tests {
             episode,
             steps: frames / 4,
             episode_frames: frames,
-            total_frames: 0,
+            // Distinct from the episode number, which the frame rate's points are not stepped by.
+            total_frames: 1000 * episode,
             total_reward: 0.0,
             mean_reward_per_step: 0.0,
             loss: 0.0,
@@ -551,8 +564,8 @@ mod tests {
     fn frame_rates_per_update() {
         let mut one = FrameRate::new(0.0);
         assert!(one.push(&row(1, 100, 2.0)).is_empty());
-        assert_eq!(one.push(&row(2, 300, 5.0)), [(1, 50.0, 2.0)]);
-        assert_eq!(one.finish(), [(2, 100.0, 5.0)]);
+        assert_eq!(one.push(&row(2, 300, 5.0)), [(1000, 50.0, 2.0)]);
+        assert_eq!(one.finish(), [(2000, 100.0, 5.0)]);
         assert!(one.finish().is_empty());
 
         // Two ended in one update: its 400 frames over its 4 seconds, for both.
@@ -561,7 +574,7 @@ mod tests {
         assert!(two.push(&row(4, 300, 5.0)).is_empty());
         assert_eq!(
             two.push(&row(5, 60, 6.0)),
-            [(3, 100.0, 5.0), (4, 100.0, 5.0)]
+            [(3000, 100.0, 5.0), (4000, 100.0, 5.0)]
         );
         // Then three (PPO's emulators end episodes in any number per update), then the last.
         for e in 6..=7 {
@@ -569,8 +582,8 @@ mod tests {
         }
         assert_eq!(
             two.push(&row(8, 10, 8.0)),
-            [(5, 180.0, 6.0), (6, 180.0, 6.0), (7, 180.0, 6.0)]
+            [(5000, 180.0, 6.0), (6000, 180.0, 6.0), (7000, 180.0, 6.0)]
         );
-        assert_eq!(two.finish(), [(8, 5.0, 8.0)]);
+        assert_eq!(two.finish(), [(8000, 5.0, 8.0)]);
     }
 }

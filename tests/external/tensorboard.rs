@@ -1,6 +1,6 @@
 //! The TensorBoard event files a run writes, read back with TensorBoard's own reader (the
 //! Python `tensorboard` package): a point per episode and per evaluation, equal to the rows of
-//! `metrics.csv` and `evaluations.csv`, a point per PPO update equal to its row of
+//! `metrics.csv` and `evaluations.csv` (stepped by emulator frames), a point per PPO update equal to its row of
 //! `updates.csv`, and exactly one per episode and update after a resume that replayed some.
 
 use std::collections::BTreeMap;
@@ -137,7 +137,8 @@ fn scalars(dir: &Path) -> BTreeMap<String, Vec<Point>> {
     serde_json::from_slice(&output.stdout).expect("the reader's JSON")
 }
 
-const EPISODE_TAGS: [&str; 4] = [
+const EPISODE_TAGS: [&str; 5] = [
+    "episode/episodes",
     "episode/frames_per_s",
     "episode/loss",
     "episode/steps",
@@ -197,15 +198,21 @@ fn assert_episode_points(
         "episode/loss" => r.loss,
         "episode/steps" => r.steps as f32,
         "episode/frames_per_s" => rates[i] as f32,
+        "episode/episodes" => r.episode as f32,
         _ => unreachable!(),
     };
     for tag in EPISODE_TAGS {
         let points = tags
             .get(tag)
             .unwrap_or_else(|| panic!("no {tag} points; tags: {:?}", tag_names(tags)));
+        // Stepped by emulator frames, as the field's tools step their charts.
         let steps: Vec<u64> = points.iter().map(|p| p.0).collect();
-        let episodes: Vec<u64> = rows.iter().map(|r| r.episode).collect();
-        assert_eq!(steps, episodes, "{tag}: one point per episode");
+        let frames: Vec<u64> = rows.iter().map(|r| r.total_frames).collect();
+        assert_eq!(steps, frames, "{tag}: one point per episode, at its frames");
+        assert!(
+            frames.windows(2).all(|w| w[0] < w[1]),
+            "{tag}: the frames grow from episode to episode: {frames:?}"
+        );
         for (i, (r, p)) in rows.iter().zip(points).enumerate() {
             assert_eq!(
                 p.1 as f32,
@@ -251,11 +258,14 @@ fn assert_evaluation_points(dir: &Path, tags: &BTreeMap<String, Vec<Point>>) {
                 (|r: &EvaluationRecord| r.win_rate) as fn(&_) -> f64,
             ),
             ("score", |r| r.mean_score),
+            ("episodes", |r| r.episode as f64),
         ] {
             let tag = format!("eval/{actions}/{what}");
             let points = tags.get(&tag).unwrap_or_else(|| panic!("no {tag}"));
-            let expected: Vec<(u64, f32)> =
-                rows.iter().map(|r| (r.episode, value(r) as f32)).collect();
+            let expected: Vec<(u64, f32)> = rows
+                .iter()
+                .map(|r| (r.total_frames, value(r) as f32))
+                .collect();
             let read: Vec<(u64, f32)> = points.iter().map(|p| (p.0, p.1 as f32)).collect();
             assert_eq!(read, expected, "{tag}");
         }
@@ -310,8 +320,10 @@ fn evaluations_during_training_are_points_too() {
     let tags = scalars(dir.path());
     let mut expected: Vec<&str> = EPISODE_TAGS.to_vec();
     expected.extend([
+        "eval/greedy/episodes",
         "eval/greedy/score",
         "eval/greedy/win_rate",
+        "eval/sampled/episodes",
         "eval/sampled/score",
         "eval/sampled/win_rate",
     ]);
@@ -354,8 +366,8 @@ fn a_resumed_run_has_exactly_one_point_per_episode() {
     let rows = assert_episode_points(dir.path(), &tags, None);
     assert_eq!(rows.len(), 8);
     assert_evaluation_points(dir.path(), &tags);
-    let steps: Vec<u64> = tags["eval/greedy/score"].iter().map(|p| p.0).collect();
-    assert_eq!(steps, [2, 4, 6, 8]);
+    let episodes: Vec<f64> = tags["eval/greedy/episodes"].iter().map(|p| p.1).collect();
+    assert_eq!(episodes, [2.0, 4.0, 6.0, 8.0]);
     let after = one_event_file(dir.path());
     assert_ne!(before, after, "the old event file is replaced");
 }
@@ -381,7 +393,7 @@ fn assert_update_points(dir: &Path, tags: &BTreeMap<String, Vec<Point>>) -> usiz
     let rows: Vec<UpdateRecord> = read_rows(&dir.join("updates.csv")).unwrap();
     assert!(rows.len() >= 3, "{} updates", rows.len());
     type Field = (&'static str, fn(&UpdateRecord) -> f32);
-    let fields: [Field; 8] = [
+    let fields: [Field; 10] = [
         ("update/policy_loss", |r| r.policy_loss),
         ("update/value_loss", |r| r.value_loss),
         ("update/entropy", |r| r.entropy),
@@ -390,13 +402,15 @@ fn assert_update_points(dir: &Path, tags: &BTreeMap<String, Vec<Point>>) -> usiz
         ("update/explained_variance", |r| r.explained_variance),
         ("update/learning_rate", |r| r.learning_rate as f32),
         ("update/grad_norm", |r| r.grad_norm as f32),
+        ("update/updates", |r| r.update as f32),
+        ("update/episodes", |r| r.episodes as f32),
     ];
     for (tag, value) in fields {
         let points = tags
             .get(tag)
             .unwrap_or_else(|| panic!("no {tag} points; tags: {:?}", tag_names(tags)));
         let read: Vec<(u64, f32)> = points.iter().map(|p| (p.0, p.1 as f32)).collect();
-        let expected: Vec<(u64, f32)> = rows.iter().map(|r| (r.update, value(r))).collect();
+        let expected: Vec<(u64, f32)> = rows.iter().map(|r| (r.total_frames, value(r))).collect();
         assert_eq!(read, expected, "{tag}");
     }
     rows.len()
