@@ -10,7 +10,7 @@ use anyhow::{bail, Context, Result};
 use model::portable::{self, Precision, TensorShapes};
 use model::{ActorCriticConfig, ConvPolicy, ConvPolicyConfig, Policy, PolicyConfig, Value};
 use pong_env::atari::{ATARI_FRAMES, ATARI_SIDE};
-use pong_env::{ActionSet, GameRules, ObservationKind};
+use pong_env::{ActionSet, GameRules, ObservationKind, Protocol};
 use serde::{Deserialize, Serialize};
 
 use crate::backend::{self, Compute};
@@ -448,7 +448,17 @@ impl Provenance {
         };
         let finished = std::fs::read_to_string(folder.join(FINISHED_FILE))
             .ok()
-            .and_then(|text| serde_json::from_str(&text).ok());
+            .and_then(|text| serde_json::from_str(&text).ok())
+            .or_else(|| {
+                // A run stopped before its length (--max-minutes): where its log ends.
+                let rows = crate::metrics::read_metrics(&folder.join(crate::run_dir::METRICS_FILE));
+                rows.ok()?.last().map(|row| Finished {
+                    episodes: row.episode,
+                    total_frames: row.total_frames,
+                    updates: 0,
+                    elapsed_s: row.wall_clock_s,
+                })
+            });
         Ok(Self { config, finished })
     }
 }
@@ -456,15 +466,18 @@ impl Provenance {
 /// What `export` wrote.
 pub struct Exported {
     pub config: PortableConfig,
-    pub evaluation: Evaluation,
+    /// The model card's evaluations: under `config.rules` first, then each other protocol.
+    pub evaluations: Vec<(GameRules, Evaluation)>,
     pub safetensors_bytes: u64,
 }
 
 /// Options of `export`.
 pub struct ExportOptions {
     pub precision: Precision,
-    /// The rules the model card's score is measured under, and `config.json`'s rules.
+    /// `config.json`'s rules, the model card's first evaluation's and the replay's.
     pub rules: GameRules,
+    /// The protocols the model card scores it under besides `rules`.
+    pub protocols: Vec<Protocol>,
     /// Games of the model card's evaluation.
     pub games: u64,
     pub seed: u64,
@@ -487,14 +500,24 @@ pub fn export(model: &Path, out: &Path, options: &ExportOptions) -> Result<Expor
     )?;
     // Scored as it is stored: the weights read back from the file just written.
     let stored = crate::eval::SavedPolicy::load(out)?;
-    let evaluation = crate::eval::evaluate(
-        &stored,
-        options.rules,
-        options.games,
-        options.seed,
-        crate::play::ActionChoice::Sample,
-        options.threads,
-    )?;
+    let mut scored = vec![options.rules];
+    for protocol in &options.protocols {
+        if !scored.contains(&protocol.rules()) {
+            scored.push(protocol.rules());
+        }
+    }
+    let mut evaluations = Vec::new();
+    for rules in scored {
+        let evaluation = crate::eval::evaluate(
+            &stored,
+            rules,
+            options.games,
+            options.seed,
+            crate::play::ActionChoice::Sample,
+            options.threads,
+        )?;
+        evaluations.push((rules, evaluation));
+    }
     let replay = crate::video::RecordOptions {
         games: 1,
         seed: options.seed,
@@ -505,11 +528,11 @@ pub fn export(model: &Path, out: &Path, options: &ExportOptions) -> Result<Expor
         max_steps: 6000,
     };
     crate::video::record(&stored, &out.join(REPLAY_FILE), &replay)?;
-    let card = model_card(&config, &evaluation, &provenance, model);
+    let card = model_card(&config, &evaluations, &provenance, model);
     write_atomically(&out.join("README.md"), card.as_bytes())?;
     Ok(Exported {
         config,
-        evaluation,
+        evaluations,
         safetensors_bytes: bytes.len() as u64,
     })
 }
@@ -519,15 +542,9 @@ pub const REPLAY_FILE: &str = "replay.gif";
 
 /// The rules in the field's names where they are one of its protocols.
 pub fn protocol_name(rules: &GameRules) -> String {
-    match (
-        rules.frameskip,
-        rules.sticky_action_probability,
-        rules.noop_max,
-    ) {
-        (4, p, 0) if p == 0.25 => "ALE/Pong-v5".into(),
-        (4, p, 30) if p == 0.25 => "ALE/Pong-v5 with 1-30 no-op starts".into(),
-        (4, p, 30) if p == 0.0 => "PongNoFrameskip-v4 (frameskip 4, 1-30 no-op starts)".into(),
-        _ => rules.describe(),
+    match Protocol::of(rules) {
+        Some(protocol) => protocol.long_name().into(),
+        None => rules.describe(),
     }
 }
 
@@ -535,44 +552,48 @@ pub fn protocol_name(rules: &GameRules) -> String {
 /// Stable-Baselines3's and CleanRL's cards give it), then what the agent is and how to use it.
 fn model_card(
     config: &PortableConfig,
-    evaluation: &Evaluation,
+    evaluations: &[(GameRules, Evaluation)],
     provenance: &Provenance,
     model: &Path,
 ) -> String {
-    let protocol = protocol_name(&config.rules);
+    use std::fmt::Write;
     let algorithm = provenance
         .config
         .as_ref()
         .map(|c| format!("{:?}", c.algorithm).to_uppercase())
         .unwrap_or_else(|| "policy gradient".into());
-    let spread = (evaluation.mean_score_high - evaluation.mean_score_low) / 2.0;
     let mut md = String::new();
     md.push_str("---\nlibrary_name: pixel-perfect\ntags:\n- reinforcement-learning\n");
     md.push_str("- deep-reinforcement-learning\n- ALE/Pong-v5\n- PongNoFrameskip-v4\n");
-    md.push_str(&format!("- {}\n", algorithm.to_lowercase()));
+    let _ = writeln!(md, "- {}", algorithm.to_lowercase());
     md.push_str("model-index:\n- name: pixel-perfect-pong\n  results:\n");
-    md.push_str(
-        "  - task:\n      type: reinforcement-learning\n      name: reinforcement-learning\n",
-    );
-    md.push_str(&format!(
-        "    dataset:\n      name: {protocol}\n      type: {protocol}\n"
-    ));
-    md.push_str(&format!(
-        "    metrics:\n    - type: mean_reward\n      value: {:.2} +/- {:.2}\n      name: mean_reward\n      verified: false\n",
-        evaluation.mean_score, spread
-    ));
-    md.push_str(&format!(
-        "    - type: win_rate\n      value: {:.2}\n      name: win_rate\n      verified: false\n",
-        evaluation.win_rate
-    ));
+    for (rules, e) in evaluations {
+        let spread = (e.mean_score_high - e.mean_score_low) / 2.0;
+        // The environment's id, as the Hub's cards give it; the name says the rules.
+        let id = match Protocol::of(rules) {
+            Some(Protocol::V4) => "PongNoFrameskip-v4",
+            _ => "ALE/Pong-v5",
+        };
+        let name = protocol_name(rules);
+        md.push_str("  - task:\n      type: reinforcement-learning\n");
+        md.push_str("      name: reinforcement-learning\n");
+        let _ = writeln!(md, "    dataset:\n      name: {name}\n      type: {id}");
+        let _ = writeln!(md, "    metrics:\n    - type: mean_reward");
+        let _ = writeln!(md, "      value: {:.2} +/- {spread:.2}", e.mean_score);
+        md.push_str("      name: mean_reward\n      verified: false\n");
+        let _ = writeln!(md, "    - type: win_rate\n      value: {:.2}", e.win_rate);
+        md.push_str("      name: win_rate\n      verified: false\n");
+    }
     md.push_str("---\n\n");
-    md.push_str(&format!(
-        "# {algorithm} agent for Atari Pong, trained by Pixel Perfect\n\n"
-    ));
-    md.push_str(&format!(
+    let _ = writeln!(
+        md,
+        "# {algorithm} agent for Atari Pong, trained by Pixel Perfect\n"
+    );
+    let _ = writeln!(
+        md,
         "A {} policy ({:?} observation {:?}, {} hidden units, actions {}) trained from pixels \
-         with {algorithm} by [Pixel Perfect](https://github.com/), the Rust reproduction of \
-         \"Pixel Perfect - Playing Atari Pong with Policy Gradient Reinforcement Learning\".\n\n",
+         with {algorithm} by Pixel Perfect, the Rust reproduction of \"Pixel Perfect - Playing \
+         Atari Pong with Policy Gradient Reinforcement Learning\".\n",
         match config.network {
             Network::Mlp => "two-layer",
             Network::Conv => "convolutional (CleanRL's `ppo_atari.py`)",
@@ -581,65 +602,77 @@ fn model_card(
         config.observation_shape,
         config.hidden_size,
         config.actions.join(", ")
-    ));
-    md.push_str("## Evaluation\n\n");
-    md.push_str(&format!(
-        "| rules | games | mean score (95% CI) | win rate (95% CI) |\n|---|---|---|---|\n\
-         | {protocol} | {} | {:+.2} ({:+.2} to {:+.2}) | {:.0}% ({:.0}-{:.0}%) |\n\n",
-        evaluation.games,
-        evaluation.mean_score,
-        evaluation.mean_score_low,
-        evaluation.mean_score_high,
-        100.0 * evaluation.win_rate,
-        100.0 * evaluation.win_rate_low,
-        100.0 * evaluation.win_rate_high,
-    ));
-    md.push_str(
-        "Scored over whole games with actions sampled from the policy, from the weights of \
-         `model.safetensors` as stored. A game's score is points for minus points against.\n\n",
     );
-    md.push_str("## Training\n\n");
-    match (&provenance.config, &provenance.finished) {
-        (Some(c), finished) => {
-            md.push_str(&format!(
-                "Algorithm {algorithm}, seed {}, learning rate {}, trained under {}.\n",
+    md.push_str("## Evaluation\n\n");
+    md.push_str("| rules | games | mean score (95% CI) | win rate (95% CI) |\n|---|---|---|---|\n");
+    for (rules, e) in evaluations {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {:+.2} ({:+.2} to {:+.2}) | {:.0}% ({:.0}-{:.0}%) |",
+            protocol_name(rules),
+            e.games,
+            e.mean_score,
+            e.mean_score_low,
+            e.mean_score_high,
+            100.0 * e.win_rate,
+            100.0 * e.win_rate_low,
+            100.0 * e.win_rate_high,
+        );
+    }
+    md.push_str(
+        "\nWhole games with actions sampled from the policy, from the weights of \
+         `model.safetensors` as stored; a game's score is points for minus points against. \
+         The first row's rules are `config.json`'s.\n\n## Training\n\n",
+    );
+    match &provenance.config {
+        Some(c) => {
+            let _ = writeln!(
+                md,
+                "Algorithm {algorithm}, seed {}, learning rate {}, trained under {}.",
                 c.seed,
                 c.learning_rate,
                 protocol_name(&c.rules())
-            ));
-            if let Some(f) = finished {
-                md.push_str(&format!(
-                    "{} episodes, {} emulator frames, {:.1} minutes of training.\n",
+            );
+            if let Some(f) = &provenance.finished {
+                let _ = writeln!(
+                    md,
+                    "{} episodes, {} emulator frames, {:.1} minutes of training.",
                     f.episodes,
                     f.total_frames,
                     f.elapsed_s / 60.0
-                ));
+                );
             }
-            md.push_str(&format!(
-                "\nIts run's full config is below; `pixel-perfect train` with it gives the same \
-                 model (seeded runs are exact).\n\n```json\n{}\n```\n\n",
+            let _ = writeln!(
+                md,
+                "\nIts run's config (`pixel-perfect train` with it gives the same model: seeded \
+                 runs are exact):\n\n```json\n{}\n```\n",
                 serde_json::to_string_pretty(c).unwrap_or_default()
-            ));
+            );
         }
-        (None, _) => md.push_str(&format!(
-            "Exported from {}, whose run's config was not found beside it.\n\n",
-            model.display()
-        )),
+        None => {
+            let _ = writeln!(
+                md,
+                "Exported from {}, whose run's config was not found beside it.\n",
+                model.display()
+            );
+        }
     }
-    md.push_str("## Usage\n\nHere, with Pixel Perfect:\n\n```sh\n");
+    md.push_str("## Usage\n\nWith Pixel Perfect, in this folder:\n\n```sh\n");
     md.push_str("pixel-perfect eval --model . --games 100\n");
     md.push_str("pixel-perfect record --model . --out game.gif\n```\n\n");
     md.push_str(
-        "In Python (PyTorch, Gymnasium and ale-py), with the same preprocessing and rules:\n\n\
-         ```sh\npython scripts/play_in_gymnasium.py --model . --games 100\n```\n\n",
+        "In Python (PyTorch, Gymnasium and ale-py), with the same preprocessing and rules, from \
+         Pixel Perfect's repository:\n\n```sh\npython scripts/play_in_gymnasium.py --model \
+         PATH/TO/THIS/FOLDER --games 100\n```\n\n",
     );
-    md.push_str(&format!(
+    let _ = writeln!(
+        md,
         "`model.safetensors` holds {} under PyTorch's names and shapes; `config.json` gives \
-         the observation, the actions (output `i` is ALE action `{:?}[i]`) and the rules.\n\n\
-         ![one game](replay.gif)\n",
+         the observation, the actions (output `i` is ALE action `{:?}[i]`) and the rules \
+         (docs/exporting.md in the repository).\n\n![one game](replay.gif)",
         describe(&config.tensors),
         config.ale_actions
-    ));
+    );
     md
 }
 

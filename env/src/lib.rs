@@ -21,7 +21,7 @@ pub use pong::{
     raw_emulator_frames_per_second, ActionSet, ObservationKind, Pong, PongConfig, SCREEN_HEIGHT,
     SCREEN_WIDTH,
 };
-pub use rules::{GameRules, RuleProblem, RulesOverride, MAX_FRAMESKIP, MAX_NOOP};
+pub use rules::{GameRules, Protocol, RuleProblem, RulesOverride, MAX_FRAMESKIP, MAX_NOOP};
 
 /// What the environment reports beside each observation.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]

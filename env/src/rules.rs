@@ -122,6 +122,61 @@ impl GameRules {
     }
 }
 
+/// The rule sets the field scores Pong under, by the names agents are compared by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+pub enum Protocol {
+    /// `PongNoFrameskip-v4` as CleanRL and RL Zoo wrap it: frameskip 4, no sticky actions,
+    /// 1-30 no-op frames at each start.
+    V4,
+    /// `ALE/Pong-v5`, the paper's (Machado et al. 2018): frameskip 4, sticky actions 0.25,
+    /// every game from the same frame.
+    V5,
+    /// `ALE/Pong-v5` with 1-30 no-op frames at each start.
+    V5Noop,
+}
+
+impl Protocol {
+    pub const ALL: [Protocol; 3] = [Protocol::V4, Protocol::V5, Protocol::V5Noop];
+
+    pub fn rules(self) -> GameRules {
+        let (sticky_action_probability, noop_max) = match self {
+            Protocol::V4 => (0.0, 30),
+            Protocol::V5 => (0.25, 0),
+            Protocol::V5Noop => (0.25, 30),
+        };
+        GameRules {
+            frameskip: 4,
+            sticky_action_probability,
+            noop_max,
+        }
+    }
+
+    /// Its short name, as `--protocols` takes it: `v4`, `v5`, `v5-noop`.
+    pub fn short_name(self) -> &'static str {
+        match self {
+            Protocol::V4 => "v4",
+            Protocol::V5 => "v5",
+            Protocol::V5Noop => "v5-noop",
+        }
+    }
+
+    /// Its name in the field's terms.
+    pub fn long_name(self) -> &'static str {
+        match self {
+            Protocol::V4 => "PongNoFrameskip-v4 (no sticky actions, 1-30 no-op starts)",
+            Protocol::V5 => "ALE/Pong-v5 (sticky actions 0.25)",
+            Protocol::V5Noop => "ALE/Pong-v5 with 1-30 no-op starts",
+        }
+    }
+
+    /// The protocol these rules are, if any.
+    pub fn of(rules: &GameRules) -> Option<Protocol> {
+        Protocol::ALL.into_iter().find(|p| p.rules() == *rules)
+    }
+}
+
 /// Rules asked for in place of a run's own: each `None` keeps the run's. The field reports
 /// Pong under rules of its own (CleanRL's and RL Zoo's `PongNoFrameskip-v4`: no sticky
 /// actions, up to 30 no-op frames at each start), so an agent is often scored under both.

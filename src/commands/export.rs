@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::{bail, Result};
 use model::portable::Precision;
 use pixel_perfect::export::{export, protocol_name, ExportOptions};
-use pong_env::RulesOverride;
+use pong_env::{Protocol, RulesOverride};
 
 use super::{checked, cores, rules};
 
@@ -30,7 +30,11 @@ pub struct Args {
     /// Emulators to run at once [default: the number of cores].
     #[arg(long)]
     threads: Option<usize>,
-    /// The rules of the card's evaluation and of config.json [default: the run's].
+    /// Score it under these protocols too, each over the same games: v4 (PongNoFrameskip-v4),
+    /// v5 (ALE/Pong-v5), v5-noop, comma-separated.
+    #[arg(long, value_delimiter = ',', value_name = "LIST")]
+    protocols: Vec<Protocol>,
+    /// The rules of config.json and of the card's first evaluation [default: the run's].
     #[command(flatten)]
     rules: RulesOverride,
 }
@@ -51,26 +55,28 @@ pub fn run(args: Args) -> Result<()> {
             Precision::F32
         },
         rules,
+        protocols: args.protocols,
         games: args.games,
         seed: args.seed,
         threads: args.threads.unwrap_or_else(cores),
     };
     let exported = export(&args.model, &args.out, &options)?;
-    let e = &exported.evaluation;
     println!(
         "{}: model.safetensors ({:.1} MB, {:?}), config.json, README.md, replay.gif",
         args.out.display(),
         exported.safetensors_bytes as f64 / 1e6,
         exported.config.precision
     );
-    println!(
-        "scored under {}: mean score {:+.2} (95% CI {:+.2} to {:+.2}), {:.0}% wins over {} games",
-        protocol_name(&rules),
-        e.mean_score,
-        e.mean_score_low,
-        e.mean_score_high,
-        100.0 * e.win_rate,
-        e.games
-    );
+    for (rules, e) in &exported.evaluations {
+        println!(
+            "{}: mean score {:+.2} (95% CI {:+.2} to {:+.2}), {:.0}% wins over {} games",
+            protocol_name(rules),
+            e.mean_score,
+            e.mean_score_low,
+            e.mean_score_high,
+            100.0 * e.win_rate,
+            e.games
+        );
+    }
     Ok(())
 }

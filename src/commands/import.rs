@@ -35,10 +35,14 @@ pub fn run(args: Args) -> Result<()> {
     }
     let imported = import(&args.from, &config, &args.out)?;
     println!(
-        "{}: {:?} network, {:?} observation, actions {}; try `pixel-perfect eval --model {}`",
+        "{}: the {} network on the {} observation, actions {}; try `pixel-perfect eval --model {}`",
         args.out.display(),
-        imported.network,
-        imported.observation,
+        serde_json::to_value(imported.network)?
+            .as_str()
+            .unwrap_or("?"),
+        serde_json::to_value(imported.observation)?
+            .as_str()
+            .unwrap_or("?"),
         imported.actions.join(", "),
         args.out.display()
     );

@@ -51,6 +51,7 @@ pub fn write_report(target: &str, options: &ReportOptions) -> Result<PathBuf> {
     let found = runs::find(target)?;
     let root = match &found {
         runs::Found::Runs(root, _) | runs::Found::Sweep(root, ..) => root,
+        runs::Found::Model(run) => &run.dir,
     };
     let out = root.join(format!("report{}", options.rules.suffix()));
     std::fs::create_dir_all(&out).with_context(|| format!("could not create {}", out.display()))?;
@@ -61,6 +62,7 @@ pub fn write_report(target: &str, options: &ReportOptions) -> Result<PathBuf> {
         runs::Found::Sweep(root, agents, left_out) => {
             sweep::write_sweep_report(root, agents, left_out, &out, options)?
         }
+        runs::Found::Model(run) => write_model_report(run, &out, options)?,
     }
     Ok(out)
 }
@@ -105,6 +107,30 @@ fn write_runs_report(
     let milestone_runs: milestones::Runs =
         runs.iter().map(|r| (r.name.as_str(), None, r)).collect();
     milestones::write_milestones(&mut md, &milestone_runs, out, options)?;
+    markdown::save(&md, out)
+}
+
+/// The report of a model without training logs (an imported run, an exported folder): its
+/// first-layer weights and its win rate; Table I and the curves need a run's `metrics.csv`.
+fn write_model_report(run: &runs::AgentRun, out: &Path, options: &ReportOptions) -> Result<()> {
+    let mut md = String::new();
+    markdown::write_header(&mut md, &run.dir, &options.rules)?;
+    writeln!(
+        md,
+        "{} is a model without training logs (no metrics.csv: imported, or exported): Table I \
+         and the learning curves need a run's, so this report has its weights and its games.\n",
+        run.dir.display()
+    )?;
+    weights::write_intro(&mut md)?;
+    let policy = SavedPolicy::load(&run.dir)?;
+    match &policy {
+        SavedPolicy::Mlp(weights) => weights::write_run_weights(&mut md, run, weights, out)?,
+        SavedPolicy::Conv(sampler) => {
+            weights::write_conv_filters(&mut md, run, sampler.network(), out)?
+        }
+    }
+    let row = (run, win_rates::win_rate(run, &policy, options)?);
+    win_rates::write_win_rate_table(&mut md, &[row])?;
     markdown::save(&md, out)
 }
 

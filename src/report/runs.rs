@@ -30,6 +30,8 @@ pub(super) enum Found {
     /// A sweep: its folder, its agents in the order of their names, and the seed folders left
     /// out because they have no complete episode yet.
     Sweep(PathBuf, Vec<SweepAgent>, Vec<PathBuf>),
+    /// A model without training logs: an imported run, or an exported folder.
+    Model(AgentRun),
 }
 
 /// What `target` (as `find_runs` takes it) holds: a sweep if one of its folders holds runs
@@ -38,6 +40,16 @@ pub(super) fn find(target: &str) -> Result<Found> {
     let root = resolve_root(target)?;
     if root.join(METRICS_FILE).is_file() {
         return find_runs(target).map(|(root, runs)| Found::Runs(root, runs));
+    }
+    let model_only =
+        root.join("model.mpk").is_file() || crate::export::portable_files(&root, None).is_some();
+    if model_only {
+        return Ok(Found::Model(AgentRun {
+            name: folder_name(&root),
+            dir: root,
+            metrics: Vec::new(),
+            evaluations: Vec::new(),
+        }));
     }
     let mut agents = Vec::new();
     let mut left_out = Vec::new();

@@ -140,7 +140,15 @@ pub(super) fn write_win_rate_table(
     writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|")?;
     for (run, saved) in rows {
         let e = &saved.evaluation;
-        let last = run.metrics.last().expect("a run has an episode");
+        // A model without training logs (imported, exported) has no training to show.
+        let (time, episodes, frames) = match run.metrics.last() {
+            Some(last) => (
+                hours(last.wall_clock_s),
+                last.episode.to_string(),
+                last.total_frames.to_string(),
+            ),
+            None => ("-".into(), "-".into(), "-".into()),
+        };
         let paper = PAPER_AGENTS
             .iter()
             .find(|(a, ..)| *a == run.name)
@@ -156,9 +164,9 @@ pub(super) fn write_win_rate_table(
             score_with_interval(e),
             e.mean_points_for,
             e.mean_points_against,
-            hours(last.wall_clock_s),
-            last.episode,
-            last.total_frames,
+            time,
+            episodes,
+            frames,
         )?;
     }
     Ok(())

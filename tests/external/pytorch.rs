@@ -130,6 +130,7 @@ fn export_options(games: u64) -> ExportOptions {
     ExportOptions {
         precision: model::portable::Precision::F32,
         rules: GameRules::default(),
+        protocols: Vec::new(),
         games,
         seed: 3,
         threads: 2,

@@ -1,5 +1,5 @@
 //! `export` and `import` as a user runs them: a trained run exported and imported again is the
-//! same policy to the bit and plays the same games; half precision halves the file and stays
+//! same policy to the bit and plays the same games, and `report` reads either; half precision halves the file and stays
 //! within its rounding; a state dict that does not fit its config is refused naming the tensor
 //! and both shapes.
 
@@ -148,6 +148,14 @@ fn an_exported_run_imports_to_the_same_weights_and_plays_the_same_games() {
         state_dict(&d.join("again")) == state_dict(&d.join("agent")),
         "the value head or the policy changed on the way"
     );
+
+    // report reads a model without training logs: its weights and games.
+    for model in ["imported", "agent"] {
+        assert_ok(&pixel_perfect(d, &["report", model, "--games", "1"]));
+        let report = std::fs::read_to_string(d.join(model).join("report/report.md")).unwrap();
+        assert!(report.contains("a model without training logs"), "{report}");
+        assert!(report.contains("## Win rate"), "{report}");
+    }
 
     let original = eval_json(d, "run");
     assert_eq!(eval_json(d, "imported"), original);
