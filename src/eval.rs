@@ -52,7 +52,7 @@ impl SavedPolicy {
         let config = PortableConfig::read(config)?;
         Ok(match PortablePolicy::load_state_dict(weights, &config)? {
             PortablePolicy::Mlp { policy, .. } => Self::Mlp(policy.weights()),
-            PortablePolicy::Conv(network) => Self::Conv(Box::new(ConvSampler::new(network))),
+            PortablePolicy::Conv(network) => Self::Conv(Box::new(ConvSampler::new(*network))),
         })
     }
 

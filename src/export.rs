@@ -271,12 +271,15 @@ fn ale_action_name(id: i32) -> &'static str {
 }
 
 /// A policy as Burn modules, with the value head of an actor-critic run.
+// A command makes one or two of these; their size does not matter.
+#[allow(clippy::large_enum_variant)]
 pub enum PortablePolicy {
     Mlp {
         policy: Policy<Compute>,
         value: Option<Value<Compute>>,
     },
-    Conv(ConvPolicy<Compute>),
+    /// Boxed: a Burn module is kilobytes of parameter handles.
+    Conv(Box<ConvPolicy<Compute>>),
 }
 
 impl PortablePolicy {
@@ -288,7 +291,7 @@ impl PortablePolicy {
         let conv = std::fs::read_to_string(stem.with_extension("json"))
             .is_ok_and(|text| text.contains("\"side\""));
         if conv {
-            return Ok(Self::Conv(ConvPolicy::load(path, &device)?));
+            return Ok(Self::Conv(Box::new(ConvPolicy::load(path, &device)?)));
         }
         let policy = Policy::<Compute>::load(path, &device)?;
         let value_path = value_beside(&stem.with_extension("mpk"), &policy);
@@ -319,11 +322,11 @@ impl PortablePolicy {
                 )?;
                 Self::Mlp { policy, value }
             }
-            Network::Conv => Self::Conv(portable::conv_from_file::<Compute>(
+            Network::Conv => Self::Conv(Box::new(portable::conv_from_file::<Compute>(
                 path,
                 &config.conv(),
                 &device,
-            )?),
+            )?)),
         })
     }
 
@@ -591,14 +594,17 @@ fn model_card(
     );
     let _ = writeln!(
         md,
-        "A {} policy ({:?} observation {:?}, {} hidden units, actions {}) trained from pixels \
+        "A {} policy (the {} observation, {:?}, {} hidden units, actions {}) trained from pixels \
          with {algorithm} by Pixel Perfect, the Rust reproduction of \"Pixel Perfect - Playing \
          Atari Pong with Policy Gradient Reinforcement Learning\".\n",
         match config.network {
             Network::Mlp => "two-layer",
             Network::Conv => "convolutional (CleanRL's `ppo_atari.py`)",
         },
-        config.observation,
+        serde_json::to_value(config.observation)
+            .ok()
+            .and_then(|v| v.as_str().map(String::from))
+            .unwrap_or_default(),
         config.observation_shape,
         config.hidden_size,
         config.actions.join(", ")

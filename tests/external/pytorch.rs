@@ -21,8 +21,11 @@ use pong_env::{ActionSet, Environment, GameRules, ObservationKind, Pong, PongCon
 /// Frames of real Pong the probabilities are compared on.
 const STEPS: usize = 40;
 
+/// A test: its name, the Python modules it needs, and its body.
+type PythonTest = (&'static str, &'static [&'static str], fn());
+
 pub fn trials() -> Vec<Trial> {
-    let tests: [(&str, &[&str], fn()); 3] = [
+    let tests: [PythonTest; 3] = [
         (
             "an_exported_policy_gives_this_programs_probabilities_in_numpy",
             &["numpy", "safetensors"],
