@@ -25,7 +25,7 @@ const STEPS: usize = 40;
 type PythonTest = (&'static str, &'static [&'static str], fn());
 
 pub fn trials() -> Vec<Trial> {
-    let tests: [PythonTest; 3] = [
+    let tests: [PythonTest; 4] = [
         (
             "an_exported_policy_gives_this_programs_probabilities_in_numpy",
             &["numpy", "safetensors"],
@@ -35,6 +35,11 @@ pub fn trials() -> Vec<Trial> {
             "a_state_dict_saved_by_torch_imports_plays_as_torch_computes_and_exports_to_the_bit",
             &["numpy", "safetensors", "torch"],
             a_state_dict_saved_by_torch_imports_plays_as_torch_computes_and_exports_to_the_bit,
+        ),
+        (
+            "an_exported_convolutional_network_loads_into_cleanrls_agent_and_gives_its_probabilities",
+            &["numpy", "safetensors", "torch"],
+            an_exported_convolutional_network_loads_into_cleanrls_agent_and_gives_its_probabilities,
         ),
         (
             "play_in_gymnasium_plays_an_exported_agent_in_ale_py",
@@ -326,4 +331,78 @@ fn play_in_gymnasium_plays_an_exported_agent_in_ale_py() {
     assert_eq!(games.len(), 2, "{stderr}");
     assert!(games.iter().all(|g| g.ends_with("-21")), "{stderr}");
     assert!(text.contains("mean score  -"), "{text}");
+}
+
+/// CleanRL's `ppo_atari.py` network, its state dict loaded strictly from the export.
+const CLEANRL_AGENT: &str = r#"
+import json, sys
+import numpy as np, torch
+from torch import nn
+from safetensors.torch import load_file
+folder, stacks_path = sys.argv[1], sys.argv[2]
+config = json.load(open(folder + "/config.json"))
+hidden, actions = config["hidden_size"], len(config["ale_actions"])
+class Agent(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.network = nn.Sequential(
+            nn.Conv2d(4, 32, 8, stride=4), nn.ReLU(),
+            nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
+            nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(),
+            nn.Flatten(), nn.Linear(64 * 7 * 7, hidden), nn.ReLU())
+        self.actor = nn.Linear(hidden, actions)
+        self.critic = nn.Linear(hidden, 1)
+agent = Agent()
+agent.load_state_dict(load_file(folder + "/model.safetensors"), strict=True)
+stacks = np.fromfile(stacks_path, dtype=np.uint8).reshape(-1, 4, 84, 84)
+with torch.no_grad():
+    x = torch.tensor(stacks, dtype=torch.float32) / 255.0
+    p = torch.softmax(agent.actor(agent.network(x)), dim=-1)
+print(json.dumps(p.tolist()))
+"#;
+
+fn an_exported_convolutional_network_loads_into_cleanrls_agent_and_gives_its_probabilities() {
+    use burn::module::Param;
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    let config = TrainingConfig::new()
+        .with_algorithm(Algorithm::Ppo)
+        .with_network(pixel_perfect::config::Network::Conv)
+        .with_observation(ObservationKind::Atari)
+        .with_hidden_size(32);
+    let mut network = model::ConvPolicyConfig::new()
+        .with_hidden_size(32)
+        .init::<NdArray>(3, &Default::default());
+    // CleanRL's initialisation gives the actor a gain of 0.01, which leaves every probability
+    // near 1/2: a larger actor makes the comparison mean something.
+    network.actor.weight = Param::from_tensor(network.actor.weight.val() * 300.0);
+    network.save(&run.join("model")).unwrap();
+    std::fs::write(run.join("config.json"), config.to_string()).unwrap();
+    let folder = dir.path().join("exported");
+    export(&run, &folder, &export_options(1)).unwrap();
+
+    let policy = SavedPolicy::load(&folder).unwrap();
+    let mut env = Pong::new(PongConfig {
+        observation: ObservationKind::Atari,
+        seed: 5,
+        ..PongConfig::default()
+    })
+    .unwrap();
+    let (mut observation, _) = env.reset(Some(5)).unwrap();
+    let (mut stacks, mut rust) = (Vec::new(), Vec::new());
+    let mut hidden = vec![0.0; policy.kept_hidden()];
+    for step in 0..24 {
+        stacks.extend_from_slice(observation.pixels());
+        let mut probabilities = vec![0.0; policy.num_actions()];
+        policy.forward(&observation, &mut hidden, &mut probabilities);
+        rust.push(probabilities);
+        observation = env.step(step / 4 % 2).unwrap().observation;
+    }
+    std::fs::write(dir.path().join("stacks.bin"), stacks).unwrap();
+    let torch = numbers(&run_python(
+        CLEANRL_AGENT,
+        &[&folder, &dir.path().join("stacks.bin")],
+    ));
+    assert_close(&rust, &torch, "CleanRL's agent on the exported weights");
 }
