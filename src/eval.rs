@@ -95,30 +95,40 @@ impl GamePolicy for SavedPolicy {
     }
 }
 
-/// The rules the model at `path` (a record or a run directory, as `eval --model` takes) was
-/// trained under, from the run's `config.json`: beside the record, or two folders up for a
-/// checkpoint's. `None` when there is no such file (a record copied elsewhere).
-pub fn rules_of_model(path: &Path) -> Result<Option<(GameRules, PathBuf)>> {
-    let folder = if path.is_dir() {
+/// The folder a model path names: a run directory itself, or the folder of a record.
+pub fn model_folder(path: &Path) -> &Path {
+    if path.is_dir() {
         path
     } else {
         path.parent().unwrap_or(Path::new("."))
-    };
-    let candidates = [
+    }
+}
+
+/// The `config.json` that describes the model at `path` (a record, a run directory or an
+/// exported folder): beside it, or two folders up for a checkpoint's. `None` when there is
+/// none (a record copied elsewhere).
+pub fn config_beside(path: &Path) -> Option<PathBuf> {
+    let folder = model_folder(path);
+    [
         folder.join(CONFIG_FILE),
         folder.join("../..").join(CONFIG_FILE),
-    ];
-    for candidate in candidates {
-        if candidate.is_file() && crate::export::PortableConfig::is_portable(&candidate) {
-            let config = crate::export::PortableConfig::read(&candidate)?;
-            return Ok(Some((config.rules, candidate)));
-        }
-        if candidate.is_file() {
-            let config = TrainingConfig::read(&candidate)?;
-            return Ok(Some((config.rules(), candidate)));
-        }
-    }
-    Ok(None)
+    ]
+    .into_iter()
+    .find(|candidate| candidate.is_file())
+}
+
+/// The rules the model at `path` (as `eval --model` takes it) was trained under, from its
+/// run's or its export's `config.json` (see [`config_beside`]).
+pub fn rules_of_model(path: &Path) -> Result<Option<(GameRules, PathBuf)>> {
+    let Some(config) = config_beside(path) else {
+        return Ok(None);
+    };
+    let rules = if crate::export::PortableConfig::is_portable(&config) {
+        crate::export::PortableConfig::read(&config)?.rules
+    } else {
+        TrainingConfig::read(&config)?.rules()
+    };
+    Ok(Some((rules, config)))
 }
 
 /// What `eval` reports.

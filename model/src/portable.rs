@@ -185,7 +185,7 @@ pub fn policy_from_file<B: Backend>(
     with_value: bool,
     device: &B::Device,
 ) -> Result<(Policy<B>, Option<Value<B>>), PortableError> {
-    let mut source = StateDict::open(path)?;
+    let mut source = StateDict::new(path);
     let wanted = policy_shapes(config, with_value);
     let half = source.check(&wanted)?;
     // The initialisation is overwritten by the load; a fixed seed keeps it cheap and quiet.
@@ -206,7 +206,7 @@ pub fn conv_from_file<B: Backend>(
     config: &ConvPolicyConfig,
     device: &B::Device,
 ) -> Result<ConvPolicy<B>, PortableError> {
-    let mut source = StateDict::open(path)?;
+    let mut source = StateDict::new(path);
     let half = source.check(&conv_shapes(config))?;
     let mut network = config.layers::<B>(device);
     source.load_into(&mut network, CONV_NAMES, half)?;
@@ -220,14 +220,14 @@ struct StateDict {
 }
 
 impl StateDict {
-    fn open(path: &Path) -> Result<Self, PortableError> {
+    fn new(path: &Path) -> Self {
         let pytorch = path
             .extension()
             .is_some_and(|e| e == "pt" || e == "pth" || e == "bin");
-        Ok(Self {
+        Self {
             path: path.to_path_buf(),
             pytorch,
-        })
+        }
     }
 
     fn format(&self) -> &'static str {
@@ -448,7 +448,7 @@ mod tests {
         let bytes = policy_to_safetensors(&policy, None, Precision::F32).unwrap();
         let (_dir, path) = written(&bytes, "model.safetensors");
 
-        let tensors = StateDict::open(&path).unwrap().tensors().unwrap();
+        let tensors = StateDict::new(&path).tensors().unwrap();
         let shapes: TensorShapes = tensors
             .iter()
             .map(|(name, (shape, _))| (name.clone(), shape.clone()))
@@ -469,7 +469,7 @@ mod tests {
         );
         // PyTorch's fc1.weight is Burn's hidden weight transposed: its row h is hidden unit h.
         let burn = values(policy.hidden.weight.val());
-        let file = StateDict::open(&path).unwrap();
+        let file = StateDict::new(&path);
         let mut store = SafetensorsStore::from_file(&file.path);
         let fc1 = store.get_snapshot("fc1.weight").unwrap().unwrap();
         let torch: Vec<f32> = fc1.to_data().unwrap().to_vec().unwrap();
@@ -499,8 +499,7 @@ mod tests {
         );
 
         let (_dir, path) = written(&half, "model.safetensors");
-        let names: Vec<String> = StateDict::open(&path)
-            .unwrap()
+        let names: Vec<String> = StateDict::new(&path)
             .tensors()
             .unwrap()
             .into_keys()
@@ -536,7 +535,7 @@ mod tests {
         let network = config.init::<B>(5, &device);
         let bytes = conv_to_safetensors(&network, Precision::F32).unwrap();
         let (_dir, path) = written(&bytes, "model.safetensors");
-        let tensors = StateDict::open(&path).unwrap().tensors().unwrap();
+        let tensors = StateDict::new(&path).tensors().unwrap();
         assert_eq!(tensors["network.0.weight"].0, vec![32, 4, 8, 8]);
         assert_eq!(tensors["network.7.weight"].0, vec![8, 64]);
         assert_eq!(tensors["actor.weight"].0, vec![2, 8]);

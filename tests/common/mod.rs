@@ -4,7 +4,7 @@
 #![allow(dead_code)] // each test crate uses its own part of this module
 
 use std::path::Path;
-use std::process::Output;
+use std::process::{Command, Output};
 use std::sync::atomic::AtomicBool;
 
 use burn::backend::{Autodiff, NdArray};
@@ -280,4 +280,14 @@ pub fn assert_ok(output: &Output) {
         String::from_utf8_lossy(&output.stdout),
         String::from_utf8_lossy(&output.stderr)
     );
+}
+
+/// Runs the program with `args` in `dir`, as a user would (no backtrace asked for).
+pub fn pixel_perfect(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_pixel-perfect"))
+        .args(args)
+        .current_dir(dir)
+        .env_remove("RUST_BACKTRACE")
+        .output()
+        .expect("the binary runs")
 }

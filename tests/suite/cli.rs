@@ -1,19 +1,9 @@
 //! The command line as a user meets it: a short Pong run, evaluation of what it wrote, and
 //! clear refusals of bad input.
 
-use std::path::Path;
 use std::process::{Command, Output};
 
-use crate::common::{assert_user_error, checkpoint_names, checkpoints_of};
-
-fn pixel_perfect(dir: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_pixel-perfect"))
-        .args(args)
-        .current_dir(dir)
-        .env_remove("RUST_BACKTRACE")
-        .output()
-        .expect("the binary runs")
-}
+use crate::common::{assert_user_error, checkpoint_names, checkpoints_of, pixel_perfect};
 
 fn stderr(output: &Output) -> String {
     String::from_utf8_lossy(&output.stderr).into_owned()

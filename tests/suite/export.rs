@@ -4,22 +4,12 @@
 //! and both shapes.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
 use burn::backend::NdArray;
 use model::Policy;
 use pixel_perfect::export::{PortableConfig, PortablePolicy};
 
-use crate::common::{assert_ok, assert_user_error};
-
-fn pixel_perfect(dir: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_pixel-perfect"))
-        .args(args)
-        .current_dir(dir)
-        .env_remove("RUST_BACKTRACE")
-        .output()
-        .unwrap()
-}
+use crate::common::{assert_ok, assert_user_error, pixel_perfect};
 
 /// A short A2C run (a policy and its own value head) in `dir/run`.
 fn trained(dir: &Path) {
@@ -50,9 +40,11 @@ fn trained(dir: &Path) {
     assert_ok(&out);
 }
 
-fn weights(run: &Path) -> Vec<Vec<f32>> {
-    let policy = Policy::<NdArray>::load(run, &Default::default()).unwrap();
-    [&policy.hidden, &policy.output]
+/// The weights and biases of `layers`, in order, as numbers.
+fn layer_values<'a, B: burn::prelude::Backend>(
+    layers: impl IntoIterator<Item = &'a burn::nn::Linear<B>>,
+) -> Vec<Vec<f32>> {
+    layers
         .into_iter()
         .flat_map(|l| {
             [
@@ -62,6 +54,11 @@ fn weights(run: &Path) -> Vec<Vec<f32>> {
         })
         .map(|t| t.into_data().to_vec().unwrap())
         .collect()
+}
+
+fn weights(run: &Path) -> Vec<Vec<f32>> {
+    let policy = Policy::<NdArray>::load(run, &Default::default()).unwrap();
+    layer_values([&policy.hidden, &policy.output])
 }
 
 /// Every tensor of an exported folder's `model.safetensors`, as read back.
@@ -74,16 +71,7 @@ fn state_dict(folder: &Path) -> Vec<Vec<f32>> {
     let value = value.expect("a value head");
     let mut layers = vec![&policy.hidden, &policy.output, &value.output];
     layers.extend(value.hidden.as_ref());
-    layers
-        .into_iter()
-        .flat_map(|l| {
-            [
-                l.weight.val(),
-                l.bias.clone().unwrap().val().unsqueeze_dim(0),
-            ]
-        })
-        .map(|t| t.into_data().to_vec().unwrap())
-        .collect()
+    layer_values(layers)
 }
 
 fn eval_json(dir: &Path, model: &str) -> serde_json::Value {
