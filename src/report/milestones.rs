@@ -229,7 +229,7 @@ fn write_at_training_times(
             let minute = snapshot.info.minute;
             let name = format!("{} at {minute} min", run.name);
             let policy = SavedPolicy::load(&snapshot.dir)?;
-            let saved = evaluate_saved(&name, &snapshot.dir, &policy, options)?;
+            let saved = evaluate_saved(&name, &snapshot.dir, &policy, &options.rules, options)?;
             let e = &saved.evaluation;
             writeln!(
                 rows,

@@ -13,6 +13,7 @@ mod curves;
 mod episode_wins;
 mod markdown;
 mod milestones;
+mod protocols;
 mod runs;
 mod seeds;
 mod statistics;
@@ -28,7 +29,7 @@ use anyhow::{Context, Result};
 
 use crate::eval::SavedPolicy;
 use crate::files::write_atomically;
-use pong_env::RulesOverride;
+use pong_env::{Protocol, RulesOverride};
 
 pub use statistics::{smooth, summarize, Summary};
 pub use weights::structure;
@@ -44,6 +45,8 @@ pub struct ReportOptions {
     /// The rules of the evaluations in place of each run's own; a report under other rules
     /// than the runs' goes to a folder of its own (`report-sticky-0`, say).
     pub rules: RulesOverride,
+    /// Protocols to score every model under besides (`--protocols`), each over the same games.
+    pub protocols: Vec<Protocol>,
 }
 
 /// Writes the report of the runs, or of the sweep, at `target`; returns the report folder.
@@ -101,6 +104,8 @@ fn write_runs_report(
         win_rows.push((run, win_rates::win_rate(run, &policy, options)?));
     }
     win_rates::write_win_rate_table(&mut md, &win_rows)?;
+    let runs_with_models: Vec<_> = win_rows.iter().map(|(run, _)| *run).collect();
+    protocols::write_runs(&mut md, &runs_with_models, out, options)?;
     let wins = episode_wins::write_runs(&mut md, runs, win_rates::paper_win_rate)?;
     let path = out.join(episode_wins::FILE);
     write_atomically(&path, serde_json::to_string_pretty(&wins)?.as_bytes())?;
@@ -131,6 +136,7 @@ fn write_model_report(run: &runs::AgentRun, out: &Path, options: &ReportOptions)
     }
     let row = (run, win_rates::win_rate(run, &policy, options)?);
     win_rates::write_win_rate_table(&mut md, &[row])?;
+    protocols::write_runs(&mut md, &[run], out, options)?;
     markdown::save(&md, out)
 }
 
@@ -219,6 +225,7 @@ mod tests {
             threads: 1,
             fresh_eval: false,
             rules: RulesOverride::default(),
+            protocols: Vec::new(),
         }
     }
 

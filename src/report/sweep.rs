@@ -11,6 +11,7 @@ use serde::Serialize;
 
 use super::episode_wins::{self, EpisodeWins};
 use super::markdown::{self, hours};
+use super::protocols::{self, SweepProtocols};
 use super::runs::{AgentRun, SweepAgent};
 use super::seeds::{
     bootstrap_interval, iqm, mean, resample_indices, Interval, BOOTSTRAP_SEED, RESAMPLES,
@@ -91,6 +92,9 @@ struct SweepResult {
     agents: Vec<AgentResult>,
     /// The share of training episodes won, per seed and across seeds, by window.
     training_episode_wins: Vec<AgentEpisodeWins>,
+    /// Each seed's model under each protocol of `--protocols`, and across seeds.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    protocols: Option<SweepProtocols>,
 }
 
 /// An agent's training-episode win rates: each seed's, and across seeds by window.
@@ -117,7 +121,9 @@ pub(super) fn write_sweep_report(
     sweep_curves::write_curves(&mut md, agents, out)?;
     let results = write_win_rates(&mut md, agents, options)?;
     let training_episode_wins = write_episode_wins(&mut md, agents)?;
+    let protocols = protocols::write_sweep(&mut md, agents, options)?;
     let sweep = SweepResult {
+        protocols,
         method: method(),
         resamples: RESAMPLES,
         bootstrap_seed: BOOTSTRAP_SEED,

@@ -17,7 +17,7 @@ use crate::eval::{evaluate, rules_of_model, Evaluation};
 use crate::files::write_atomically;
 use crate::play::ActionChoice;
 use crate::run_dir::MODEL_STEM;
-use pong_env::GameRules;
+use pong_env::{GameRules, RulesOverride};
 
 /// The file beside a run that holds its saved evaluation under its own rules.
 const EVAL_FILE: &str = "eval.json";
@@ -75,19 +75,21 @@ pub(super) fn win_rate(
     policy: &SavedPolicy,
     options: &ReportOptions,
 ) -> Result<SavedEvaluation> {
-    evaluate_saved(&run.name, &run.dir, policy, options)
+    evaluate_saved(&run.name, &run.dir, policy, &options.rules, options)
 }
 
-/// The evaluation of the model `policy` in `dir` (a run or a snapshot of one, called `name`):
-/// the one saved in `dir` if it is of this model and these options, else a new one, saved.
+/// The evaluation of the model `policy` in `dir` (a run or a snapshot of one, called `name`)
+/// under its own rules with `asked` in place: the one saved in `dir` if it is of this model
+/// and these options, else a new one, saved.
 pub(super) fn evaluate_saved(
     name: &str,
     dir: &Path,
     policy: &SavedPolicy,
+    asked: &RulesOverride,
     options: &ReportOptions,
 ) -> Result<SavedEvaluation> {
     let own = rules_of_model(dir)?.map_or_else(GameRules::default, |(r, _)| r);
-    let rules = options.rules.apply(own);
+    let rules = asked.apply(own);
     let path = dir.join(eval_file(own, rules));
     let modified = model_modified_s(dir);
     if !options.fresh_eval {
@@ -104,7 +106,11 @@ pub(super) fn evaluate_saved(
             }
         }
     }
-    eprintln!("report: evaluating {name} over {} games", options.games);
+    eprintln!(
+        "report: evaluating {name} over {} games under {}",
+        options.games,
+        rules.describe()
+    );
     let evaluation = evaluate(
         policy,
         rules,

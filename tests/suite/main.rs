@@ -12,6 +12,7 @@ mod evaluation;
 mod export;
 mod ppo;
 mod properties;
+mod protocols;
 mod report;
 mod robustness;
 mod settings;

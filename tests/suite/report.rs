@@ -19,7 +19,8 @@ const METRICS: &str = "episode,steps,episode_frames,total_frames,total_reward,me
 4,100,400,1600,-15.0,-0.15,-60.0,6,21,6.0
 ";
 
-fn make_run(dir: &Path, seed: u64) {
+/// A run of four episodes with its config (of `seed`) and a model drawn from `seed + 100`.
+pub(crate) fn make_run(dir: &Path, seed: u64) {
     std::fs::create_dir_all(dir).unwrap();
     std::fs::write(dir.join("metrics.csv"), METRICS).unwrap();
     TrainingConfig::new()
@@ -51,6 +52,7 @@ fn the_report_has_hand_computed_statistics_and_images_of_the_right_sizes() {
         threads: 2,
         fresh_eval: false,
         rules: RulesOverride::default(),
+        protocols: Vec::new(),
     };
     let out = write_report(root.to_str().unwrap(), &options).unwrap();
 
@@ -124,6 +126,7 @@ fn a_report_under_other_rules_plays_them_and_keeps_the_runs_own_evaluation() {
         threads: 1,
         fresh_eval: false,
         rules,
+        protocols: Vec::new(),
     };
     let own_out = write_report(run.to_str().unwrap(), &options(RulesOverride::default())).unwrap();
     let own = std::fs::read_to_string(run.join("eval.json")).unwrap();
@@ -269,6 +272,7 @@ fn an_evaluation_saved_before_the_score_was_recorded_is_made_again() {
         threads: 1,
         fresh_eval: false,
         rules: RulesOverride::default(),
+        protocols: Vec::new(),
     };
     let out = write_report(run.to_str().unwrap(), &options).unwrap();
     let saved = saved_evaluation(&run);
@@ -367,6 +371,7 @@ fn the_progress_table_reads_every_run_at_the_same_training_times() {
         threads: 1,
         fresh_eval: false,
         rules: RulesOverride::default(),
+        protocols: Vec::new(),
     };
     let out = write_report(root.to_str().unwrap(), &options).unwrap();
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
