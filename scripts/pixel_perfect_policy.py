@@ -5,12 +5,12 @@ PyTorch, and the same forward pass in NumPy alone.
     config = load_config("agent/")               # agent/config.json
     policy = PongPolicy.from_folder("agent/")    # agent/model.safetensors, strict names
     observer = Observer(config)
-    x = observer.reset(first_rgb_frame)          # then observer.step(rgb) after each step
+    x = observer.reset(first_rgb_frame)          # then observer.step(rgb, action) after each step
     probabilities = policy.probabilities(x)      # output i is ALE action config["ale_actions"][i]
 
 Only the paper's network (`"network": "mlp"`) is built here: fc1, ReLU, fc2, softmax, on the
 paper's 80 x 80 preprocessed frame (and, for the difference observations, what changed since
-the last step).
+the last step; for "frame-difference-and-action", the agent's previous action too).
 """
 
 import json
@@ -22,6 +22,8 @@ SIDE = 80
 INPUTS = SIDE * SIDE
 CROP_TOP = 35
 BACKGROUND_REDS = (144, 109)
+ALE_ACTIONS = 18
+NOOP = 0
 
 
 def load_config(folder):
@@ -48,28 +50,39 @@ class Observer:
         self.kind = config["observation"]
         if self.kind == "atari":
             raise ValueError("the convolutional network's observation is not built here")
+        self.ale_actions = config["ale_actions"]
         self.previous = None
 
     def reset(self, rgb):
         frame = preprocess(rgb)
         self.previous = frame
-        # An episode's first difference is empty: nothing has moved yet.
-        return self._observation(frame, np.zeros(2 * INPUTS, dtype=np.float32))
+        # An episode's first difference is empty: nothing has moved yet; its previous action
+        # a NOOP.
+        return self._observation(frame, np.zeros(2 * INPUTS, dtype=np.float32), NOOP)
 
-    def step(self, rgb):
+    def step(self, rgb, action=None):
+        """The observation after a step; `action` is the network's output the step played
+        (needed by the "frame-difference-and-action" observation only)."""
         frame = preprocess(rgb)
         appeared = frame * (1.0 - self.previous)
         vanished = self.previous * (1.0 - frame)
         self.previous = frame
-        return self._observation(frame, np.concatenate([appeared, vanished]))
+        ale_action = None if action is None else self.ale_actions[action]
+        return self._observation(frame, np.concatenate([appeared, vanished]), ale_action)
 
-    def _observation(self, frame, difference):
+    def _observation(self, frame, difference, ale_action):
         if self.kind == "frame":
             return frame
         if self.kind == "difference":
             return difference
         if self.kind == "frame-and-difference":
             return np.concatenate([frame, difference])
+        if self.kind == "frame-difference-and-action":
+            if ale_action is None:
+                raise ValueError("this observation needs the step's action: step(rgb, action)")
+            chosen = np.zeros(ALE_ACTIONS, dtype=np.float32)
+            chosen[ale_action] = 1.0
+            return np.concatenate([frame, difference, chosen])
         raise ValueError(f"unknown observation {self.kind!r}")
 
 

@@ -88,7 +88,7 @@ def main():
                 points_against += int(-reward)
             if terminated or truncated:
                 break
-            x = observer.step(obs)
+            x = observer.step(obs, action)
         scores.append(points_for - points_against)
         wins += points_for >= 21
         print(f"game {game + 1}: {points_for}-{points_against}", file=sys.stderr)

@@ -187,7 +187,8 @@ settings! {
     /// Trajectories sampled (on as many emulators and threads) for each update; 1 is the paper.
     #[arg(value_name = "N")]
     trajectories_per_update: usize = 1,
-    /// What the policy sees: the frame (the paper), the difference of frames, or both.
+    /// What the policy sees: the frame (the paper), the difference of frames, both, or both and
+    /// the previous action.
     observation: ObservationKind = "ObservationKind::Frame",
     /// The actions the policy chooses from: the paper's up and down, those and NOOP, or
     /// Pong's minimal six.

@@ -287,6 +287,7 @@ pub fn observation_for(inputs: usize) -> Result<ObservationKind> {
         ObservationKind::Frame,
         ObservationKind::Difference,
         ObservationKind::FrameAndDifference,
+        ObservationKind::FrameDifferenceAndAction,
         ObservationKind::Atari,
     ]
     .into_iter()
@@ -294,7 +295,8 @@ pub fn observation_for(inputs: usize) -> Result<ObservationKind> {
     .with_context(|| {
         format!(
             "the policy has {inputs} inputs; Pong's observations have 6400 (a frame), 12800 \
-             (a frame difference), 19200 (a frame and its difference) or 28224 (4 x 84 x 84 pixels)"
+             (a frame difference), 19200 (a frame and its difference), 19218 (and the previous action) \
+             or 28224 (4 x 84 x 84 pixels)"
         )
     })
 }

@@ -18,8 +18,8 @@ mod rules;
 
 pub use observation::{frame_difference, preprocess, Observation, INPUT_SIZE, PREPROCESSED_SIDE};
 pub use pong::{
-    raw_emulator_frames_per_second, ActionSet, ObservationKind, Pong, PongConfig, SCREEN_HEIGHT,
-    SCREEN_WIDTH,
+    raw_emulator_frames_per_second, ActionSet, ObservationKind, Pong, PongConfig, ALE_ACTIONS,
+    SCREEN_HEIGHT, SCREEN_WIDTH,
 };
 pub use rules::{GameRules, Protocol, RuleProblem, RulesOverride, MAX_FRAMESKIP, MAX_NOOP};
 

@@ -13,6 +13,9 @@ pub const SCREEN_HEIGHT: usize = 210;
 /// Width of an Atari screen.
 pub const SCREEN_WIDTH: usize = 160;
 
+/// ALE's legal actions, ids 0 to 17.
+pub const ALE_ACTIONS: usize = 18;
+
 /// Raw ALE action ids.
 const NOOP: i32 = 0;
 const FIRE: i32 = 1;
@@ -67,6 +70,13 @@ pub enum ObservationKind {
     /// a difference alone loses (with NOOP among the actions it can hold still).
     #[serde(rename = "frame-and-difference")]
     FrameAndDifference,
+    /// The frame, its difference and the agent's previous action, 3 x 6,400 + 18 inputs: the
+    /// first 19,200 as [`ObservationKind::FrameAndDifference`]'s, then one input per ALE
+    /// action id, 1 for the action the agent chose at the previous step (NOOP at an episode's
+    /// start). Under sticky actions that action goes on for a random part of the next step,
+    /// which the frames show only once it has moved the paddle.
+    #[serde(rename = "frame-difference-and-action")]
+    FrameDifferenceAndAction,
     /// The DQN and PPO Atari papers' pixels for a convolutional policy (see [`crate::atari`]):
     /// the last four 84 x 84 gray images, each the maximum of its step's last two frames.
     Atari,
@@ -79,6 +89,7 @@ impl ObservationKind {
             ObservationKind::Frame => INPUT_SIZE,
             ObservationKind::Difference => 2 * INPUT_SIZE,
             ObservationKind::FrameAndDifference => 3 * INPUT_SIZE,
+            ObservationKind::FrameDifferenceAndAction => 3 * INPUT_SIZE + ALE_ACTIONS,
             ObservationKind::Atari => ATARI_INPUT_SIZE,
         }
     }
@@ -165,6 +176,8 @@ pub struct Pong {
     rng: ChaCha8Rng,
     /// The action the emulator played on the last frame (what a sticky frame repeats).
     previous_action: i32,
+    /// The ALE id of the action the agent chose at the last step (NOOP at an episode's start).
+    previous_choice: i32,
     screen: Vec<u8>,
     /// The screen as palette indices, and the red of each palette entry met so far: most steps
     /// are preprocessed from the indices, without converting the screen to RGB.
@@ -198,6 +211,7 @@ impl Pong {
         Ok(Self {
             rng: ChaCha8Rng::seed_from_u64(config.seed),
             previous_action: NOOP,
+            previous_choice: NOOP,
             config,
             emulator,
             screen: vec![0; SCREEN_HEIGHT * SCREEN_WIDTH * 3],
@@ -270,6 +284,7 @@ impl Pong {
         self.frames_before_episode = self.info.total_frames;
         // As ALE's reset does: the next sticky frame repeats nothing but a no-op.
         self.previous_action = NOOP;
+        self.previous_choice = NOOP;
         self.over = false;
         self.before_last = None;
     }
@@ -314,15 +329,19 @@ impl Pong {
                 self.previous_frame = Some(active);
                 Observation::from_sorted_active(difference, 2 * INPUT_SIZE)
             }
-            ObservationKind::FrameAndDifference => {
+            kind @ (ObservationKind::FrameAndDifference
+            | ObservationKind::FrameDifferenceAndAction) => {
                 let difference = match &self.previous_frame {
                     Some(previous) => crate::frame_difference(previous, &active),
                     None => Vec::new(),
                 };
                 let shifted = difference.into_iter().map(|i| i + INPUT_SIZE as u32);
-                let inputs = active.iter().copied().chain(shifted).collect();
+                let mut inputs: Vec<u32> = active.iter().copied().chain(shifted).collect();
+                if kind == ObservationKind::FrameDifferenceAndAction {
+                    inputs.push((3 * INPUT_SIZE) as u32 + self.previous_choice as u32);
+                }
                 self.previous_frame = Some(active);
-                Observation::from_sorted_active(inputs, 3 * INPUT_SIZE)
+                Observation::from_sorted_active(inputs, kind.size())
             }
             ObservationKind::Atari => unreachable!("observed as pixels above"),
         };
@@ -430,6 +449,7 @@ impl Environment for Pong {
         if self.over {
             return Err(EnvError::EpisodeOver);
         }
+        self.previous_choice = ale_action;
         // The action is repeated for `frameskip` frames and their rewards summed; on each frame,
         // with the sticky probability, the previous frame's action is played instead (ALE's
         // rule). A frame's Pong reward is the change in the score difference.

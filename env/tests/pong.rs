@@ -542,6 +542,66 @@ fn frame_and_difference_observations_are_the_frame_then_its_difference() {
 }
 
 #[test]
+fn frame_difference_and_action_observations_end_with_the_agents_previous_choice() {
+    use pong_env::INPUT_SIZE;
+    // Paper-noop actions are NOOP (ALE 0), up (RIGHT, ALE 3) and down (LEFT, ALE 4). Under
+    // sticky probability 1 the emulator plays NOOP forever, yet the input is the agent's choice.
+    for sticky_action_probability in [0.25, 1.0] {
+        let config = PongConfig {
+            rules: GameRules {
+                sticky_action_probability,
+                ..GameRules::default()
+            },
+            action_set: ActionSet::PaperNoop,
+            max_steps: Some(150),
+            ..PongConfig::default()
+        };
+        let mut both = Pong::new(PongConfig {
+            observation: ObservationKind::FrameAndDifference,
+            ..config.clone()
+        })
+        .unwrap();
+        let mut with_action = Pong::new(PongConfig {
+            observation: ObservationKind::FrameDifferenceAndAction,
+            ..config
+        })
+        .unwrap();
+        assert_eq!(with_action.observation_size(), 3 * INPUT_SIZE + 18);
+        let with_choice = |b: &Observation, ale_action: u32| -> Vec<u32> {
+            let mut inputs = b.active().to_vec();
+            inputs.push(3 * INPUT_SIZE as u32 + ale_action);
+            inputs
+        };
+        for episode in 0..2 {
+            let (b, _) = both.reset(Some(episode)).unwrap();
+            let (a, _) = with_action.reset(Some(episode)).unwrap();
+            // An episode starts after a NOOP, whatever the last one ended with.
+            assert_eq!(
+                a.active(),
+                with_choice(&b, 0),
+                "p {sticky_action_probability}"
+            );
+            assert_eq!(a.size(), 3 * INPUT_SIZE + 18);
+            for t in 0..150 {
+                let action = (t * 7 + t / 5) % 3;
+                let b = both.step(action).unwrap().observation;
+                let a = with_action.step(action).unwrap().observation;
+                let ale_action = [0, 3, 4][action];
+                let case = format!("p {sticky_action_probability}, step {t}");
+                assert_eq!(a.active(), with_choice(&b, ale_action), "{case}");
+            }
+            if sticky_action_probability == 1.0 {
+                assert_eq!(
+                    with_action.last_frame_action(),
+                    0,
+                    "the emulator played NOOP"
+                );
+            }
+        }
+    }
+}
+
+#[test]
 fn observations_are_the_same_whether_or_not_the_rgb_frame_is_kept() {
     // Without the frame, the screen is preprocessed from ALE's palette indices.
     let config = PongConfig {

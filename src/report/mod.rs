@@ -181,6 +181,7 @@ mod tests {
             ObservationKind::Frame => 6400,
             ObservationKind::Difference => 12_800,
             ObservationKind::FrameAndDifference => 19_200,
+            ObservationKind::FrameDifferenceAndAction => 19_218,
             ObservationKind::Atari => {
                 let network = ConvPolicyConfig::new().with_hidden_size(8);
                 network.init::<Compute>(7, &device).save(&stem).unwrap();

@@ -91,7 +91,8 @@ struct Channel {
 /// The channels of a policy's inputs, in the order of its inputs: a frame's one, a frame
 /// difference's two (input `i` is on where pixel `i` turned on since the previous frame, input
 /// 6,400 + `i` where it turned off, as `pong_env::frame_difference` lays them out), or the frame
-/// before those two. `None` for inputs that are no such images.
+/// before those two (an observation with the previous action has them too, its last 18 inputs
+/// not drawn). `None` for inputs that are no such images.
 fn channels(input_size: usize) -> Option<&'static [Channel]> {
     const FRAME: &[Channel] = &[Channel {
         suffix: "",
@@ -117,7 +118,9 @@ fn channels(input_size: usize) -> Option<&'static [Channel]> {
     match observation_for(input_size).ok()? {
         ObservationKind::Frame => Some(FRAME),
         ObservationKind::Difference => Some(DIFFERENCE),
-        ObservationKind::FrameAndDifference => Some(FRAME_AND_DIFFERENCE),
+        ObservationKind::FrameAndDifference | ObservationKind::FrameDifferenceAndAction => {
+            Some(FRAME_AND_DIFFERENCE)
+        }
         ObservationKind::Atari => None,
     }
 }
@@ -348,7 +351,7 @@ fn ranked_units(
     let mut ranked: Vec<(usize, f64)> = (0..policy.hidden_size())
         .map(|j| {
             let weights = change(j).unwrap_or_else(|| policy.input_weights(j));
-            let channels = weights.chunks(SIDE * SIDE);
+            let channels = weights.chunks_exact(SIDE * SIDE);
             let n = channels.len();
             let total: f64 = channels.map(|c| structure(c, SIDE)).sum();
             (j, total / n as f64)

@@ -115,15 +115,20 @@ fn run_python(code: &str, args: &[&Path]) -> String {
 /// An actor-critic run of the frame-and-difference observation with NOOP among its actions,
 /// saved as a run saves it (model.mpk, value.mpk, config.json), in `dir`.
 fn saved_run(dir: &Path) -> TrainingConfig {
+    saved_run_of(dir, ObservationKind::FrameAndDifference)
+}
+
+/// [`saved_run`], seeing `observation`.
+fn saved_run_of(dir: &Path, observation: ObservationKind) -> TrainingConfig {
     let config = TrainingConfig::new()
         .with_algorithm(Algorithm::Ppo)
-        .with_observation(ObservationKind::FrameAndDifference)
+        .with_observation(observation)
         .with_action_set(ActionSet::PaperNoop)
         .with_hidden_size(24)
         .with_seed(7);
     let sizes = ActorCriticConfig::new(
         PolicyConfig::new()
-            .with_input_size(ObservationKind::FrameAndDifference.size())
+            .with_input_size(observation.size())
             .with_hidden_size(24)
             .with_num_actions(3),
     );
@@ -146,10 +151,11 @@ fn export_options(games: u64) -> ExportOptions {
 }
 
 /// Plays `STEPS` steps of real Pong with `policy` (its most likely action), keeping each raw
-/// frame (the bytes of `frames.bin`, 210 x 160 x 3 each) and the policy's probabilities there.
+/// frame (the bytes of `frames.bin`, 210 x 160 x 3 each), the action played after it (a byte
+/// each in `actions.bin`) and the policy's probabilities there.
 fn frames_and_probabilities(policy: &SavedPolicy, dir: &Path) -> Vec<Vec<f32>> {
     let mut env = Pong::new(PongConfig {
-        observation: ObservationKind::FrameAndDifference,
+        observation: pixel_perfect::eval::observation_for(policy.input_size()).unwrap(),
         action_set: ActionSet::PaperNoop,
         keep_frame: true,
         seed: 11,
@@ -158,6 +164,7 @@ fn frames_and_probabilities(policy: &SavedPolicy, dir: &Path) -> Vec<Vec<f32>> {
     .unwrap();
     let (mut observation, _) = env.reset(Some(11)).unwrap();
     let mut frames = Vec::new();
+    let mut actions = Vec::new();
     let mut all = Vec::new();
     let mut hidden = vec![0.0; policy.kept_hidden()];
     for step in 0..STEPS {
@@ -166,9 +173,12 @@ fn frames_and_probabilities(policy: &SavedPolicy, dir: &Path) -> Vec<Vec<f32>> {
         policy.forward(&observation, &mut hidden, &mut probabilities);
         all.push(probabilities);
         // Moves that make the difference channels change: up, hold, down.
-        observation = env.step(step / 5 % 3).unwrap().observation;
+        let action = step / 5 % 3;
+        actions.push(action as u8);
+        observation = env.step(action).unwrap().observation;
     }
     std::fs::write(dir.join("frames.bin"), frames).unwrap();
+    std::fs::write(dir.join("actions.bin"), actions).unwrap();
     all
 }
 
@@ -197,47 +207,58 @@ import json, sys
 import numpy as np
 from safetensors.numpy import load_file
 from pixel_perfect_policy import Observer, load_config, numpy_probabilities
-folder, frames_path = sys.argv[1], sys.argv[2]
+folder, frames_path, actions_path = sys.argv[1], sys.argv[2], sys.argv[3]
 config = load_config(folder)
 tensors = load_file(folder + "/model.safetensors")
 shapes = {name: list(t.shape) for name, t in tensors.items()}
 assert shapes == config["tensors"], (shapes, config["tensors"])
-inputs, hidden, actions = 3 * 6400, config["hidden_size"], len(config["ale_actions"])
+inputs = {"frame-and-difference": 3 * 6400, "frame-difference-and-action": 3 * 6400 + 18}
+inputs, hidden, actions = inputs[config["observation"]], config["hidden_size"], len(config["ale_actions"])
 documented = {"fc1.weight": [hidden, inputs], "fc1.bias": [hidden],
               "fc2.weight": [actions, hidden], "fc2.bias": [actions],
               "critic.weight": [1, hidden], "critic.bias": [1]}
 assert shapes == documented, shapes
 assert all(t.dtype == np.float32 for t in tensors.values())
 frames = np.fromfile(frames_path, dtype=np.uint8).reshape(-1, 210, 160, 3)
+played = np.fromfile(actions_path, dtype=np.uint8)
 observer = Observer(config)
 out = []
 for i, frame in enumerate(frames):
-    x = observer.reset(frame) if i == 0 else observer.step(frame)
+    x = observer.reset(frame) if i == 0 else observer.step(frame, int(played[i - 1]))
     out.append([float(p) for p in numpy_probabilities(tensors, x.astype(np.float64))])
 print(json.dumps(out))
 "#;
 
 fn an_exported_policy_gives_this_programs_probabilities_in_numpy() {
-    let dir = tempfile::tempdir().unwrap();
-    let run = dir.path().join("run");
-    std::fs::create_dir_all(&run).unwrap();
-    saved_run(&run);
-    let folder = dir.path().join("exported");
-    export(&run, &folder, &export_options(2)).unwrap();
-    let config = PortableConfig::read(&folder.join("config.json")).unwrap();
-    assert_eq!(config.value_head, pixel_perfect::export::ValueHead::Shared);
+    // The frame and its difference, and those with the previous action (which Python's
+    // observer must take from the actions played).
+    let kinds = [
+        ObservationKind::FrameAndDifference,
+        ObservationKind::FrameDifferenceAndAction,
+    ];
+    for observation in kinds {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("run");
+        std::fs::create_dir_all(&run).unwrap();
+        saved_run_of(&run, observation);
+        let folder = dir.path().join("exported");
+        export(&run, &folder, &export_options(2)).unwrap();
+        let config = PortableConfig::read(&folder.join("config.json")).unwrap();
+        assert_eq!(config.value_head, pixel_perfect::export::ValueHead::Shared);
 
-    let policy = SavedPolicy::load(&folder).unwrap();
-    let rust = frames_and_probabilities(&policy, dir.path());
-    let python = numbers(&run_python(
-        NUMPY_FORWARD,
-        &[&folder, &dir.path().join("frames.bin")],
-    ));
-    assert_close(
-        &rust,
-        &python,
-        "NumPy's forward pass on Python's preprocessing",
-    );
+        let policy = SavedPolicy::load(&folder).unwrap();
+        let rust = frames_and_probabilities(&policy, dir.path());
+        let python = numbers(&run_python(
+            NUMPY_FORWARD,
+            &[
+                &folder,
+                &dir.path().join("frames.bin"),
+                &dir.path().join("actions.bin"),
+            ],
+        ));
+        let what = format!("{observation:?}: NumPy's forward pass on Python's preprocessing");
+        assert_close(&rust, &python, &what);
+    }
 }
 
 const TORCH_SAVE: &str = r#"
