@@ -156,6 +156,16 @@ pub fn export(model: &Path, out: &Path, options: &ExportOptions) -> Result<Expor
     })
 }
 
+/// Writes the model at `model` as a run's model in `out` (`model.mpk` with its `model.json`,
+/// and `value.mpk` for a value head), its weights at `precision`: what `eval`, `record` and
+/// `report` read as any run's model, half the size in 16-bit floats. Returns the record's size.
+pub fn export_record(model: &Path, out: &Path, precision: Precision) -> Result<u64> {
+    let policy = PortablePolicy::load_record(model)?;
+    std::fs::create_dir_all(out).with_context(|| format!("could not create {}", out.display()))?;
+    policy.save_record(out, precision)?;
+    Ok(std::fs::metadata(out.join("model.mpk"))?.len())
+}
+
 /// The exported folder's recording of one game.
 pub const REPLAY_FILE: &str = "replay.gif";
 
@@ -194,7 +204,7 @@ pub fn import(weights: &Path, config_path: &Path, out: &Path) -> Result<Portable
         &out.join(CONFIG_FILE),
         (serde_json::to_string_pretty(&run)? + "\n").as_bytes(),
     )?;
-    policy.save_record(out)?;
+    policy.save_record(out, Precision::F32)?;
     let mut provenance = BTreeMap::new();
     provenance.insert("imported_from", weights.display().to_string());
     provenance.insert("config", config_path.display().to_string());

@@ -27,6 +27,7 @@ use burn::tensor::activation::relu;
 use rand::SeedableRng;
 
 use crate::forward::values;
+use crate::portable::Precision;
 use crate::record::{read_record, record_bytes, write_atomically};
 use crate::{linear_sparse, uniform_linear, ActiveInputs, Policy, PolicyConfig, PolicyError};
 
@@ -184,7 +185,12 @@ impl<B: Backend> Value<B> {
     /// Saves the value head as `path` (a `.mpk` record, Burn's named MessagePack), written
     /// under a temporary name and renamed.
     pub fn save(&self, path: &Path) -> Result<PathBuf, PolicyError> {
-        write_atomically(path, &record_bytes(self, path)?)?;
+        self.save_as(path, Precision::F32)
+    }
+
+    /// [`Self::save`] with the weights stored at `precision`.
+    pub fn save_as(&self, path: &Path, precision: Precision) -> Result<PathBuf, PolicyError> {
+        write_atomically(path, &record_bytes(self, path, precision)?)?;
         Ok(path.to_path_buf())
     }
 

@@ -16,6 +16,7 @@ use burn::tensor::activation::{log_softmax, relu};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::portable::Precision;
 use crate::record::{read_config, read_record, save_with_config, PolicyError};
 
 /// Sizes of the convolutional policy; the defaults are the Atari papers'.
@@ -246,7 +247,12 @@ impl<B: Backend> ConvPolicy<B> {
     /// [`record_stem`]), each written under a temporary name and renamed; returns the record's
     /// path.
     pub fn save(&self, path: &Path) -> Result<PathBuf, PolicyError> {
-        save_with_config(self, &self.config(), path)
+        self.save_as(path, Precision::F32)
+    }
+
+    /// [`ConvPolicy::save`] with the weights stored at `precision`.
+    pub fn save_as(&self, path: &Path, precision: Precision) -> Result<PathBuf, PolicyError> {
+        save_with_config(self, &self.config(), path, precision)
     }
 
     /// Loads a network saved by [`ConvPolicy::save`], checking its sizes against its config.

@@ -4,8 +4,9 @@ use std::path::{Path, PathBuf};
 
 use burn::module::Module;
 use burn::prelude::*;
-use burn::record::{FullPrecisionSettings, NamedMpkBytesRecorder, Recorder};
+use burn::record::{FullPrecisionSettings, HalfPrecisionSettings, NamedMpkBytesRecorder, Recorder};
 
+use crate::portable::Precision;
 use crate::{Policy, PolicyConfig};
 
 /// Extension of the record file (Burn's named MessagePack).
@@ -43,7 +44,8 @@ pub enum PolicyError {
 
 /// Records are made in memory and written by this crate, so that a write error (a full disk)
 /// reaches the user as the operating system's own message. The bytes are those Burn's
-/// `NamedMpkFileRecorder` writes.
+/// `NamedMpkFileRecorder` writes. It reads half-precision records too: each tensor's bytes
+/// carry their type, and loading converts them to the backend's floats.
 pub(crate) fn recorder() -> NamedMpkBytesRecorder<FullPrecisionSettings> {
     NamedMpkBytesRecorder::new()
 }
@@ -100,17 +102,22 @@ pub fn record_stem(path: &Path) -> PathBuf {
     }
 }
 
-/// `module`'s record as the bytes of a file at `path` (Burn's named MessagePack).
+/// `module`'s record as the bytes of a file at `path` (Burn's named MessagePack), its floats
+/// stored at `precision`.
 pub(crate) fn record_bytes<B: Backend, M: Module<B>>(
     module: &M,
     path: &Path,
+    precision: Precision,
 ) -> Result<Vec<u8>, PolicyError> {
-    recorder()
-        .record(module.clone().into_record(), ())
-        .map_err(|e| PolicyError::Write {
-            path: path.to_path_buf(),
-            source: std::io::Error::other(e.to_string()),
-        })
+    let record = module.clone().into_record();
+    let bytes = match precision {
+        Precision::F32 => recorder().record(record, ()),
+        Precision::F16 => NamedMpkBytesRecorder::<HalfPrecisionSettings>::new().record(record, ()),
+    };
+    bytes.map_err(|e| PolicyError::Write {
+        path: path.to_path_buf(),
+        source: std::io::Error::other(e.to_string()),
+    })
 }
 
 /// Saves `module` as `<stem>.mpk` with `config` as `<stem>.json` (see [`record_stem`]), each
@@ -120,10 +127,11 @@ pub(crate) fn save_with_config<B: Backend, M: Module<B>>(
     module: &M,
     config: &(impl burn::config::Config + std::fmt::Display),
     path: &Path,
+    precision: Precision,
 ) -> Result<PathBuf, PolicyError> {
     let stem = record_stem(path);
     let record_path = stem.with_extension(RECORD_EXTENSION);
-    let bytes = record_bytes(module, &record_path)?;
+    let bytes = record_bytes(module, &record_path, precision)?;
     write_atomically(
         &stem.with_extension(CONFIG_EXTENSION),
         config.to_string().as_bytes(),
@@ -163,7 +171,13 @@ impl<B: Backend> Policy<B> {
     /// temporary name first and renamed, so that a crash never leaves a half-written file
     /// under the final name. Returns the record's path.
     pub fn save(&self, path: &Path) -> Result<PathBuf, PolicyError> {
-        save_with_config(self, &self.config(), path)
+        self.save_as(path, Precision::F32)
+    }
+
+    /// [`Policy::save`] with the weights stored at `precision` (16-bit floats: half the size;
+    /// [`Policy::load`] reads either).
+    pub fn save_as(&self, path: &Path, precision: Precision) -> Result<PathBuf, PolicyError> {
+        save_with_config(self, &self.config(), path, precision)
     }
 
     /// Loads a policy saved by [`Policy::save`] from `path` (see [`record_stem`]), checking that

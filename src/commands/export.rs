@@ -1,11 +1,12 @@
 //! `export --model PATH --out DIR`: a trained agent as a folder in the Hugging Face layout
-//! (`model.safetensors`, `config.json`, a model card, `replay.gif`).
+//! (`model.safetensors`, `config.json`, a model card, `replay.gif`), or with `--record` as a
+//! run's Burn record (`model.mpk`), either at half precision with `--half`.
 
 use std::path::PathBuf;
 
 use anyhow::{bail, Result};
 use model::portable::Precision;
-use pixel_perfect::export::{export, protocol_name, ExportOptions};
+use pixel_perfect::export::{export, export_record, protocol_name, ExportOptions};
 use pong_env::{Protocol, RulesOverride};
 
 use super::{checked, cores, rules};
@@ -21,6 +22,10 @@ pub struct Args {
     /// Store the weights as 16-bit floats (half the size).
     #[arg(long)]
     half: bool,
+    /// Write the model as a run's Burn record instead (model.mpk, model.json, value.mpk for a
+    /// value head), which eval, record and report read as any run's; no card, no games.
+    #[arg(long, conflicts_with_all = ["games", "protocols", "threads"])]
+    record: bool,
     /// Games of the model card's evaluation.
     #[arg(long, default_value_t = 100)]
     games: u64,
@@ -46,14 +51,24 @@ pub fn run(args: Args) -> Result<()> {
     if args.out.is_file() {
         bail!("--out {} is a file: give a folder", args.out.display());
     }
+    let precision = if args.half {
+        Precision::F16
+    } else {
+        Precision::F32
+    };
+    if args.record {
+        let bytes = export_record(&args.model, &args.out, precision)?;
+        println!(
+            "{}: model.mpk ({:.1} MB, {precision:?}), model.json",
+            args.out.display(),
+            bytes as f64 / 1e6
+        );
+        return Ok(());
+    }
     let overrides = checked(args.rules)?;
     let (rules, _) = rules(overrides, &args.model)?;
     let options = ExportOptions {
-        precision: if args.half {
-            Precision::F16
-        } else {
-            Precision::F32
-        },
+        precision,
         rules,
         protocols: args.protocols,
         games: args.games,

@@ -79,17 +79,18 @@ impl PortablePolicy {
         })
     }
 
-    /// Saves it as a run's model (`model.mpk`, and `value.mpk` for a value head) in `dir`.
-    pub fn save_record(&self, dir: &Path) -> Result<()> {
+    /// Saves it as a run's model (`model.mpk`, and `value.mpk` for a value head) in `dir`,
+    /// its weights stored at `precision`.
+    pub fn save_record(&self, dir: &Path, precision: Precision) -> Result<()> {
         match self {
             Self::Mlp { policy, value } => {
-                policy.save(&dir.join("model"))?;
+                policy.save_as(&dir.join("model"), precision)?;
                 if let Some(value) = value {
-                    value.save(&dir.join(VALUE_FILE))?;
+                    value.save_as(&dir.join(VALUE_FILE), precision)?;
                 }
             }
             Self::Conv(network) => {
-                network.save(&dir.join("model"))?;
+                network.save_as(&dir.join("model"), precision)?;
             }
         }
         Ok(())

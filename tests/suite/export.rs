@@ -1,6 +1,6 @@
 //! `export` and `import` as a user runs them: a trained run exported and imported again is the
 //! same policy to the bit and plays the same games, and `report` reads either; half precision halves the file and stays
-//! within its rounding; a state dict that does not fit its config is refused naming the tensor
+//! within its rounding, as a safetensors file or as a run's own record; a state dict that does not fit its config is refused naming the tensor
 //! and both shapes.
 
 use std::path::Path;
@@ -196,6 +196,51 @@ fn half_precision_halves_the_file_and_its_games_are_scored_like_any_models() {
     }
     let scored = eval_json(d, "half");
     assert_eq!(scored["games"], 2);
+}
+
+#[test]
+fn a_half_precision_record_is_half_the_size_and_is_read_as_any_runs_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    trained(d);
+    // As results/ keeps a finished run: its logs, and its model written again in 16 bits.
+    std::fs::create_dir_all(d.join("kept")).unwrap();
+    for file in ["config.json", "metrics.csv"] {
+        std::fs::copy(d.join("run").join(file), d.join("kept").join(file)).unwrap();
+    }
+    for (out, half) in [("full", false), ("kept", true)] {
+        let mut args = vec!["export", "--model", "run", "--out", out, "--record"];
+        if half {
+            args.push("--half");
+        }
+        assert_ok(&pixel_perfect(d, &args));
+    }
+    let size = |f: &str| std::fs::metadata(d.join(f)).unwrap().len();
+    for record in ["model.mpk", "value.mpk"] {
+        let (half, full) = (
+            size(&format!("kept/{record}")),
+            size(&format!("full/{record}")),
+        );
+        assert!(half * 10 < full * 6, "{record}: {half} vs {full}");
+    }
+    assert_eq!(weights(&d.join("full")), weights(&d.join("run")));
+    let (kept, run) = (weights(&d.join("kept")), weights(&d.join("run")));
+    assert_ne!(kept, run, "rounded to 16 bits");
+    for (a, b) in kept.iter().flatten().zip(run.iter().flatten()) {
+        assert!((a - b).abs() <= b.abs() / 1024.0 + 1e-7, "{a} vs {b}");
+    }
+    assert_eq!(eval_json(d, "kept")["games"], 2);
+    assert_ok(&pixel_perfect(d, &["report", "kept", "--games", "1"]));
+    assert!(d.join("kept/eval.json").is_file() && d.join("kept/report/report.md").is_file());
+    // A record has no card and plays no games: asking for them is refused.
+    let out = pixel_perfect(
+        d,
+        &[
+            "export", "--model", "run", "--out", "x", "--record", "--games", "3",
+        ],
+    );
+    assert_user_error(&out, &["--games"]);
+    assert!(!d.join("x").exists());
 }
 
 #[test]
