@@ -20,7 +20,7 @@ use super::statistics::{metric_values, paper_columns, summarize, Summary, METRIC
 use super::win_rates::{
     paper_win_rate, score_with_interval, win_rate, win_rate_with_interval, SavedEvaluation,
 };
-use super::{milestones, sweep_curves, ReportOptions};
+use super::{milestones, sweep_curves, weights, ReportOptions};
 use crate::eval::SavedPolicy;
 use crate::files::write_atomically;
 use crate::run_dir::RunDir;
@@ -119,6 +119,7 @@ pub(super) fn write_sweep_report(
     write_intro(&mut md, agents, left_out)?;
     write_table_i(&mut md, agents, out)?;
     sweep_curves::write_curves(&mut md, agents, out)?;
+    write_weights(&mut md, agents, out)?;
     let results = write_win_rates(&mut md, agents, options)?;
     let training_episode_wins = write_episode_wins(&mut md, agents)?;
     let protocols = protocols::write_sweep(&mut md, agents, options)?;
@@ -141,8 +142,9 @@ fn write_intro(md: &mut String, agents: &[SweepAgent], left_out: &[PathBuf]) -> 
     writeln!(md, "## Sweep\n")?;
     writeln!(
         md,
-        "{} agents, each trained from several seeds (`<agent>/seed-<S>/`):\n",
-        agents.len()
+        "{} {}, each trained from several seeds (`<agent>/seed-<S>/`):\n",
+        agents.len(),
+        if agents.len() == 1 { "agent" } else { "agents" }
     )?;
     for agent in agents {
         let seeds: Vec<String> = agent.seeds.iter().map(|(s, _)| s.to_string()).collect();
@@ -170,11 +172,21 @@ fn write_intro(md: &mut String, agents: &[SweepAgent], left_out: &[PathBuf]) -> 
             }
         }
     }
-    writeln!(
-        md,
-        "The first-layer weights (Figure 3) are drawn per run: `report <agent>/seed-<S>` in \
-         this folder draws them.\n"
-    )?;
+    Ok(())
+}
+
+/// Figure 3 for every seed of every agent: its final model's first-layer weights.
+fn write_weights(md: &mut String, agents: &[SweepAgent], out: &Path) -> Result<()> {
+    weights::write_intro(md)?;
+    for (_, run) in agents.iter().flat_map(|a| &a.seeds) {
+        match SavedPolicy::load(&run.dir) {
+            Ok(SavedPolicy::Mlp(policy)) => weights::write_run_weights(md, run, &policy, out)?,
+            Ok(SavedPolicy::Conv(sampler)) => {
+                weights::write_conv_filters(md, run, sampler.network(), out)?
+            }
+            Err(e) => writeln!(md, "{}: no model to draw ({e}).\n", run.name)?,
+        }
+    }
     Ok(())
 }
 
@@ -236,7 +248,8 @@ fn write_table_i(md: &mut String, agents: &[SweepAgent], out: &Path) -> Result<(
                 pooled.extend(values);
             }
             let summary = summarize(&pooled);
-            let which = format!("pooled ({} seeds)", agent.seeds.len());
+            let n = agent.seeds.len();
+            let which = format!("pooled ({n} seed{})", if n == 1 { "" } else { "s" });
             write_table_i_row(md, name, &which, metric, &summary)?;
             table.push(Row {
                 agent: name,
@@ -335,12 +348,7 @@ fn write_episode_wins(md: &mut String, agents: &[SweepAgent]) -> Result<Vec<Agen
 ",
         episode_wins::EXPLANATION
     )?;
-    writeln!(
-        md,
-        "Across seeds: {}
-",
-        method()
-    )?;
+    writeln!(md, "{}\n", method())?;
     let mut all = Vec::new();
     let mut across_md = String::new();
     episode_wins::write_header(md, "agent, seed")?;

@@ -1,6 +1,7 @@
 //! A sweep's learning curves: per agent, the mean over its seeds of the total reward (smoothed
 //! as the single runs' curves are) with a 95% bootstrap band, against episodes, training time
-//! and emulator frames; and likewise of the mean score of the evaluations during training,
+//! and emulator frames; of the loss against episodes (the paper's Figure 4); and likewise of
+//! the mean score of the evaluations during training,
 //! against training time and frames.
 
 use std::fmt::Write as _;
@@ -120,9 +121,30 @@ pub(super) fn write_curves(md: &mut String, agents: &[SweepAgent], out: &Path) -
             y_label: "total reward (agent points - computer points)",
             no_curve: "its seeds do not overlap",
         };
-        let curves = agents.iter().map(|a| reward_curve(a, axis.x)).collect();
+        let curves = agents
+            .iter()
+            .map(|a| episode_curve(a, axis.x, |m| m.total_reward as f64))
+            .collect();
         write_figure(md, &figure, agents, curves, (&title, out), &mut saved)?;
     }
+    // The paper's Figure 4: the loss, whose spread the baseline is meant to shrink.
+    let figure = Figure {
+        file: "loss",
+        axis: &AXES[0],
+        what: "The loss against episodes (Figure 4)".to_string(),
+        quantity: "loss",
+        y_label: "loss",
+        no_curve: "its seeds do not overlap",
+    };
+    let title = format!(
+        "Loss, smoothed over {SMOOTHING} episodes, mean over seeds ({})",
+        names.join(", ")
+    );
+    let curves = agents
+        .iter()
+        .map(|a| episode_curve(a, AXES[0].x, |m| m.loss as f64))
+        .collect();
+    write_figure(md, &figure, agents, curves, (&title, out), &mut saved)?;
     write_score_curves(md, agents, out, &mut saved)?;
     let path = out.join(CURVES_FILE);
     write_atomically(&path, serde_json::to_string(&saved)?.as_bytes())
@@ -221,7 +243,8 @@ fn write_figure<'a>(
             low: curve.band.iter().map(|b| b.1).collect(),
             high: curve.band.iter().map(|b| b.2).collect(),
         });
-        series.push((format!("{} ({seeds} seeds)", agent.name), curve.line));
+        let plural = if seeds == 1 { "" } else { "s" };
+        series.push((format!("{} ({seeds} seed{plural})", agent.name), curve.line));
         bands.push(curve.band);
     }
     writeln!(md, "{}: the grid ends {}.\n", figure.what, ends.join(", "))?;
@@ -240,23 +263,31 @@ fn write_figure<'a>(
     Ok(())
 }
 
-/// Each seed's total reward smoothed, against `x`.
-fn smoothed_reward(run: &AgentRun, x: fn(&EpisodeRecord) -> f64) -> Vec<(f64, f64)> {
-    let rewards: Vec<f64> = run.metrics.iter().map(|m| m.total_reward as f64).collect();
-    smooth(&rewards, SMOOTHING)
+/// A seed's `y` per episode (the total reward, the loss) smoothed, against `x`.
+fn smoothed(
+    run: &AgentRun,
+    x: fn(&EpisodeRecord) -> f64,
+    y: fn(&EpisodeRecord) -> f64,
+) -> Vec<(f64, f64)> {
+    let values: Vec<f64> = run.metrics.iter().map(y).collect();
+    smooth(&values, SMOOTHING)
         .into_iter()
         .zip(&run.metrics)
         .map(|(v, m)| (x(m), v))
         .collect()
 }
 
-/// `agent`'s mean total reward over its seeds against `x`, or None if its seeds do not
+/// `agent`'s mean over its seeds of `y` per episode against `x`, or None if its seeds do not
 /// overlap.
-fn reward_curve(agent: &SweepAgent, x: fn(&EpisodeRecord) -> f64) -> Option<AgentCurve> {
+fn episode_curve(
+    agent: &SweepAgent,
+    x: fn(&EpisodeRecord) -> f64,
+    y: fn(&EpisodeRecord) -> f64,
+) -> Option<AgentCurve> {
     let curves = agent
         .seeds
         .iter()
-        .map(|(_, run)| smoothed_reward(run, x))
+        .map(|(_, run)| smoothed(run, x, y))
         .collect();
     mean_curve(agent, curves)
 }

@@ -144,6 +144,12 @@ fn write_difference_note(md: &mut String, run: &str, channels: usize) -> Result<
     Ok(())
 }
 
+/// A run's name as part of a file name: a sweep's runs are named `<agent>/seed-<S>`, and
+/// their images lie side by side in the sweep's report folder.
+fn file_part(name: &str) -> String {
+    name.replace('/', "_")
+}
+
 /// Draws `run`'s units into `out` and writes their paragraph; a policy whose inputs are not
 /// 80 x 80 images gets none.
 pub(super) fn write_run_weights(
@@ -163,7 +169,7 @@ pub(super) fn write_run_weights(
     let mut line = format!("**{}**:", run.name);
     for (j, score) in ranked_units(policy, &change).into_iter().take(UNITS_SHOWN) {
         let weights = policy.input_weights(j);
-        let stem = format!("weights_{}_neuron{j}", run.name);
+        let stem = format!("weights_{}_neuron{j}", file_part(&run.name));
         draw_unit(
             &mut line,
             (&weights, channels),
@@ -172,7 +178,7 @@ pub(super) fn write_run_weights(
             out,
         )?;
         if let Some(delta) = change(j) {
-            let stem = format!("change_{}_neuron{j}", run.name);
+            let stem = format!("change_{}_neuron{j}", file_part(&run.name));
             let what = format!("change of unit {j}");
             draw_unit(&mut line, (&delta, channels), &stem, &what, out)?;
         }
@@ -180,7 +186,7 @@ pub(super) fn write_run_weights(
     }
     let mut grids = Vec::new();
     for (c, channel) in channels.iter().enumerate() {
-        let grid = format!("weights_{}_all{}.png", run.name, channel.suffix);
+        let grid = format!("weights_{}_all{}.png", file_part(&run.name), channel.suffix);
         save(&weight_grid(policy, GRID_COLUMNS, c), out, &grid)?;
         grids.push(format!(
             "{}[{grid}]({grid})",
@@ -211,7 +217,7 @@ pub(super) fn write_conv_filters<B: burn::tensor::backend::Backend>(
 ) -> Result<()> {
     let weights = filter_weights(network);
     let [filters, frames, kernel, _] = network.conv1.weight.dims();
-    let file = format!("weights_{}_filters.png", run.name);
+    let file = format!("weights_{}_filters.png", file_part(&run.name));
     save(&filter_grid(&weights, frames, kernel), out, &file)?;
     let mut line = format!(
         "**{}** (the convolutional network): the {filters} filters of its first convolution, \
@@ -229,7 +235,7 @@ pub(super) fn write_conv_filters<B: burn::tensor::backend::Backend>(
             .zip(filter_weights(&initial))
             .map(|(w, w0)| w - w0)
             .collect();
-        let file = format!("change_{}_filters.png", run.name);
+        let file = format!("change_{}_filters.png", file_part(&run.name));
         save(&filter_grid(&change, frames, kernel), out, &file)?;
         write!(line, "; the change training made to them: [{file}]({file})")?;
     }

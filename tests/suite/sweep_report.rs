@@ -276,6 +276,7 @@ fn a_sweep_is_reported_per_seed_and_across_seeds() {
     }
 
     curves(&out);
+    loss_and_weights(&md, &out);
     score_curves(&md, &out);
     at_training_times(&md, &out);
 
@@ -414,6 +415,46 @@ fn curves(out: &Path) {
         }
     }
     assert_eq!(curve["seeds"], 3);
+}
+
+/// Figure 4 across seeds: each episode's loss is 10 times its reward, so the loss's curve is
+/// the reward's, ten times over. Figure 3 for every seed, side by side in one folder.
+fn loss_and_weights(md: &str, out: &Path) {
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("sweep_curves.json")).unwrap())
+            .unwrap();
+    let curve = |figure: &str| {
+        saved
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["figure"] == figure && c["agent"] == "agent2")
+            .unwrap_or_else(|| panic!("no {figure} curve"))
+            .clone()
+    };
+    let (loss, reward) = (curve("loss"), curve("total_reward"));
+    for key in ["mean", "low", "high"] {
+        let (l, r) = (
+            loss[key].as_array().unwrap(),
+            reward[key].as_array().unwrap(),
+        );
+        assert_eq!(l.len(), r.len());
+        for (l, r) in l.iter().zip(r) {
+            assert!((l.as_f64().unwrap() - 10.0 * r.as_f64().unwrap()).abs() < 1e-6);
+        }
+    }
+    assert_eq!(png_size(&out.join("loss.png")), (1000, 600));
+    assert!(
+        md.contains("The loss against episodes (Figure 4): the grid ends at episode 2 for agent1"),
+        "{md}"
+    );
+    assert!(md.contains("(loss.png) ([SVG](loss.svg))"), "{md}");
+    assert!(md.contains("## First-layer weights (Figure 3)"), "{md}");
+    for run in ["agent1_seed-1", "agent1_seed-3", "agent2_seed-10"] {
+        let grid = format!("weights_{run}_all.png");
+        assert!(out.join(&grid).is_file(), "{grid}");
+        assert!(md.contains(&format!("[{grid}]({grid})")), "{md}");
+    }
 }
 
 /// agent1's sampled evaluations against training time: seed-1 scores -10 and -6 at 0.5 and
