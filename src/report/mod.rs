@@ -95,12 +95,7 @@ fn write_runs_report(
                 continue;
             }
         };
-        match &policy {
-            SavedPolicy::Mlp(policy) => weights::write_run_weights(&mut md, run, policy, out)?,
-            SavedPolicy::Conv(sampler) => {
-                weights::write_conv_filters(&mut md, run, sampler.network(), out)?
-            }
-        }
+        weights::write_policy_weights(&mut md, run, &policy, out)?;
         win_rows.push((run, win_rates::win_rate(run, &policy, options)?));
     }
     win_rates::write_win_rate_table(&mut md, &win_rows)?;
@@ -128,12 +123,7 @@ fn write_model_report(run: &runs::AgentRun, out: &Path, options: &ReportOptions)
     )?;
     weights::write_intro(&mut md)?;
     let policy = SavedPolicy::load(&run.dir)?;
-    match &policy {
-        SavedPolicy::Mlp(weights) => weights::write_run_weights(&mut md, run, weights, out)?,
-        SavedPolicy::Conv(sampler) => {
-            weights::write_conv_filters(&mut md, run, sampler.network(), out)?
-        }
-    }
+    weights::write_policy_weights(&mut md, run, &policy, out)?;
     let row = (run, win_rates::win_rate(run, &policy, options)?);
     win_rates::write_win_rate_table(&mut md, &[row])?;
     protocols::write_runs(&mut md, &[run], out, options)?;

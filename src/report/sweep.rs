@@ -180,10 +180,7 @@ fn write_weights(md: &mut String, agents: &[SweepAgent], out: &Path) -> Result<(
     weights::write_intro(md)?;
     for (_, run) in agents.iter().flat_map(|a| &a.seeds) {
         match SavedPolicy::load(&run.dir) {
-            Ok(SavedPolicy::Mlp(policy)) => weights::write_run_weights(md, run, &policy, out)?,
-            Ok(SavedPolicy::Conv(sampler)) => {
-                weights::write_conv_filters(md, run, sampler.network(), out)?
-            }
+            Ok(policy) => weights::write_policy_weights(md, run, &policy, out)?,
             Err(e) => writeln!(md, "{}: no model to draw ({e}).\n", run.name)?,
         }
     }

@@ -144,6 +144,22 @@ fn write_difference_note(md: &mut String, run: &str, channels: usize) -> Result<
     Ok(())
 }
 
+/// Draws the first layer of `run`'s saved policy, whichever network it is, and writes its
+/// paragraph.
+pub(super) fn write_policy_weights(
+    md: &mut String,
+    run: &AgentRun,
+    policy: &crate::eval::SavedPolicy,
+    out: &Path,
+) -> Result<()> {
+    match policy {
+        crate::eval::SavedPolicy::Mlp(weights) => write_run_weights(md, run, weights, out),
+        crate::eval::SavedPolicy::Conv(sampler) => {
+            write_conv_filters(md, run, sampler.network(), out)
+        }
+    }
+}
+
 /// A run's name as part of a file name: a sweep's runs are named `<agent>/seed-<S>`, and
 /// their images lie side by side in the sweep's report folder.
 fn file_part(name: &str) -> String {
