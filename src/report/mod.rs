@@ -9,6 +9,7 @@
 //! sweep (`DIR/<agent>/seed-<S>/`) gets its own report (`sweep`, `sweep_curves`), made with
 //! the statistics across seeds in `seeds`.
 
+mod conclusions;
 mod curves;
 mod episode_wins;
 mod markdown;

@@ -1,5 +1,6 @@
 //! Run discovery: the runs a report is made of, and what it reads of each. A target is a run,
-//! a folder of runs, or a sweep: a folder of agents, each a folder of runs `seed-<S>/`.
+//! a folder of runs, a sweep (a folder of agents, each a folder of runs `seed-<S>/`), or a
+//! folder of sweeps, reported as one.
 
 use std::path::{Path, PathBuf};
 
@@ -35,7 +36,8 @@ pub(super) enum Found {
 }
 
 /// What `target` (as `find_runs` takes it) holds: a sweep if one of its folders holds runs
-/// named `seed-<S>`, else runs.
+/// named `seed-<S>` (or, one level further down, if its folders are sweeps: their agents as
+/// one sweep), else runs.
 pub(super) fn find(target: &str) -> Result<Found> {
     let root = resolve_root(target)?;
     if root.join(METRICS_FILE).is_file() {
@@ -51,9 +53,36 @@ pub(super) fn find(target: &str) -> Result<Found> {
             evaluations: Vec::new(),
         }));
     }
+    let (mut agents, mut left_out) = sweep_agents(&root)?;
+    if agents.is_empty() && left_out.is_empty() {
+        // A folder of sweeps (`results/` with `exp1/` and `exp2/`): their agents together.
+        for sweep in sorted_folders(&root)? {
+            let (found, not_started) = sweep_agents(&sweep)?;
+            agents.extend(found);
+            left_out.extend(not_started);
+        }
+        name_apart(&mut agents);
+    }
+    let agents: Vec<SweepAgent> = agents.into_iter().map(|(_, a)| a).collect();
+    if agents.is_empty() && left_out.is_empty() {
+        return find_runs(target).map(|(root, runs)| Found::Runs(root, runs));
+    }
+    if agents.is_empty() {
+        bail!(
+            "the sweep in {} has no run with a complete episode yet",
+            root.display()
+        );
+    }
+    Ok(Found::Sweep(root, agents, left_out))
+}
+
+/// The agents of the sweep in `root` (each with its sweep's folder name, for [`name_apart`])
+/// and the seed folders without a complete episode.
+#[allow(clippy::type_complexity)]
+fn sweep_agents(root: &Path) -> Result<(Vec<(String, SweepAgent)>, Vec<PathBuf>)> {
     let mut agents = Vec::new();
     let mut left_out = Vec::new();
-    for dir in sorted_folders(&root)? {
+    for dir in sorted_folders(root)? {
         let seeds = seed_runs(&dir)?;
         if seeds.is_empty() {
             continue;
@@ -70,19 +99,25 @@ pub(super) fn find(target: &str) -> Result<Found> {
             }
         }
         if !runs.is_empty() {
-            agents.push(SweepAgent { name, seeds: runs });
+            agents.push((folder_name(root), SweepAgent { name, seeds: runs }));
         }
     }
-    if agents.is_empty() && left_out.is_empty() {
-        return find_runs(target).map(|(root, runs)| Found::Runs(root, runs));
+    Ok((agents, left_out))
+}
+
+/// An agent's name that two sweeps share becomes `<sweep>/<agent>` in each, so that neither
+/// is taken for the other (nor for the paper's agent of that name).
+fn name_apart(agents: &mut [(String, SweepAgent)]) {
+    let names: Vec<String> = agents.iter().map(|(_, a)| a.name.clone()).collect();
+    for (sweep, agent) in agents.iter_mut() {
+        if names.iter().filter(|n| **n == agent.name).count() > 1 {
+            let qualified = format!("{sweep}/{}", agent.name);
+            for (_, run) in &mut agent.seeds {
+                run.name = format!("{sweep}/{}", run.name);
+            }
+            agent.name = qualified;
+        }
     }
-    if agents.is_empty() {
-        bail!(
-            "the sweep in {} has no run with a complete episode yet",
-            root.display()
-        );
-    }
-    Ok(Found::Sweep(root, agents, left_out))
 }
 
 /// The folders in `root`, in the order of their names.

@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Result;
 use serde::Serialize;
 
+use super::conclusions::{self, Conclusions};
 use super::episode_wins::{self, EpisodeWins};
 use super::markdown::{self, hours};
 use super::protocols::{self, SweepProtocols};
@@ -64,24 +65,24 @@ pub(super) fn across_seeds(values: &[f64]) -> AcrossSeeds {
 
 /// One seed's final evaluation.
 #[derive(Serialize)]
-struct SeedResult {
-    seed: u64,
-    games: u64,
-    win_rate: f64,
+pub(super) struct SeedResult {
+    pub seed: u64,
+    pub games: u64,
+    pub win_rate: f64,
     /// Mean points for minus points against over the games.
-    score: f64,
+    pub score: f64,
     /// The score's 95% Student-t interval over the games.
-    score_low: f64,
-    score_high: f64,
+    pub score_low: f64,
+    pub score_high: f64,
 }
 
 /// An agent's final evaluations, per seed and across them.
 #[derive(Serialize)]
-struct AgentResult {
-    agent: String,
-    seeds: Vec<SeedResult>,
-    win_rate: AcrossSeeds,
-    score: AcrossSeeds,
+pub(super) struct AgentResult {
+    pub agent: String,
+    pub seeds: Vec<SeedResult>,
+    pub win_rate: AcrossSeeds,
+    pub score: AcrossSeeds,
 }
 
 #[derive(Serialize)]
@@ -95,6 +96,9 @@ struct SweepResult {
     /// Each seed's model under each protocol of `--protocols`, and across seeds.
     #[serde(skip_serializing_if = "Option::is_none")]
     protocols: Option<SweepProtocols>,
+    /// The paper's conclusions that the sweep's agents allow checking.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    paper_conclusions: Option<Conclusions>,
 }
 
 /// An agent's training-episode win rates: each seed's, and across seeds by window.
@@ -122,6 +126,7 @@ pub(super) fn write_sweep_report(
     write_weights(&mut md, agents, out)?;
     let results = write_win_rates(&mut md, agents, options)?;
     let training_episode_wins = write_episode_wins(&mut md, agents)?;
+    let paper_conclusions = conclusions::write_conclusions(&mut md, agents, &results)?;
     let protocols = protocols::write_sweep(&mut md, agents, options)?;
     let sweep = SweepResult {
         protocols,
@@ -130,6 +135,7 @@ pub(super) fn write_sweep_report(
         bootstrap_seed: BOOTSTRAP_SEED,
         agents: results,
         training_episode_wins,
+        paper_conclusions,
     };
     let path = out.join(SWEEP_FILE);
     write_atomically(&path, serde_json::to_string_pretty(&sweep)?.as_bytes())?;

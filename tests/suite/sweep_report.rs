@@ -511,3 +511,164 @@ fn score_curves(md: &str, out: &Path) {
         }
     }
 }
+
+/// A seed's run of the paper's conclusions: `rewards` as (episodes, total reward) blocks, the
+/// loss `loss_scale` times the reward, `frames` per episode, and a model evaluated over 10
+/// games (`wins` won, these points).
+fn make_paper_seed(
+    dir: &Path,
+    seed: u64,
+    rewards: &[(u64, f64)],
+    loss_scale: f64,
+    frames: u64,
+    wins: u64,
+    points: (f64, f64),
+) {
+    std::fs::create_dir_all(dir).unwrap();
+    let mut metrics = String::from("episode,steps,episode_frames,total_frames,total_reward,mean_reward_per_step,loss,agent_points,computer_points,wall_clock_s\n");
+    let per_episode = rewards.iter().flat_map(|(n, r)| (0..*n).map(move |_| *r));
+    for (i, r) in (1u64..).zip(per_episode) {
+        metrics += &format!(
+            "{i},100,{frames},{},{r},0.0,{},0,21,{}\n",
+            frames * i,
+            loss_scale * r,
+            i as f64
+        );
+    }
+    std::fs::write(dir.join("metrics.csv"), metrics).unwrap();
+    TrainingConfig::new()
+        .with_seed(seed)
+        .save(dir.join("config.json"))
+        .unwrap();
+    save_model(dir, seed + 100, wins, points);
+}
+
+/// `results/` as the reproduction leaves it: `exp1/` with agents 1 and 2, `exp2/` with agent
+/// 3, two seeds each, and a folder of exported agents beside them, reported as one sweep.
+#[test]
+fn a_folder_of_sweeps_checks_the_papers_conclusions() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("results");
+    // agent 1 scores -16 and -14 over its games (10% and 20% won), agent 2 +11 and +9.
+    for (seed, wins, points) in [(0, 1, (5.0, 21.0)), (1, 2, (7.0, 21.0))] {
+        let run = root.join(format!("exp1/agent1/seed-{seed}"));
+        make_paper_seed(&run, seed, &[(150, -20.0)], 10.0, 1000, wins, points);
+    }
+    // Agent 2: 100 episodes at -20, 100 at -10, 100 at 0, 1,000 frames each. Agent 3: 100 at
+    // -20, then +2, 1,500 frames each, its loss 1x its reward (agent 2's 10x).
+    for (seed, against) in [(0, 10.0), (1, 12.0)] {
+        let run = root.join(format!("exp1/agent2/seed-{seed}"));
+        let rewards = [(100, -20.0), (100, -10.0), (100, 0.0)];
+        make_paper_seed(&run, seed, &rewards, 10.0, 1000, 9, (21.0, against));
+        let run = root.join(format!("exp2/agent3/seed-{seed}"));
+        make_paper_seed(
+            &run,
+            seed,
+            &[(100, -20.0), (200, 2.0)],
+            1.0,
+            1500,
+            9,
+            (21.0, 5.0),
+        );
+    }
+    let exported = root.join("agents/some-agent");
+    std::fs::create_dir_all(&exported).unwrap();
+    TrainingConfig::new()
+        .save(exported.join("config.json"))
+        .unwrap();
+    save_model(&exported, 7, 5, (20.0, 20.0));
+    report(dir.path(), root.to_str().unwrap());
+    let out = root.join("report");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        md.contains("- agent1: seeds 0, 1\n- agent2: seeds 0, 1\n- agent3: seeds 0, 1\n"),
+        "{md}"
+    );
+    // The paper's Table I is matched by agent name across the sweeps.
+    assert!(
+        md.contains("| agent3 | pooled (2 seeds) | loss | 600 |"),
+        "{md}"
+    );
+    assert!(md.contains("| -9.52 | 263.11 | 16.22 | 0.11 |"), "{md}");
+
+    let sweep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap()).unwrap();
+    let c = &sweep["paper_conclusions"];
+    let near = |v: &serde_json::Value, want: f64| {
+        let got = v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"));
+        assert!((got - want).abs() < 1e-9, "{got} != {want}");
+    };
+
+    // 1. Scores -15 against +10 on average; with two seeds the intervals are the seeds' range.
+    let beats = &c["agent2_beats_agent1"];
+    near(&beats["agent1_score"], -15.0);
+    near(&beats["agent2_score"], 10.0);
+    near(&beats["agent1_interval"]["low"], -16.0);
+    near(&beats["agent2_interval"]["high"], 11.0);
+    near(&beats["agent1_win_rate"], 0.15);
+    assert_eq!(beats["holds"], true);
+    assert_eq!(beats["intervals_overlap"], false);
+    assert!(md.contains("1. *Agent 2 beats agent 1* (the paper: 95% of games won against 28%). **Holds**. Final models over whole games (mean over the seeds, 95% bootstrap interval over the seeds): agent 2 scores +10.00 (+9.00 to +11.00) and wins 90.0%, agent 1 -15.00 (-16.00 to -14.00) and 15.0%."), "{md}");
+
+    // 2. Both start at -20 (episode 100) and agent 2 ends at 0: the level is -2. Agent 2's
+    // trailing mean at episode i > 200 is -10 (300 - i) / 100, -2 at 280; agent 3's at
+    // 100 < i <= 200 is (22 i - 4200) / 100, -1.96 at 182 and -2.18 at 181.
+    let sooner = &c["agent3_sooner"];
+    near(&sooner["start"], -20.0);
+    near(&sooner["agent2_final"], 0.0);
+    near(&sooner["agent3_final"], 2.0);
+    near(&sooner["level"], -2.0);
+    near(&sooner["agent2_episodes"], 280.0);
+    near(&sooner["agent3_episodes"], 182.0);
+    near(&sooner["agent2_frames"], 280_000.0);
+    near(&sooner["agent3_frames"], 273_000.0);
+    assert_eq!(sooner["agent3"][1]["episode"], 182);
+    assert_eq!(sooner["holds"], true);
+    assert!(md.contains("that is -2.00. Agent 3 gets there in 182 episodes and 0.27 M frames on average over its seeds, agent 2 in 280 episodes and 0.28 M frames: 98 episodes sooner and 0.01 M frames sooner."), "{md}");
+    assert!(md.contains("   | agent3 | 1 | 182 | 273000 |"), "{md}");
+
+    // 3 and 4. Pooled over 600 episodes each: agent 2's rewards deviate by 10 on 400 of them
+    // (variance 40,000 / 599, the loss's 100 times that); agent 3's mean is -16/3, the
+    // squared deviations 200 (44/3)^2 + 400 (22/3)^2 = 580,800 / 9.
+    let variance = &c["agent3_lower_variance"];
+    near(&variance["agent2_reward"], 40_000.0 / 599.0);
+    near(&variance["agent3_loss"], 580_800.0 / 9.0 / 599.0);
+    near(&variance["loss_ratio"], 580_800.0 / 36_000_000.0);
+    near(&variance["paper_loss_ratio"], 263.11 / 165_097.0);
+    near(
+        &variance["reward_reduction"],
+        1.0 - 580_800.0 / 9.0 / 40_000.0,
+    );
+    assert_eq!(variance["loss_holds"], true);
+    assert_eq!(variance["reward_holds"], false);
+    assert!(
+        md.contains("**Holds** (a small fraction: under 10%): 107.74 against 6677.80, 1.61%"),
+        "{md}"
+    );
+    assert!(md.contains("**Does not hold**: 107.74 against 66.78, 61.3% larger (a seed of agent 3 against a seed of agent 2: 161.3% to 161.3% of its variance)"), "{md}");
+}
+
+/// Two sweeps that both hold an agent of one name: each is named with its sweep, and neither
+/// is taken for the paper's agent of that name.
+#[test]
+fn agents_of_one_name_in_two_sweeps_are_told_apart() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("sweeps");
+    for sweep in ["a", "b"] {
+        let run = root.join(format!("{sweep}/agent1/seed-0"));
+        make_paper_seed(&run, 0, &[(3, -21.0)], 1.0, 1000, 0, (0.0, 21.0));
+    }
+    report(dir.path(), root.to_str().unwrap());
+    let md = std::fs::read_to_string(root.join("report/report.md")).unwrap();
+    assert!(
+        md.contains("- a/agent1: seeds 0\n- b/agent1: seeds 0\n"),
+        "{md}"
+    );
+    assert!(
+        md.contains(
+            "| a/agent1 | seed-0 | loss | 3 | -21.00 | 0.00 | 0.00 | 0.00 | - | - | - | - |"
+        ),
+        "{md}"
+    );
+    assert!(!md.contains("conclusions, checked"), "{md}");
+}
