@@ -44,4 +44,4 @@ second=$!
 wait "$first"
 wait "$second"
 echo "all runs done: report them with"
-echo "  $program report $out/exp1 && $program report $out/exp2"
+echo "  $program report $out   # every agent, with the paper's conclusions checked"

@@ -117,15 +117,28 @@ pub(super) fn write_table_i(md: &mut String, runs: &[AgentRun], out: &Path) -> R
     write_atomically(&path, serde_json::to_string_pretty(&table)?.as_bytes())
 }
 
-/// The paper's columns of Table I for `agent`'s `metric`, dashes if the paper has no such agent.
-pub(super) fn paper_columns(agent: &str, metric: &str) -> String {
+/// The paper's mean, variance, std and SEM of `agent`'s `metric`, if the paper has the agent.
+pub(super) fn paper_values(agent: &str, metric: &str) -> Option<[f64; 4]> {
     PAPER_TABLE_I
         .iter()
         .find(|(a, _, _)| *a == agent)
         .map(|(_, loss, reward)| if metric == "loss" { *loss } else { *reward })
-        .map_or("| - | - | - | -".to_string(), |p| {
-            format!("| {:.2} | {:.2} | {:.2} | {:.2}", p[0], p[1], p[2], p[3])
-        })
+}
+
+/// A cell of Table I beside the paper's: `ours (paper, +x.x%)`, the difference relative to
+/// the paper's magnitude (so a negative one is lower, whatever the sign of the values).
+pub(super) fn against_paper(ours: f64, paper: f64) -> String {
+    format!(
+        "{ours:.2} ({paper:.2}, {:+.1}%)",
+        100.0 * (ours - paper) / paper.abs()
+    )
+}
+
+/// The paper's columns of Table I for `agent`'s `metric`, dashes if the paper has no such agent.
+pub(super) fn paper_columns(agent: &str, metric: &str) -> String {
+    paper_values(agent, metric).map_or("| - | - | - | -".to_string(), |p| {
+        format!("| {:.2} | {:.2} | {:.2} | {:.2}", p[0], p[1], p[2], p[3])
+    })
 }
 
 #[cfg(test)]
@@ -148,5 +161,12 @@ mod tests {
     fn smoothing_is_a_trailing_mean() {
         assert_eq!(smooth(&[1.0, 3.0, 5.0, 7.0], 2), vec![1.0, 2.0, 4.0, 6.0]);
         assert_eq!(smooth(&[1.0, 3.0, 5.0], 100), vec![1.0, 2.0, 3.0]);
+    }
+
+    #[test]
+    fn a_difference_from_the_paper_is_relative_to_its_magnitude() {
+        // (-155.18 + 130.51) / 130.51 = -18.90%: lower, though both are negative.
+        assert_eq!(against_paper(-155.18, -130.51), "-155.18 (-130.51, -18.9%)");
+        assert_eq!(against_paper(21.45 * 1.1, 21.45), "23.60 (21.45, +10.0%)");
     }
 }

@@ -17,7 +17,9 @@ use super::runs::{AgentRun, SweepAgent};
 use super::seeds::{
     bootstrap_interval, iqm, mean, resample_indices, Interval, BOOTSTRAP_SEED, RESAMPLES,
 };
-use super::statistics::{metric_values, paper_columns, summarize, Summary, METRICS};
+use super::statistics::{
+    against_paper, metric_values, paper_columns, paper_values, summarize, Summary, METRICS,
+};
 use super::win_rates::{
     paper_win_rate, score_with_interval, win_rate, win_rate_with_interval, SavedEvaluation,
 };
@@ -263,8 +265,52 @@ fn write_table_i(md: &mut String, agents: &[SweepAgent], out: &Path) -> Result<(
         }
     }
     writeln!(md)?;
+    write_against_paper(md, agents)?;
     let path = out.join("table1.json");
     write_atomically(&path, serde_json::to_string_pretty(&table)?.as_bytes())
+}
+
+/// Each of the paper's agents' pooled Table I, every cell beside the paper's with the
+/// difference in percent.
+fn write_against_paper(md: &mut String, agents: &[SweepAgent]) -> Result<()> {
+    let mut rows = String::new();
+    for agent in agents {
+        for metric in METRICS {
+            let Some(paper) = paper_values(&agent.name, metric) else {
+                continue;
+            };
+            let pooled: Vec<f64> = agent
+                .seeds
+                .iter()
+                .flat_map(|(_, run)| metric_values(run, metric))
+                .collect();
+            let s = summarize(&pooled);
+            let cells: Vec<String> = [s.mean, s.variance, s.std, s.sem]
+                .iter()
+                .zip(paper)
+                .map(|(ours, paper)| against_paper(*ours, paper))
+                .collect();
+            writeln!(
+                rows,
+                "| {} | {metric} | {} |",
+                agent.name,
+                cells.join(" | ")
+            )?;
+        }
+    }
+    if rows.is_empty() {
+        return Ok(());
+    }
+    writeln!(
+        md,
+        "Pooled over the seeds, each cell beside the paper's (paper, difference relative to \
+         the paper's value: negative is lower):\n"
+    )?;
+    writeln!(md, "| agent | metric | mean | variance | std | SEM |")?;
+    writeln!(md, "|---|---|---|---|---|---|")?;
+    md.push_str(&rows);
+    writeln!(md)?;
+    Ok(())
 }
 
 /// The final evaluation of each of `agent`'s seeds that has a model (saved as `eval.json`, or

@@ -590,6 +590,12 @@ fn a_folder_of_sweeps_checks_the_papers_conclusions() {
         "{md}"
     );
     assert!(md.contains("| -9.52 | 263.11 | 16.22 | 0.11 |"), "{md}");
+    // Every cell beside the paper's: agent 3's loss has mean -16/3, (-16/3 + 9.52) / 9.52 =
+    // +44.0%, and variance 580,800 / 9 / 599 = 107.74, 59.1% below 263.11.
+    assert!(
+        md.contains("| agent3 | loss | -5.33 (-9.52, +44.0%) | 107.74 (263.11, -59.1%) |"),
+        "{md}"
+    );
 
     let sweep: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap()).unwrap();
