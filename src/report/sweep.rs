@@ -236,6 +236,7 @@ fn write_table_i(md: &mut String, agents: &[SweepAgent], out: &Path) -> Result<(
     writeln!(md, "| agent | seeds | metric | episodes | mean | variance | std | SEM | paper: mean | variance | std | SEM |")?;
     writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|")?;
     let mut table = Vec::new();
+    let mut against = String::new();
     for metric in METRICS {
         for agent in agents {
             let name = agent.name.as_str();
@@ -253,6 +254,14 @@ fn write_table_i(md: &mut String, agents: &[SweepAgent], out: &Path) -> Result<(
                 pooled.extend(values);
             }
             let summary = summarize(&pooled);
+            if let Some(paper) = paper_values(name, metric) {
+                let cells: Vec<String> = [summary.mean, summary.variance, summary.std, summary.sem]
+                    .iter()
+                    .zip(paper)
+                    .map(|(ours, paper)| against_paper(*ours, paper))
+                    .collect();
+                writeln!(against, "| {name} | {metric} | {} |", cells.join(" | "))?;
+            }
             let n = agent.seeds.len();
             let which = format!("pooled ({n} seed{})", if n == 1 { "" } else { "s" });
             write_table_i_row(md, name, &which, metric, &summary)?;
@@ -265,39 +274,14 @@ fn write_table_i(md: &mut String, agents: &[SweepAgent], out: &Path) -> Result<(
         }
     }
     writeln!(md)?;
-    write_against_paper(md, agents)?;
+    write_against_paper(md, &against)?;
     let path = out.join("table1.json");
     write_atomically(&path, serde_json::to_string_pretty(&table)?.as_bytes())
 }
 
-/// Each of the paper's agents' pooled Table I, every cell beside the paper's with the
+/// The paper's agents' pooled Table I `rows`, every cell beside the paper's with the
 /// difference in percent.
-fn write_against_paper(md: &mut String, agents: &[SweepAgent]) -> Result<()> {
-    let mut rows = String::new();
-    for agent in agents {
-        for metric in METRICS {
-            let Some(paper) = paper_values(&agent.name, metric) else {
-                continue;
-            };
-            let pooled: Vec<f64> = agent
-                .seeds
-                .iter()
-                .flat_map(|(_, run)| metric_values(run, metric))
-                .collect();
-            let s = summarize(&pooled);
-            let cells: Vec<String> = [s.mean, s.variance, s.std, s.sem]
-                .iter()
-                .zip(paper)
-                .map(|(ours, paper)| against_paper(*ours, paper))
-                .collect();
-            writeln!(
-                rows,
-                "| {} | {metric} | {} |",
-                agent.name,
-                cells.join(" | ")
-            )?;
-        }
-    }
+fn write_against_paper(md: &mut String, rows: &str) -> Result<()> {
     if rows.is_empty() {
         return Ok(());
     }
@@ -308,7 +292,7 @@ fn write_against_paper(md: &mut String, agents: &[SweepAgent]) -> Result<()> {
     )?;
     writeln!(md, "| agent | metric | mean | variance | std | SEM |")?;
     writeln!(md, "|---|---|---|---|---|---|")?;
-    md.push_str(&rows);
+    md.push_str(rows);
     writeln!(md)?;
     Ok(())
 }
