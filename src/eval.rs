@@ -35,7 +35,20 @@ impl SavedPolicy {
         if let Some((weights, config)) = crate::export::portable_files(path, None) {
             return Self::load_portable(&weights, &config);
         }
-        Ok(Self::load_record(path)?)
+        match Self::load_record(path) {
+            Err(PolicyError::Missing { .. }) => anyhow::bail!(
+                "no model at {}: {}; give a record (.mpk) saved by this program, a run \
+                 directory holding model.mpk, or an exported folder holding model.safetensors \
+                 and config.json (or a .safetensors or .pt file with config.json beside it)",
+                path.display(),
+                if path.exists() {
+                    "it holds none of these"
+                } else {
+                    "no such file or folder"
+                }
+            ),
+            loaded => Ok(loaded?),
+        }
     }
 
     /// The policy of a state dict (an exported `model.safetensors`, or PyTorch's `.pt`) with

@@ -34,6 +34,7 @@ use pong_env::{Protocol, RulesOverride};
 
 pub use statistics::{smooth, summarize, Summary};
 pub use weights::structure;
+pub use win_rates::model_digest;
 
 /// Options of `report`.
 pub struct ReportOptions {
@@ -142,7 +143,7 @@ mod tests {
     use crate::backend::{self, Compute};
     use crate::config::{Algorithm, GradientPath, Network, ObservationKind, TrainingConfig};
     use crate::run_dir::{CONFIG_FILE, METRICS_FILE, MODEL_STEM};
-    use win_rates::{model_modified_s, SavedEvaluation};
+    use win_rates::{model_digest, SavedEvaluation};
 
     const METRICS: &str = "episode,steps,episode_frames,total_frames,total_reward,mean_reward_per_step,loss,agent_points,computer_points,wall_clock_s
 1,100,400,400,-21.0,-0.21,-10.0,0,21,1.5
@@ -184,7 +185,7 @@ mod tests {
             policy.init::<Compute>(7, &device).save(&stem).unwrap();
         }
         let saved = SavedEvaluation {
-            model_modified_s: model_modified_s(dir),
+            model_sha256: model_digest(dir).unwrap(),
             seed: 0,
             evaluation: crate::eval::Evaluation {
                 rules: pong_env::GameRules::default(),

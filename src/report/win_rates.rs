@@ -1,13 +1,13 @@
 //! The win rates and scores: each run's model evaluated over whole games (saved beside the run
 //! as `eval.json`, or `eval-frameskip-F-sticky-P[-noop-N].json` under rules other than its own, and
-//! evaluated again only when the model or the options change), and the
+//! evaluated again only when the model's bytes or the options change), and the
 //! table of win rate, mean score, training time, episodes and frames beside the paper's agents.
 
 use std::fmt::Write as _;
 use std::path::Path;
 
 use crate::eval::SavedPolicy;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
 use super::markdown::hours;
@@ -50,22 +50,25 @@ pub(super) fn paper_win_rate(agent: &str) -> Option<&'static str> {
 
 /// The evaluation saved beside a run, if it is of the run's current model: what `eval --json`
 /// prints, with what it was made of. A file lacking a field (written before the mean score
-/// was recorded) is not read, and the model is evaluated again.
+/// was recorded, or keyed on the model's modification time as before) is not read, and the
+/// model is evaluated again.
 #[derive(Serialize, Deserialize)]
 pub(super) struct SavedEvaluation {
-    pub model_modified_s: u64,
+    /// [`model_digest`] of the model evaluated.
+    pub model_sha256: String,
     pub seed: u64,
     #[serde(flatten)]
     pub evaluation: Evaluation,
 }
 
-/// When the model in `dir` was last written, in seconds since the epoch (0 if unknown).
-pub(super) fn model_modified_s(dir: &Path) -> u64 {
-    std::fs::metadata(dir.join(format!("{MODEL_STEM}.mpk")))
-        .and_then(|m| m.modified())
-        .ok()
-        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
-        .map_or(0, |d| d.as_secs())
+/// The SHA-256 of the model file in `dir` (`model.mpk`), in hex: what a saved evaluation is
+/// of. Its bytes, not its modification time, so that a copied or freshly cloned run keeps its
+/// evaluation, and a model written again with other weights does not.
+pub fn model_digest(dir: &Path) -> Result<String> {
+    use sha2::{Digest, Sha256};
+    let path = dir.join(format!("{MODEL_STEM}.mpk"));
+    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    Ok(format!("{:x}", Sha256::digest(bytes)))
 }
 
 /// The win rate of `run`'s model `policy`: the saved one if it is of this model and these
@@ -91,13 +94,13 @@ pub(super) fn evaluate_saved(
     let own = rules_of_model(dir)?.map_or_else(GameRules::default, |(r, _)| r);
     let rules = asked.apply(own);
     let path = dir.join(eval_file(own, rules));
-    let modified = model_modified_s(dir);
+    let digest = model_digest(dir)?;
     if !options.fresh_eval {
         if let Some(saved) = std::fs::read_to_string(&path)
             .ok()
             .and_then(|s| serde_json::from_str::<SavedEvaluation>(&s).ok())
         {
-            if saved.model_modified_s == modified
+            if saved.model_sha256 == digest
                 && saved.evaluation.rules == rules
                 && saved.evaluation.games == options.games
                 && saved.seed == options.seed
@@ -120,7 +123,7 @@ pub(super) fn evaluate_saved(
         options.threads,
     )?;
     let saved = SavedEvaluation {
-        model_modified_s: modified,
+        model_sha256: digest,
         seed: options.seed,
         evaluation,
     };

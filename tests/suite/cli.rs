@@ -295,7 +295,17 @@ fn eval_of_a_missing_or_corrupt_model_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
     assert_user_error(
         &pixel_perfect(dir.path(), &["eval", "--model", "nothing"]),
-        &["nothing", "no policy record"],
+        &["no model at nothing", "no such file", "model.safetensors"],
+    );
+    std::fs::create_dir(dir.path().join("empty")).unwrap();
+    assert_user_error(
+        &pixel_perfect(dir.path(), &["eval", "--model", "empty"]),
+        &[
+            "no model at empty",
+            "holds none",
+            "model.mpk",
+            "model.safetensors",
+        ],
     );
     std::fs::write(dir.path().join("model.mpk"), b"not a model").unwrap();
     std::fs::write(

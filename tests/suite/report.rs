@@ -9,7 +9,7 @@ use burn::backend::NdArray;
 use burn::config::Config;
 use model::PolicyConfig;
 use pixel_perfect::config::TrainingConfig;
-use pixel_perfect::report::{write_report, ReportOptions};
+use pixel_perfect::report::{model_digest, write_report, ReportOptions};
 use pong_env::RulesOverride;
 
 const METRICS: &str = "episode,steps,episode_frames,total_frames,total_reward,mean_reward_per_step,loss,agent_points,computer_points,wall_clock_s
@@ -252,15 +252,8 @@ fn an_evaluation_saved_before_the_score_was_recorded_is_made_again() {
     make_run(&run, 1);
     // eval.json as the report saved it before: of this model, these rules and options, but
     // without the score (and claiming a win, which an untrained agent does not make).
-    let modified = std::fs::metadata(run.join("model.mpk"))
-        .unwrap()
-        .modified()
-        .unwrap()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_secs();
     let older = serde_json::json!({
-        "model_modified_s": modified, "frameskip": 4, "sticky_action_probability": 0.25,
+        "model_sha256": model_digest(&run).unwrap(), "frameskip": 4, "sticky_action_probability": 0.25,
         "games": 1, "seed": 0, "wins": 1, "losses": 0, "win_rate": 1.0,
         "win_rate_low": 0.21, "win_rate_high": 1.0,
         "mean_points_for": 21.0, "mean_points_against": 3.0,
@@ -289,6 +282,62 @@ fn an_evaluation_saved_before_the_score_was_recorded_is_made_again() {
         score_with_interval(&saved),
     );
     assert!(md.contains(&row), "{row}\n{md}");
+}
+
+#[test]
+fn a_saved_evaluation_goes_with_its_model_when_copied_and_not_to_another_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("agent1");
+    make_run(&run, 1);
+    // An evaluation of this model that no untrained agent would make (one game won 21-3), so
+    // that its being read rather than made again shows in the report.
+    let claimed = serde_json::json!({
+        "model_sha256": model_digest(&run).unwrap(), "frameskip": 4,
+        "sticky_action_probability": 0.25, "games": 1, "seed": 0, "wins": 1, "losses": 0,
+        "win_rate": 1.0, "win_rate_low": 0.21, "win_rate_high": 1.0,
+        "mean_points_for": 21.0, "mean_points_against": 3.0, "mean_score": 18.0,
+        "mean_score_low": 18.0, "mean_score_high": 18.0, "frames": 12_345,
+    });
+    std::fs::write(run.join("eval.json"), claimed.to_string()).unwrap();
+    // The run copied elsewhere, as a clone of the repository has it: same bytes, another
+    // modification time.
+    let copy = dir.path().join("copy/agent1");
+    std::fs::create_dir_all(&copy).unwrap();
+    for entry in std::fs::read_dir(&run).unwrap() {
+        let path = entry.unwrap().path();
+        std::fs::copy(&path, copy.join(path.file_name().unwrap())).unwrap();
+    }
+    let later = std::time::SystemTime::now() + std::time::Duration::from_secs(3600);
+    std::fs::File::options()
+        .write(true)
+        .open(copy.join("model.mpk"))
+        .unwrap()
+        .set_modified(later)
+        .unwrap();
+    let options = ReportOptions {
+        games: 1,
+        seed: 0,
+        threads: 1,
+        fresh_eval: false,
+        rules: RulesOverride::default(),
+        protocols: Vec::new(),
+    };
+    write_report(copy.to_str().unwrap(), &options).unwrap();
+    let read = |dir: &Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.join("eval.json")).unwrap()).unwrap()
+    };
+    assert_eq!(read(&copy), claimed, "the copy's evaluation was made again");
+
+    // Another model in its place (same file name, other weights): evaluated again.
+    PolicyConfig::new()
+        .init::<NdArray>(7, &Default::default())
+        .save(&copy.join("model"))
+        .unwrap();
+    write_report(copy.to_str().unwrap(), &options).unwrap();
+    let made = saved_evaluation(&copy);
+    assert_eq!(made["wins"], 0, "{made}");
+    assert!(made["frames"].as_u64().unwrap() > 1000, "{made}");
+    assert_eq!(made["model_sha256"], model_digest(&copy).unwrap().as_str());
 }
 
 /// A run of `episodes` episodes, one every `seconds_each` of training, episode i scoring i and

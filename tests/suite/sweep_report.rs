@@ -11,6 +11,7 @@ use burn::config::Config;
 use model::PolicyConfig;
 use pixel_perfect::config::TrainingConfig;
 use pixel_perfect::eval::rules_of_model;
+use pixel_perfect::report::model_digest;
 
 /// A seed's run: episode i scores `rewards[i - 1]` (its loss ten times that), ends at
 /// i * `seconds` of training and i * `frames` emulator frames; a model and an evaluation of
@@ -55,19 +56,13 @@ fn save_model(dir: &Path, init_seed: u64, wins: u64, points: (f64, f64)) {
         .init::<NdArray>(init_seed, &Default::default())
         .save(&dir.join("model"))
         .unwrap();
-    let modified = std::fs::metadata(dir.join("model.mpk"))
-        .unwrap()
-        .modified()
-        .unwrap()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_secs();
+    let digest = model_digest(dir).unwrap();
     let (rules, _) = rules_of_model(dir).unwrap().unwrap();
     let mut saved = serde_json::to_value(rules).unwrap();
     let rate = wins as f64 / 10.0;
     let score = points.0 - points.1;
     for (key, value) in [
-        ("model_modified_s", serde_json::json!(modified)),
+        ("model_sha256", digest.into()),
         ("games", 10.into()),
         ("seed", 0.into()),
         ("wins", wins.into()),
