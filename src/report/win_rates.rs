@@ -14,6 +14,7 @@ use super::markdown::hours;
 use super::runs::AgentRun;
 use super::ReportOptions;
 use crate::eval::{evaluate, rules_of_model, Evaluation};
+use crate::export::SAFETENSORS_FILE;
 use crate::files::write_atomically;
 use crate::play::ActionChoice;
 use crate::run_dir::MODEL_STEM;
@@ -61,12 +62,18 @@ pub(super) struct SavedEvaluation {
     pub evaluation: Evaluation,
 }
 
-/// The SHA-256 of the model file in `dir` (`model.mpk`), in hex: what a saved evaluation is
-/// of. Its bytes, not its modification time, so that a copied or freshly cloned run keeps its
-/// evaluation, and a model written again with other weights does not.
+/// The SHA-256 of the model file in `dir` (a run's `model.mpk`, else an exported folder's
+/// `model.safetensors`), in hex: what a saved evaluation is of. Its bytes, not its
+/// modification time, so that a copied or freshly cloned run keeps its evaluation, and a
+/// model written again with other weights does not.
 pub fn model_digest(dir: &Path) -> Result<String> {
     use sha2::{Digest, Sha256};
-    let path = dir.join(format!("{MODEL_STEM}.mpk"));
+    let record = dir.join(format!("{MODEL_STEM}.mpk"));
+    let path = if record.is_file() {
+        record
+    } else {
+        dir.join(SAFETENSORS_FILE)
+    };
     let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
     Ok(format!("{:x}", Sha256::digest(bytes)))
 }

@@ -33,6 +33,19 @@ pub(crate) fn make_run(dir: &Path, seed: u64) {
         .unwrap();
 }
 
+/// The report's options for one game of seed 0 on one thread under `rules`, reading saved
+/// evaluations.
+fn one_game(rules: RulesOverride) -> ReportOptions {
+    ReportOptions {
+        games: 1,
+        seed: 0,
+        threads: 1,
+        fresh_eval: false,
+        rules,
+        protocols: Vec::new(),
+    }
+}
+
 fn png_size(path: &Path) -> (u32, u32) {
     image::open(path)
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
@@ -120,15 +133,7 @@ fn a_report_under_other_rules_plays_them_and_keeps_the_runs_own_evaluation() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("agent1");
     make_run(&run, 1);
-    let options = |rules| ReportOptions {
-        games: 1,
-        seed: 0,
-        threads: 1,
-        fresh_eval: false,
-        rules,
-        protocols: Vec::new(),
-    };
-    let own_out = write_report(run.to_str().unwrap(), &options(RulesOverride::default())).unwrap();
+    let own_out = write_report(run.to_str().unwrap(), &one_game(RulesOverride::default())).unwrap();
     let own = std::fs::read_to_string(run.join("eval.json")).unwrap();
     assert_eq!(own_out.file_name().unwrap(), "report");
     let field = RulesOverride {
@@ -136,7 +141,7 @@ fn a_report_under_other_rules_plays_them_and_keeps_the_runs_own_evaluation() {
         sticky_action_probability: Some(0.0),
         noop_max: Some(30),
     };
-    let out = write_report(run.to_str().unwrap(), &options(field)).unwrap();
+    let out = write_report(run.to_str().unwrap(), &one_game(field)).unwrap();
     assert_eq!(out.file_name().unwrap(), "report-sticky-0-noop-30");
     assert_eq!(
         std::fs::read_to_string(run.join("eval.json")).unwrap(),
@@ -189,7 +194,7 @@ fn a_report_under_other_rules_plays_them_and_keeps_the_runs_own_evaluation() {
         sticky_action_probability: Some(0.25),
         noop_max: Some(0),
     };
-    write_report(run.to_str().unwrap(), &options(same)).unwrap();
+    write_report(run.to_str().unwrap(), &one_game(same)).unwrap();
     let files: Vec<_> = std::fs::read_dir(&run)
         .unwrap()
         .flatten()
@@ -259,14 +264,7 @@ fn an_evaluation_saved_before_the_score_was_recorded_is_made_again() {
         "mean_points_for": 21.0, "mean_points_against": 3.0,
     });
     std::fs::write(run.join("eval.json"), older.to_string()).unwrap();
-    let options = ReportOptions {
-        games: 1,
-        seed: 0,
-        threads: 1,
-        fresh_eval: false,
-        rules: RulesOverride::default(),
-        protocols: Vec::new(),
-    };
+    let options = one_game(RulesOverride::default());
     let out = write_report(run.to_str().unwrap(), &options).unwrap();
     let saved = saved_evaluation(&run);
     assert_eq!(
@@ -314,14 +312,7 @@ fn a_saved_evaluation_goes_with_its_model_when_copied_and_not_to_another_model()
         .unwrap()
         .set_modified(later)
         .unwrap();
-    let options = ReportOptions {
-        games: 1,
-        seed: 0,
-        threads: 1,
-        fresh_eval: false,
-        rules: RulesOverride::default(),
-        protocols: Vec::new(),
-    };
+    let options = one_game(RulesOverride::default());
     write_report(copy.to_str().unwrap(), &options).unwrap();
     let read = |dir: &Path| -> serde_json::Value {
         serde_json::from_str(&std::fs::read_to_string(dir.join("eval.json")).unwrap()).unwrap()
