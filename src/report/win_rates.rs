@@ -14,7 +14,6 @@ use super::markdown::hours;
 use super::runs::AgentRun;
 use super::ReportOptions;
 use crate::eval::{evaluate, rules_of_model, Evaluation};
-use crate::export::SAFETENSORS_FILE;
 use crate::files::write_atomically;
 use crate::play::ActionChoice;
 use crate::run_dir::MODEL_STEM;
@@ -68,12 +67,11 @@ pub(super) struct SavedEvaluation {
 /// model written again with other weights does not.
 pub fn model_digest(dir: &Path) -> Result<String> {
     use sha2::{Digest, Sha256};
-    let record = dir.join(format!("{MODEL_STEM}.mpk"));
-    let path = if record.is_file() {
-        record
-    } else {
-        dir.join(SAFETENSORS_FILE)
-    };
+    // The file `SavedPolicy::load` reads for `dir`.
+    let path = crate::export::portable_files(dir, None).map_or_else(
+        || dir.join(format!("{MODEL_STEM}.mpk")),
+        |(weights, _)| weights,
+    );
     let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
     Ok(format!("{:x}", Sha256::digest(bytes)))
 }
