@@ -27,6 +27,7 @@ const BUILT_IN: &[(&str, &str)] = &[
     ("ppo", include_str!("../experiments/ppo.toml")),
     ("ppo-conv", include_str!("../experiments/ppo-conv.toml")),
     ("ppo-v4", include_str!("../experiments/ppo-v4.toml")),
+    ("ppo-v4-5m", include_str!("../experiments/ppo-v4-5m.toml")),
     ("fast-v4", include_str!("../experiments/fast-v4.toml")),
     (
         "fast-variants",

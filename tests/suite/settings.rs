@@ -1,10 +1,12 @@
 //! Every hyperparameter, taken from the config's own list of fields: it can be set from an
-//! experiment file and from `train`'s flags, and it survives `config.json`.
+//! experiment file and from `train`'s flags, and it survives `config.json`; every experiment
+//! file is built into the program.
 
 use clap::{CommandFactory, Parser};
 use pixel_perfect::config::{resolve, Settings, TrainingConfig};
-use pixel_perfect::experiment::parse;
+use pixel_perfect::experiment::{load, parse};
 use serde_json::Value;
+use std::path::Path;
 
 /// `train`'s hyperparameter flags alone.
 #[derive(Parser)]
@@ -153,4 +155,38 @@ fn flags_keep_their_shorthands() {
     let bad = Flags::try_parse_from(["train", "--gamma", "2", "--episodes", "0"]).unwrap();
     let problems = resolve(&[&bad.settings]).unwrap_err().0;
     assert_eq!(problems.len(), 2, "{problems:?}");
+}
+
+#[test]
+fn every_experiment_file_is_shipped_in_the_program_as_written() {
+    // Outside the repository a user has only the built-in copies, so each file in
+    // experiments/ must be one of them, with the same agents and settings.
+    let files = Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
+    let nowhere = tempfile::tempdir().unwrap();
+    let configs = |experiment: &pixel_perfect::experiment::Experiment| -> Vec<(String, Value)> {
+        let configs = experiment.configs(&[], &Settings::default()).unwrap();
+        configs
+            .into_iter()
+            .map(|(name, config)| (name, serde_json::to_value(config).unwrap()))
+            .collect()
+    };
+    let mut names = 0;
+    for entry in std::fs::read_dir(&files).unwrap().flatten() {
+        let path = entry.path();
+        if path.extension().is_none_or(|e| e != "toml") {
+            continue;
+        }
+        let name = path.file_stem().unwrap().to_str().unwrap();
+        let from_file = load(name, &files).unwrap();
+        let built_in = load(name, nowhere.path())
+            .unwrap_or_else(|e| panic!("{name} is not built into the program: {e:#}"));
+        assert!(built_in.source.starts_with("built-in"), "{name}");
+        assert_eq!(configs(&from_file), configs(&built_in), "{name}");
+        names += 1;
+    }
+    assert!(
+        names >= 10,
+        "only {names} experiment files found in {}",
+        files.display()
+    );
 }
