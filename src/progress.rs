@@ -53,6 +53,7 @@ impl ProgressBoard {
         AgentProgress {
             agent: agent.to_string(),
             total,
+            max_frames: None,
             bar,
             recent: VecDeque::with_capacity(100),
             last_line: None,
@@ -72,6 +73,8 @@ impl Default for ProgressBoard {
 pub struct AgentProgress {
     agent: String,
     total: u64,
+    /// The frames the run stops at, if it has a budget: the bar then counts frames.
+    max_frames: Option<u64>,
     bar: Option<ProgressBar>,
     recent: VecDeque<f32>,
     last_line: Option<Instant>,
@@ -83,6 +86,25 @@ pub struct AgentProgress {
 const PLAIN_EVERY: Duration = Duration::from_secs(15);
 
 impl AgentProgress {
+    /// Counts frames toward `max_frames` instead of episodes, when the run has a frame budget:
+    /// such a run stops at it long before its episodes (experiments that stop at frames give
+    /// a nominal 1,000,000 episodes), so its bar and ETA follow the frames.
+    pub fn with_frame_budget(mut self, max_frames: Option<u64>) -> Self {
+        self.max_frames = max_frames;
+        if let (Some(frames), Some(bar)) = (max_frames, &self.bar) {
+            bar.set_length(frames);
+            bar.set_position(0);
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{prefix:>8} [{bar:30}] {human_pos}/{human_len} frames | {msg} | ETA {eta}",
+                )
+                .expect("valid template")
+                .progress_chars("=> "),
+            );
+        }
+        self
+    }
+
     /// Mean total reward of the last 100 episodes.
     pub fn mean_recent_reward(&self) -> f32 {
         self.recent.iter().sum::<f32>() / self.recent.len().max(1) as f32
@@ -104,19 +126,32 @@ impl AgentProgress {
             self.mean_recent_reward(),
             fps
         );
-        match &self.bar {
-            Some(bar) => {
+        match (&self.bar, self.max_frames) {
+            (Some(bar), Some(_)) => {
+                bar.set_position(record.total_frames);
+                bar.set_message(format!("episode {} | {message}", record.episode));
+            }
+            (Some(bar), None) => {
                 bar.set_position(record.episode);
                 bar.set_message(message);
             }
-            None => {
+            (None, max_frames) => {
                 let due = self
                     .last_line
                     .is_none_or(|t| now.duration_since(t) >= PLAIN_EVERY);
                 if due || record.episode == self.total {
+                    let progress = match max_frames {
+                        Some(frames) => format!(
+                            "episode {}, {:.2}/{:.2} M frames",
+                            record.episode,
+                            record.total_frames as f64 / 1e6,
+                            frames as f64 / 1e6
+                        ),
+                        None => format!("episode {}/{}", record.episode, self.total),
+                    };
                     eprintln!(
-                        "{}: episode {}/{} | reward {:+} | {message}",
-                        self.agent, record.episode, self.total, record.total_reward
+                        "{}: {progress} | reward {:+} | {message}",
+                        self.agent, record.total_reward
                     );
                     self.last_line = Some(now);
                 }

@@ -28,7 +28,9 @@ pub fn train_pong(
 ) -> Result<TrainingSummary> {
     let pong = run.config.pong();
     let make_env = || Pong::new(pong.clone());
-    let mut progress = board.agent(&run.name, 0, run.config.episodes);
+    let mut progress = board
+        .agent(&run.name, 0, run.config.episodes)
+        .with_frame_budget(run.config.max_frames);
     let result = train::<Training, _>(
         &run.config,
         &make_env,

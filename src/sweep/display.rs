@@ -25,8 +25,10 @@ pub(super) struct Board {
     pub(super) start_total: u64,
     /// Every run's episodes in all, for the ETA.
     pub(super) total_episodes: u64,
-    /// Episodes of the runs that have ended, as they ended.
-    pub(super) ended: HashMap<usize, u64>,
+    /// Episodes and frames of the runs that have ended, as they ended.
+    pub(super) ended: HashMap<usize, (u64, u64)>,
+    /// The runs that were done before the sweep started.
+    pub(super) done_before: Vec<usize>,
     /// Runs at a time, for the ETA of a sweep whose runs stop after --max-minutes.
     pub(super) jobs: usize,
 }
@@ -54,6 +56,9 @@ impl Board {
             start_total,
             total_episodes: sweep.runs.iter().map(|r| r.episodes).sum(),
             ended: HashMap::new(),
+            done_before: (0..sweep.runs.len())
+                .filter(|i| !todo.contains(i))
+                .collect(),
             jobs: jobs.max(1),
         };
         let done = sweep.runs.len() - todo.len();
@@ -91,29 +96,60 @@ impl Board {
             log.display()
         ));
         self.multi.as_ref().map(|multi| {
-            let bar = multi.add(ProgressBar::new(run.episodes));
+            // A run with a frame budget stops at it long before its episodes (experiments
+            // that stop at frames give a nominal 1,000,000 episodes): its bar counts frames.
+            let (len, template) = match run.max_frames {
+                Some(frames) => (
+                    frames,
+                    "{prefix:>18} [{bar:30}] {human_pos}/{human_len} frames | {msg}",
+                ),
+                None => (
+                    run.episodes,
+                    "{prefix:>18} [{bar:30}] {pos}/{len} ep | {msg}",
+                ),
+            };
+            let bar = multi.add(ProgressBar::new(len));
             bar.set_style(
-                ProgressStyle::with_template("{prefix:>18} [{bar:30}] {pos}/{len} ep | {msg}")
+                ProgressStyle::with_template(template)
                     .expect("valid template")
                     .progress_chars("=> "),
             );
             bar.set_prefix(run.name());
-            bar.set_position(self.start_episodes.get(&index).copied().unwrap_or(0));
+            if run.max_frames.is_none() {
+                bar.set_position(self.start_episodes.get(&index).copied().unwrap_or(0));
+            }
             bar.set_message("starting");
             bar
         })
     }
 
-    pub(super) fn update(&self, run: &Running) {
+    pub(super) fn update(&self, sweep: &Sweep, run: &Running) {
         if let Some(bar) = &run.bar {
-            bar.set_position(run.tail.episodes);
-            bar.set_message(run_message(&run.tail));
+            match sweep.runs[run.index].max_frames {
+                Some(_) => {
+                    bar.set_position(run.tail.frames);
+                    bar.set_message(format!(
+                        "episode {} | {}",
+                        run.tail.episodes,
+                        run_message(&run.tail)
+                    ));
+                }
+                None => {
+                    bar.set_position(run.tail.episodes);
+                    bar.set_message(run_message(&run.tail));
+                }
+            }
         }
     }
 
     pub(super) fn finish(&mut self, sweep: &Sweep, run: &Running, outcome: &Outcome) {
-        self.ended
-            .insert(run.index, completed_episodes(&sweep.run_dir(run.index)));
+        self.ended.insert(
+            run.index,
+            (
+                completed_episodes(&sweep.run_dir(run.index)),
+                run.tail.frames,
+            ),
+        );
         if let (Some(bar), Some(multi)) = (&run.bar, &self.multi) {
             bar.finish_and_clear();
             multi.remove(bar);
@@ -126,13 +162,19 @@ impl Board {
             .map_or(String::new(), |r| format!(", reward(100) {r:+.2}"));
         match outcome {
             Outcome::Done => self.event(&format!(
-                "{name}: done: {total} episodes, {} frames{reward}",
-                run.tail.frames
+                "{name}: done: {} episodes, {} frames{reward}",
+                run.tail.episodes, run.tail.frames
             )),
-            Outcome::Stopped => self.event(&format!(
-                "{name}: stopped after {} of {total} episodes, checkpoint written",
-                run.tail.episodes
-            )),
+            Outcome::Stopped => {
+                let of = match sweep.runs[run.index].max_frames {
+                    Some(frames) => format!(
+                        "{} episodes ({} of {frames} frames)",
+                        run.tail.episodes, run.tail.frames
+                    ),
+                    None => format!("{} of {total} episodes", run.tail.episodes),
+                };
+                self.event(&format!("{name}: stopped after {of}, checkpoint written"))
+            }
             Outcome::Failed(message) => {
                 let log = sweep.run_dir(run.index).join(LOG_FILE);
                 let mut lines = message.lines();
@@ -184,17 +226,24 @@ impl Board {
         // Episodes of every run now: the running ones from their metrics, the others as they
         // ended or began.
         let mut now: HashMap<usize, u64> = self.start_episodes.clone();
-        now.extend(self.ended.iter().map(|(i, n)| (*i, *n)));
+        now.extend(self.ended.iter().map(|(i, (n, _))| (*i, *n)));
         for run in running {
             now.insert(run.index, run.tail.episodes);
         }
         let episodes: u64 = now.values().sum();
         let gained = episodes.saturating_sub(self.start_total);
         let seconds = self.started.elapsed().as_secs_f64();
-        let eta = if gained > 0 && !running.is_empty() {
+        // Runs with a frame budget end at it, long before their nominal episodes: until one
+        // has a rate of frames, the sweep has no estimate.
+        let by_frames = self.frames_done(sweep, running).is_some();
+        let frames_bound = self.frames_bound(sweep, running);
+        let eta = if gained > 0 && !running.is_empty() && (frames_bound.is_some() || !by_frames) {
             let remaining = self.total_episodes.saturating_sub(episodes) as f64;
             let mut eta = remaining * seconds / gained as f64;
             if let Some(bound) = self.time_bound(sweep, running, waiting) {
+                eta = eta.min(bound);
+            }
+            if let Some(bound) = frames_bound {
                 eta = eta.min(bound);
             }
             format!("ETA {}", HumanDuration(Duration::from_secs_f64(eta)))
@@ -215,11 +264,49 @@ impl Board {
         if failed > 0 {
             line.push_str(&format!(", {failed} failed"));
         }
-        line.push_str(&format!(
-            " | {episodes}/{} episodes | {eta}",
-            self.total_episodes
-        ));
+        match self.frames_done(sweep, running) {
+            Some((done, budget)) => line.push_str(&format!(
+                " | {episodes} episodes, {:.1}/{:.1} M frames | {eta}",
+                done as f64 / 1e6,
+                budget as f64 / 1e6
+            )),
+            None => line.push_str(&format!(
+                " | {episodes}/{} episodes | {eta}",
+                self.total_episodes
+            )),
+        }
         line
+    }
+
+    /// Frames played and frames budgeted over all runs, when every run stops at a frame
+    /// budget: runs done before the sweep count as their budget, waiting ones as none.
+    fn frames_done(&self, sweep: &Sweep, running: &[Running]) -> Option<(u64, u64)> {
+        let budgets: Vec<u64> = sweep
+            .runs
+            .iter()
+            .map(|r| r.max_frames)
+            .collect::<Option<_>>()?;
+        let mut done: u64 = self.done_before.iter().map(|&i| budgets[i]).sum();
+        done += self.ended.values().map(|(_, frames)| frames).sum::<u64>();
+        done += running.iter().map(|r| r.tail.frames).sum::<u64>();
+        Some((done, budgets.iter().sum()))
+    }
+
+    /// The most seconds the sweep has left when every run stops at a frame budget: the
+    /// frames its runs have left at the frames/s the running runs play now.
+    fn frames_bound(&self, sweep: &Sweep, running: &[Running]) -> Option<f64> {
+        let (done, budget) = self.frames_done(sweep, running)?;
+        // A run just started has no rate yet: the others' stand for the sweep's.
+        let rates: Vec<(u64, f64)> = running
+            .iter()
+            .filter_map(|r| {
+                let left = sweep.runs[r.index]
+                    .max_frames?
+                    .saturating_sub(r.tail.frames);
+                Some((left, r.tail.frames_per_s()?))
+            })
+            .collect();
+        frames_left_seconds(&rates, budget.saturating_sub(done))
     }
 
     /// The most seconds the sweep has left when its runs stop after --max-minutes: what the
@@ -251,13 +338,17 @@ impl Board {
             None if self.last_plain.elapsed() >= PLAIN_EVERY && !running.is_empty() => {
                 eprintln!("{line}");
                 for run in running {
-                    eprintln!(
-                        "  {}: episode {}/{} | {}",
-                        sweep.runs[run.index].name(),
-                        run.tail.episodes,
-                        sweep.runs[run.index].episodes,
-                        run_message(&run.tail)
-                    );
+                    let spec = &sweep.runs[run.index];
+                    let progress = match spec.max_frames {
+                        Some(frames) => format!(
+                            "episode {}, {:.2}/{:.2} M frames",
+                            run.tail.episodes,
+                            run.tail.frames as f64 / 1e6,
+                            frames as f64 / 1e6
+                        ),
+                        None => format!("episode {}/{}", run.tail.episodes, spec.episodes),
+                    };
+                    eprintln!("  {}: {progress} | {}", spec.name(), run_message(&run.tail));
                 }
                 self.last_plain = Instant::now();
             }
@@ -279,6 +370,22 @@ impl Board {
         }
         self.event(&line);
     }
+}
+
+/// Seconds until `frames_left` frames are played by runs that play as `running` do (each
+/// run's frames left and frames/s), at least the longest running run's own: none while no
+/// run has a rate yet.
+pub(super) fn frames_left_seconds(running: &[(u64, f64)], frames_left: u64) -> Option<f64> {
+    let throughput: f64 = running.iter().map(|(_, fps)| fps).sum();
+    if running.is_empty() || throughput <= 0.0 {
+        return None;
+    }
+    let longest = running
+        .iter()
+        .filter(|(_, fps)| *fps > 0.0)
+        .map(|(left, fps)| *left as f64 / fps)
+        .fold(0.0, f64::max);
+    Some((frames_left as f64 / throughput).max(longest))
 }
 
 pub(super) fn run_message(tail: &MetricsTail) -> String {

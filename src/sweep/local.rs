@@ -185,7 +185,7 @@ fn poll(
             .with_context(|| format!("waiting for {}", sweep.runs[run.index].name()))?;
         match status {
             None => {
-                board.update(&run);
+                board.update(sweep, &run);
                 still.push(run);
             }
             Some(status) => {

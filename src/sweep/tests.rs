@@ -167,3 +167,18 @@ fn a_jobs_tasks_are_its_own_runs_after_the_sweep_lists_other_ones() {
     let ended = run_states(&sweep, &HashMap::new());
     assert_eq!(ended[&0], "7_1 ended");
 }
+
+#[test]
+fn a_sweep_bound_by_frames_ends_when_its_frames_are_played() {
+    use super::display::frames_left_seconds;
+    // Two runs at 10,000 frames/s with 1 M and 3 M frames left, 2 M more waiting: 6 M frames
+    // at 20,000 frames/s.
+    let both = [(1_000_000, 10_000.0), (3_000_000, 10_000.0)];
+    assert_eq!(frames_left_seconds(&both, 6_000_000), Some(300.0));
+    // The sweep lasts at least as long as its slowest running run.
+    let slow = [(1_000_000, 1_000.0), (0, 100_000.0)];
+    assert_eq!(frames_left_seconds(&slow, 1_000_000), Some(1_000.0));
+    // No run with a rate yet: no estimate.
+    assert_eq!(frames_left_seconds(&[], 1_000_000), None);
+    assert_eq!(frames_left_seconds(&[(5, 0.0)], 5), None);
+}
