@@ -235,21 +235,22 @@ impl Board {
         let seconds = self.started.elapsed().as_secs_f64();
         // Runs with a frame budget end at it, long before their nominal episodes: until one
         // has a rate of frames, the sweep has no estimate.
-        let by_frames = self.frames_done(sweep, running).is_some();
-        let frames_bound = self.frames_bound(sweep, running);
-        let eta = if gained > 0 && !running.is_empty() && (frames_bound.is_some() || !by_frames) {
-            let remaining = self.total_episodes.saturating_sub(episodes) as f64;
-            let mut eta = remaining * seconds / gained as f64;
-            if let Some(bound) = self.time_bound(sweep, running, waiting) {
-                eta = eta.min(bound);
-            }
-            if let Some(bound) = frames_bound {
-                eta = eta.min(bound);
-            }
-            format!("ETA {}", HumanDuration(Duration::from_secs_f64(eta)))
-        } else {
-            "ETA -".to_string()
-        };
+        let frames = self.frames_done(sweep, running);
+        let frames_bound = frames.and_then(|played| Self::frames_bound(sweep, running, played));
+        let eta =
+            if gained > 0 && !running.is_empty() && (frames_bound.is_some() || frames.is_none()) {
+                let remaining = self.total_episodes.saturating_sub(episodes) as f64;
+                let mut eta = remaining * seconds / gained as f64;
+                if let Some(bound) = self.time_bound(sweep, running, waiting) {
+                    eta = eta.min(bound);
+                }
+                if let Some(bound) = frames_bound {
+                    eta = eta.min(bound);
+                }
+                format!("ETA {}", HumanDuration(Duration::from_secs_f64(eta)))
+            } else {
+                "ETA -".to_string()
+            };
         let mut line = format!(
             "sweep {}: {done} done, {} running, {waiting} waiting",
             sweep.experiment,
@@ -264,7 +265,7 @@ impl Board {
         if failed > 0 {
             line.push_str(&format!(", {failed} failed"));
         }
-        match self.frames_done(sweep, running) {
+        match frames {
             Some((done, budget)) => line.push_str(&format!(
                 " | {episodes} episodes, {:.1}/{:.1} M frames | {eta}",
                 done as f64 / 1e6,
@@ -292,10 +293,10 @@ impl Board {
         Some((done, budgets.iter().sum()))
     }
 
-    /// The most seconds the sweep has left when every run stops at a frame budget: the
-    /// frames its runs have left at the frames/s the running runs play now.
-    fn frames_bound(&self, sweep: &Sweep, running: &[Running]) -> Option<f64> {
-        let (done, budget) = self.frames_done(sweep, running)?;
+    /// The most seconds the sweep has left when every run stops at a frame budget, given the
+    /// frames played and budgeted ([`Self::frames_done`]): the frames its runs have left at
+    /// the frames/s the running runs play now.
+    fn frames_bound(sweep: &Sweep, running: &[Running], (done, budget): (u64, u64)) -> Option<f64> {
         // A run just started has no rate yet: the others' stand for the sweep's.
         let rates: Vec<(u64, f64)> = running
             .iter()
