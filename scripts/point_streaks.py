@@ -2,7 +2,7 @@
 """How an agent's points follow one another, read from a GIF that `pixel-perfect record` wrote.
 
     pixel-perfect record --model RUN --out games.gif --games 20 --scale 1 --max-steps 80000
-    scripts/point-streaks.py games.gif
+    scripts/point_streaks.py games.gif
 
 Prints, over the games in the GIF: the points won and lost; how often a point is lost after a
 lost point and after a won one (within a game); and the commonest numbers of steps between
