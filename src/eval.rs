@@ -169,6 +169,57 @@ pub struct Evaluation {
     pub mean_score_high: f64,
     /// Emulator frames played.
     pub frames: u64,
+    /// Games whose first point was lost; points that followed a lost point in the same game,
+    /// and how many of them were lost too; likewise after a won point. Where the lost points
+    /// fall shows where a policy plays badly: the game's opening serve, the rally after a
+    /// lost point.
+    #[serde(flatten)]
+    pub streaks: PointStreaks,
+}
+
+/// How a game's points follow one another: its first point, and each point after it counted
+/// by how the point before it went. (Evaluations saved before these were counted read them as
+/// zeros.)
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PointStreaks {
+    pub first_points_lost: u64,
+    pub points_after_lost: u64,
+    pub lost_after_lost: u64,
+    pub points_after_won: u64,
+    pub lost_after_won: u64,
+}
+
+impl PointStreaks {
+    /// The streaks of one game from its rewards in order (+1 a point won, -1 a point lost,
+    /// 0 no point).
+    pub fn of_game(rewards: &[f32]) -> Self {
+        let mut streaks = Self::default();
+        let points = rewards.iter().filter(|&&r| r != 0.0).map(|&r| r < 0.0);
+        let lost: Vec<bool> = points.collect();
+        streaks.first_points_lost = u64::from(lost.first() == Some(&true));
+        for pair in lost.windows(2) {
+            let (before, now) = (pair[0], pair[1]);
+            if before {
+                streaks.points_after_lost += 1;
+                streaks.lost_after_lost += u64::from(now);
+            } else {
+                streaks.points_after_won += 1;
+                streaks.lost_after_won += u64::from(now);
+            }
+        }
+        streaks
+    }
+
+    fn add(self, other: Self) -> Self {
+        Self {
+            first_points_lost: self.first_points_lost + other.first_points_lost,
+            points_after_lost: self.points_after_lost + other.points_after_lost,
+            lost_after_lost: self.lost_after_lost + other.lost_after_lost,
+            points_after_won: self.points_after_won + other.points_after_won,
+            lost_after_won: self.lost_after_won + other.lost_after_won,
+        }
+    }
 }
 
 /// The 95% Wilson score interval of `successes` out of `n`.
@@ -314,8 +365,8 @@ pub fn observation_for(inputs: usize) -> Result<ObservationKind> {
     })
 }
 
-/// A game's points for and against, and its frames.
-type Outcome = (u32, u32, u64);
+/// A game's points for and against, its frames, and how its points followed one another.
+type Outcome = (u32, u32, u64, PointStreaks);
 
 /// Plays `games` whole games with `policy` under `rules` on `threads` emulators (one per
 /// thread). Game `i` is seeded from `seed` and `i` alone, so the result does not depend on the
@@ -345,10 +396,15 @@ pub fn evaluate(
             }
             let (sampling_seed, env_seed) = episode_seeds(seed, game);
             let mut rng = ChaCha8Rng::seed_from_u64(sampling_seed);
-            let info =
-                sample_trajectory(env, policy, choice, &mut rng, Some(env_seed), Keep::Outcome)?
-                    .info;
-            outcomes.push((info.agent_points, info.computer_points, info.episode_frames));
+            let game =
+                sample_trajectory(env, policy, choice, &mut rng, Some(env_seed), Keep::Outcome)?;
+            let info = game.info;
+            outcomes.push((
+                info.agent_points,
+                info.computer_points,
+                info.episode_frames,
+                PointStreaks::of_game(&game.rewards),
+            ));
         }
     };
     let count = threads.clamp(1, games.max(1) as usize);
@@ -382,12 +438,42 @@ pub fn evaluate(
         mean_score_low: score.low,
         mean_score_high: score.high,
         frames: outcomes.iter().map(|o| o.2).sum(),
+        streaks: outcomes
+            .iter()
+            .fold(PointStreaks::default(), |all, o| all.add(o.3)),
     })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn point_streaks_by_hand() {
+        // Points lost, lost, won, won, lost: the first lost; after a lost point one lost (of
+        // two), after a won point one lost (of two).
+        let rewards = [0.0, -1.0, 0.0, -1.0, 1.0, 0.0, 0.0, 1.0, -1.0, 0.0];
+        let streaks = PointStreaks::of_game(&rewards);
+        let expected = PointStreaks {
+            first_points_lost: 1,
+            points_after_lost: 2,
+            lost_after_lost: 1,
+            points_after_won: 2,
+            lost_after_won: 1,
+        };
+        assert_eq!(streaks, expected);
+        assert_eq!(
+            PointStreaks::of_game(&[0.0, 1.0, 0.0]),
+            PointStreaks::default()
+        );
+        assert_eq!(
+            streaks.add(PointStreaks::of_game(&[1.0, 1.0, 1.0])),
+            PointStreaks {
+                points_after_won: 4,
+                ..expected
+            }
+        );
+    }
 
     #[test]
     fn wilson_interval_by_hand() {

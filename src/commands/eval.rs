@@ -72,5 +72,23 @@ pub fn run(args: Args) -> Result<()> {
         "mean points    {:.2} for, {:.2} against",
         result.mean_points_for, result.mean_points_against
     );
+    let s = result.streaks;
+    println!(
+        "points lost    the first in {} games, then {} after a lost point, {} after a won one",
+        share(s.first_points_lost, result.games),
+        share(s.lost_after_lost, s.points_after_lost),
+        share(s.lost_after_won, s.points_after_won)
+    );
     Ok(())
+}
+
+/// `part` of `whole` as "part of whole (percent)".
+fn share(part: u64, whole: u64) -> String {
+    match whole {
+        0 => format!("{part} of {whole}"),
+        _ => format!(
+            "{part} of {whole} ({:.1}%)",
+            100.0 * part as f64 / whole as f64
+        ),
+    }
 }

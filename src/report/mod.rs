@@ -201,6 +201,7 @@ mod tests {
                 mean_score_low: -21.0,
                 mean_score_high: 21.0,
                 frames: 3000,
+                streaks: Default::default(),
             },
         };
         std::fs::write(

@@ -51,7 +51,8 @@ pub(super) fn paper_win_rate(agent: &str) -> Option<&'static str> {
 /// The evaluation saved beside a run, if it is of the run's current model: what `eval --json`
 /// prints, with what it was made of. A file lacking a field (written before the mean score
 /// was recorded, or keyed on the model's modification time as before) is not read, and the
-/// model is evaluated again.
+/// model is evaluated again; one lacking only the point streaks, which the report does not
+/// show, is read with them at zero.
 #[derive(Serialize, Deserialize)]
 pub(super) struct SavedEvaluation {
     /// [`model_digest`] of the model evaluated.

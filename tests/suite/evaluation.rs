@@ -62,6 +62,15 @@ fn the_same_seed_gives_the_same_games_on_any_number_of_threads() {
         (-21.0..=one.mean_score).contains(&low) && (one.mean_score..=21.0).contains(&high),
         "{one:?}"
     );
+    // Every point is counted once in the streaks: each game's first point, then each point by
+    // the one before it; the lost ones add up to the points against.
+    let (n, s) = (one.games as f64, one.streaks);
+    let points = (n * (one.mean_points_for + one.mean_points_against)).round();
+    let after = (s.points_after_lost + s.points_after_won) as f64;
+    assert_eq!(after, points - n, "{one:?}");
+    let lost = (s.first_points_lost + s.lost_after_lost + s.lost_after_won) as f64;
+    assert_eq!(lost, (n * one.mean_points_against).round(), "{one:?}");
+    assert!(s.lost_after_lost > 0 && s.lost_after_lost <= s.points_after_lost);
     assert_eq!(games(2), one);
     assert_eq!(games(3), one);
     // Another seed plays other games (so the equality above says something).
