@@ -224,6 +224,45 @@ mod tests {
     }
 
     #[test]
+    fn a_saved_evaluation_reads_back_to_the_same_bits() {
+        // A report read from saved evaluations must give the numbers of the one that played
+        // the games, to the last digit: these floats (17 significant digits) are ones a JSON
+        // parser that is not exact returns 1 ulp off.
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("run");
+        make_run(&run, ObservationKind::Frame);
+        let path = run.join("eval.json");
+        let mut saved: SavedEvaluation =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let floats = [
+            3.9014250179947347,
+            13.664149934415143,
+            -12.639731689362007,
+            -10.747400146849225,
+        ];
+        let e = &mut saved.evaluation;
+        [
+            e.mean_score_low,
+            e.mean_score,
+            e.mean_score_high,
+            e.win_rate_high,
+        ] = floats;
+        std::fs::write(&path, serde_json::to_string_pretty(&saved).unwrap()).unwrap();
+        let policy = SavedPolicy::load(&run).unwrap();
+        let read =
+            win_rates::evaluate_saved("run", &run, &policy, &RulesOverride::default(), &one_game())
+                .unwrap();
+        let e = &read.evaluation;
+        let read_back = [
+            e.mean_score_low,
+            e.mean_score,
+            e.mean_score_high,
+            e.win_rate_high,
+        ];
+        assert_eq!(read_back.map(f64::to_bits), floats.map(f64::to_bits));
+    }
+
+    #[test]
     fn a_convolutional_run_gets_its_filters_and_their_change_drawn() {
         let dir = tempfile::tempdir().unwrap();
         let run = dir.path().join("conv");
